@@ -15,7 +15,20 @@ $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install -e '.[dev]'
 	touch $@
 
-install: $(STAMP)
+# SAPIEN needs Vulkan even for state obs: lavapipe (Mesa 25) unpacked into third_party/vulkan/.
+# No prerequisites: built once when missing (FORCE=1 bash scripts/install_vulkan.sh rebuilds).
+VULKAN_DIR := $(CURDIR)/third_party/vulkan
+VULKAN_ICD := $(VULKAN_DIR)/lvp_icd.json
+$(VULKAN_ICD):
+	bash scripts/install_vulkan.sh
+
+install: $(STAMP) $(VULKAN_ICD)
+
+# Exported to every recipe/test when present (recast_rl/envs/vulkan.py does the same in Python).
+ifneq ($(wildcard $(VULKAN_ICD)),)
+export VK_ICD_FILENAMES ?= $(VULKAN_ICD)
+export LD_LIBRARY_PATH := $(VULKAN_DIR)/root/usr/lib/x86_64-linux-gnu$(if $(LD_LIBRARY_PATH),:$(LD_LIBRARY_PATH))
+endif
 
 demo: install
 	$(PY) recipes/policy_smoke.py
