@@ -1,0 +1,176 @@
+"""Typed configuration of the RecastVLA policy and its presets.
+
+Three presets: ``paper`` (the paper's DiT-B action expert), ``small`` (the CPU default) and
+``tiny`` (tests). Every dataclass checks itself in ``__post_init__`` and raises ``ValueError``
+naming the field, the value received and what is expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+MemoryKind = Literal["shared", "layer_local", "none"]
+MEMORY_KINDS: tuple[str, ...] = ("shared", "layer_local", "none")
+DIVERGENCE_POLICIES: tuple[str, ...] = ("raise", "reset")
+
+
+def _require(condition: bool, name: str, value: Any, expected: str) -> None:
+    if not condition:
+        raise ValueError(f"{name}={value!r} is invalid: expected {expected}")
+
+
+def _positive_int(name: str, value: Any) -> None:
+    _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name, value,
+             "a positive integer")
+
+
+@dataclass
+class MemoryConfig:
+    """Fast-weight execution memory (paper Sec. 3.2-3.3)."""
+
+    width: int = 128
+    """D: width of the slot features the memory reads and writes."""
+    num_sites: int = 2
+    """J: number of access sites (one per cross-/self-attention block pair)."""
+    memory_dim: int = 64
+    """M: input/output width of the fast MLP f_W."""
+    memory_hidden: int = 128
+    """H_d: hidden width of the fast MLP f_W."""
+    base_lr: float = 0.1
+    """η_0 in η = η_0·exp(ρ)."""
+    read_gate_init: float = 0.1
+    """Initial γ_j. Small but non-zero: tanh(γ)=0 would block every gradient into the memory path."""
+    flow_gate_hidden: int = 16
+    """Hidden width of the flow-time gate g_ψ(τ)."""
+    max_drift_ratio: float = 1e3
+    """Guard: ‖W_t - W_0‖ may not exceed this multiple of ‖W_0‖."""
+    on_divergence: str = "raise"
+    """What the guard does on a non-finite or drifting state: "raise" or "reset" (to W_0, counted)."""
+
+    def __post_init__(self) -> None:
+        for name in ("width", "num_sites", "memory_dim", "memory_hidden", "flow_gate_hidden"):
+            _positive_int(f"memory.{name}", getattr(self, name))
+        _require(self.base_lr > 0, "memory.base_lr", self.base_lr, "a positive float")
+        _require(self.max_drift_ratio > 0, "memory.max_drift_ratio", self.max_drift_ratio, "a positive float")
+        _require(self.on_divergence in DIVERGENCE_POLICIES, "memory.on_divergence", self.on_divergence,
+                 f"one of {DIVERGENCE_POLICIES}")
+
+
+@dataclass
+class ExpertConfig:
+    """GR00T-style DiT action expert: alternating cross-/self-attention blocks."""
+
+    width: int = 128
+    """D: token width of slots and action tokens."""
+    num_blocks: int = 4
+    """Total blocks, cross- and self-attention alternating; must be even (J = num_blocks / 2)."""
+    num_heads: int = 4
+    num_slots: int = 16
+    """N: learned latent slots that interface with the memory."""
+    chunk_size: int = 8
+    """H: actions per chunk."""
+    action_dim: int = 4
+    """d_a: action dimension."""
+    context_dim: int = 128
+    """Width of the vision-language tokens the expert cross-attends to."""
+    mlp_ratio: float = 4.0
+    time_embed_dim: int = 64
+    """Width of the sinusoidal flow-time embedding."""
+
+    def __post_init__(self) -> None:
+        for name in ("width", "num_blocks", "num_heads", "num_slots", "chunk_size", "action_dim",
+                     "context_dim", "time_embed_dim"):
+            _positive_int(f"expert.{name}", getattr(self, name))
+        _require(self.num_blocks % 2 == 0, "expert.num_blocks", self.num_blocks,
+                 "an even number (cross- and self-attention blocks alternate)")
+        _require(self.width % self.num_heads == 0, "expert.width", self.width,
+                 f"a multiple of expert.num_heads={self.num_heads}")
+        _require(self.mlp_ratio > 0, "expert.mlp_ratio", self.mlp_ratio, "a positive float")
+
+    @property
+    def num_sites(self) -> int:
+        return self.num_blocks // 2
+
+
+@dataclass
+class PolicyConfig:
+    """Everything that defines a RecastVLA policy's architecture."""
+
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    memory: MemoryConfig = field(default_factory=MemoryConfig)
+    memory_kind: str = "shared"
+    """"shared" (RecastVLA), "layer_local" (App. A.2 control) or "none" (Matched Base)."""
+    num_flow_steps: int = 4
+    """K: Euler steps at deployment."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.expert, dict):
+            self.expert = ExpertConfig(**self.expert)
+        if isinstance(self.memory, dict):
+            self.memory = MemoryConfig(**self.memory)
+        _require(self.memory_kind in MEMORY_KINDS, "memory_kind", self.memory_kind, f"one of {MEMORY_KINDS}")
+        _positive_int("num_flow_steps", self.num_flow_steps)
+        _require(self.memory.width == self.expert.width, "memory.width", self.memory.width,
+                 f"equal to expert.width={self.expert.width}")
+        _require(self.memory.num_sites == self.expert.num_sites, "memory.num_sites", self.memory.num_sites,
+                 f"expert.num_blocks / 2 = {self.expert.num_sites}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:
+        return cls(**data)
+
+
+_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    # Paper: DiT-B, 16 blocks of width 768, 12 heads, N=32 slots, J=8 sites, 256→512→256 fast MLP.
+    "paper": {
+        "expert": dict(width=768, num_blocks=16, num_heads=12, num_slots=32, chunk_size=8, context_dim=768),
+        "memory": dict(width=768, num_sites=8, memory_dim=256, memory_hidden=512),
+    },
+    # CPU default: width 128, 4 blocks (J=2), N=16, 64→128→64, 4 heads.
+    "small": {
+        "expert": dict(width=128, num_blocks=4, num_heads=4, num_slots=16, chunk_size=8, context_dim=128),
+        "memory": dict(width=128, num_sites=2, memory_dim=64, memory_hidden=128),
+    },
+    # Tests: the smallest configuration that still has two access sites.
+    "tiny": {
+        "expert": dict(width=32, num_blocks=4, num_heads=2, num_slots=4, chunk_size=4, context_dim=32,
+                       time_embed_dim=16),
+        "memory": dict(width=32, num_sites=2, memory_dim=8, memory_hidden=16),
+    },
+}
+PRESETS: tuple[str, ...] = tuple(_PRESETS)
+
+
+def preset(name: str, memory_kind: str = "shared", **overrides: Any) -> PolicyConfig:
+    """Build a preset's config. ``overrides`` may name ``num_flow_steps`` or any field of
+    ``ExpertConfig`` / ``MemoryConfig`` (``width`` and the site count are set on both)."""
+    if name not in _PRESETS:
+        raise ValueError(f"preset={name!r} is unknown: expected one of {PRESETS}")
+    expert = dict(_PRESETS[name]["expert"])
+    memory = dict(_PRESETS[name]["memory"])
+    top: dict[str, Any] = {}
+    expert_fields = {f.name for f in dataclasses.fields(ExpertConfig)}
+    memory_fields = {f.name for f in dataclasses.fields(MemoryConfig)}
+    for key, value in overrides.items():
+        if key == "num_flow_steps":
+            top[key] = value
+        elif key == "num_blocks":
+            expert[key] = value
+            memory["num_sites"] = value // 2 if isinstance(value, int) else value
+        elif key == "width":
+            expert[key] = value
+            memory[key] = value
+        elif key in expert_fields:
+            expert[key] = value
+        elif key in memory_fields:
+            memory[key] = value
+        else:
+            valid = sorted(expert_fields | memory_fields | {"num_flow_steps"})
+            raise ValueError(f"override {key}={value!r} is unknown: expected one of {valid}")
+    return PolicyConfig(expert=ExpertConfig(**expert), memory=MemoryConfig(**memory),
+                        memory_kind=memory_kind, **top)

@@ -1,0 +1,61 @@
+"""The fast MLP f_W and the closed-form gradient of its write loss.
+
+``f_W(x) = gelu(x @ w1 + b1) @ w2 + b2`` with exact (erf) GELU. Shapes carry any leading dims
+``[*S]`` shared by the state and its inputs (``[B]`` for the shared memory, ``[B, J]`` for the
+layer-local one)::
+
+    w1 [*S, M, Hd]   b1 [*S, Hd]   w2 [*S, Hd, M]   b2 [*S, M]   x [*S, L, M]
+
+The write loss ``Σ_l weight_l · ‖f_W(k_l) - v_l‖²`` has its gradient written out by hand
+(backpropagation through the two layers) so that deployment needs no autograd graph; the
+expression is differentiable, so training still gets meta-gradients through it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+_INV_SQRT2 = 1.0 / math.sqrt(2.0)
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+
+def _bias(b: Tensor) -> Tensor:
+    return b.unsqueeze(-2)  # [*S, 1, F]: broadcasts over the token dim
+
+
+def fast_mlp(w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor, x: Tensor) -> Tensor:
+    """f_W(x), [*S, L, M] -> [*S, L, M]. Extra leading dims of ``x`` broadcast against ``*S``."""
+    hidden = torch.nn.functional.gelu(x @ w1 + _bias(b1))  # [*S, L, Hd]
+    return hidden @ w2 + _bias(b2)
+
+
+def gelu_derivative(u: Tensor) -> Tensor:
+    """d/du [u·Φ(u)] = Φ(u) + u·φ(u) (exact GELU)."""
+    cdf = 0.5 * (1.0 + torch.erf(u * _INV_SQRT2))
+    pdf = torch.exp(-0.5 * u * u) * _INV_SQRT_2PI
+    return cdf + u * pdf
+
+
+def write_loss(w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor, keys: Tensor, values: Tensor,
+               weights: Tensor) -> Tensor:
+    """Σ_l weights_l · ‖f_W(k_l) - v_l‖², per state: keys/values [*S, L, M], weights [*S, L] -> [*S]."""
+    residual = fast_mlp(w1, b1, w2, b2, keys) - values
+    return (weights * residual.pow(2).sum(-1)).sum(-1)
+
+
+def write_loss_grad(w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor, keys: Tensor, values: Tensor,
+                    weights: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Closed-form ∂(write_loss)/∂(w1, b1, w2, b2), each shaped like its parameter."""
+    pre = keys @ w1 + _bias(b1)  # [*S, L, Hd]
+    hidden = torch.nn.functional.gelu(pre)  # [*S, L, Hd]
+    out = hidden @ w2 + _bias(b2)  # [*S, L, M]
+    d_out = 2.0 * weights.unsqueeze(-1) * (out - values)  # [*S, L, M]
+    grad_w2 = hidden.transpose(-1, -2) @ d_out  # [*S, Hd, M]
+    grad_b2 = d_out.sum(-2)  # [*S, M]
+    d_pre = (d_out @ w2.transpose(-1, -2)) * gelu_derivative(pre)  # [*S, L, Hd]
+    grad_w1 = keys.transpose(-1, -2) @ d_pre  # [*S, M, Hd]
+    grad_b1 = d_pre.sum(-2)  # [*S, Hd]
+    return grad_w1, grad_b1, grad_w2, grad_b2
