@@ -1,0 +1,180 @@
+"""GR00T-style DiT action expert with memory access sites.
+
+The token sequence is ``[N latent slots | H action tokens]``. Blocks alternate cross-attention
+(every token attends to the vision-language context, padding masked) and self-attention (over
+slots and action tokens). Access site j sits on block pair j: the memory is *read* into the slots
+right after cross-attention block j, and the slots after the following self-attention block are
+site j's *write features* z_j. Action tokens never read the memory directly; they meet the
+adapted slots in the next self-attention block. Flow time τ conditions every block through an
+adaptive LayerNorm (shift and scale from a τ embedding).
+
+All tensors may carry a leading evaluation dim C (flow evaluations or training replicas) before
+the env batch B: ``noisy_actions [C, B, H, d_a]``, ``tau [C, B]``. The context is per env ([B])
+and its keys/values are computed once per policy call (``encode_context``) and reused by every
+evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+from torch import Tensor, nn
+
+from recast_rl.config import ExpertConfig
+from recast_rl.model.memory import LayerLocalMemory, NoMemory, SharedMemory
+
+Memory = SharedMemory | LayerLocalMemory | NoMemory
+
+
+@dataclass
+class ContextCache:
+    """Cross-attention keys/values of the VL context, per cross-attention block."""
+
+    keys: list[Tensor]  # each [B, heads, L, head_dim]
+    values: list[Tensor]  # each [B, heads, L, head_dim]
+    mask: Tensor  # [B, L] bool, True = valid token
+
+    @property
+    def batch_size(self) -> int:
+        return self.mask.shape[0]
+
+
+def timestep_embedding(tau: Tensor, dim: int, max_period: float = 10_000.0) -> Tensor:
+    """Sinusoidal embedding of τ·1000 (the DiT convention): [*S] -> [*S, dim]."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=tau.device, dtype=torch.float32) / half)
+    angles = 1000.0 * tau.float()[..., None] * freqs  # [*S, half]
+    emb = torch.cat([torch.cos(angles), torch.sin(angles)], dim=-1)
+    return F.pad(emb, (0, dim % 2))
+
+
+class Attention(nn.Module):
+    """Multi-head attention on [*S, L, D] queries with precomputable keys/values."""
+
+    def __init__(self, width: int, num_heads: int, kv_width: int | None = None) -> None:
+        super().__init__()
+        self.num_heads = num_heads
+        self.head_dim = width // num_heads
+        self.q = nn.Linear(width, width)
+        self.kv = nn.Linear(kv_width or width, 2 * width)
+        self.o = nn.Linear(width, width)
+
+    def project_kv(self, source: Tensor) -> tuple[Tensor, Tensor]:
+        """[B, L, D_kv] -> keys, values [B, heads, L, head_dim]."""
+        b, length, _ = source.shape
+        kv = self.kv(source).view(b, length, 2, self.num_heads, self.head_dim)
+        return kv[:, :, 0].transpose(1, 2), kv[:, :, 1].transpose(1, 2)
+
+    def forward(self, x: Tensor, keys: Tensor, values: Tensor, mask: Tensor | None = None) -> Tensor:
+        """x [S, Lq, D]; keys/values [S, heads, Lk, hd]; mask [S, Lk] (True = attend)."""
+        s, length, width = x.shape
+        q = self.q(x).view(s, length, self.num_heads, self.head_dim).transpose(1, 2)
+        attn_mask = None if mask is None else mask[:, None, None, :]  # [S, 1, 1, Lk]
+        out = F.scaled_dot_product_attention(q, keys, values, attn_mask=attn_mask)
+        return self.o(out.transpose(1, 2).reshape(s, length, width))
+
+
+class DiTBlock(nn.Module):
+    """adaLN(τ) → attention → residual, then LN → MLP → residual. Cross- or self-attention."""
+
+    def __init__(self, config: ExpertConfig, cross: bool) -> None:
+        super().__init__()
+        width = config.width
+        self.cross = cross
+        self.norm = nn.LayerNorm(width, elementwise_affine=False)
+        self.modulation = nn.Linear(width, 2 * width)
+        nn.init.zeros_(self.modulation.weight)
+        nn.init.zeros_(self.modulation.bias)
+        self.attn = Attention(width, config.num_heads, config.context_dim if cross else None)
+        self.mlp_norm = nn.LayerNorm(width)
+        hidden = int(config.mlp_ratio * width)
+        self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, width))
+
+    def forward(self, x: Tensor, cond: Tensor, context_kv: tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
+        """x [S, L, D]; cond [S, D]; context_kv (keys, values [S, heads, Lk, hd], mask [S, Lk])."""
+        shift, scale = self.modulation(cond).unsqueeze(1).chunk(2, dim=-1)  # [S, 1, D] each
+        h = self.norm(x) * (1 + scale) + shift
+        if self.cross:
+            keys, values, mask = context_kv
+        else:
+            keys, values = self.attn.project_kv(h)
+            mask = None
+        x = x + self.attn(h, keys, values, mask)
+        return x + self.mlp(self.mlp_norm(x))
+
+
+class ActionExpert(nn.Module):
+    """Predicts the flow velocity of an action chunk; exposes J memory access sites."""
+
+    def __init__(self, config: ExpertConfig) -> None:
+        super().__init__()
+        self.config = config
+        width = config.width
+        self.slots = nn.Parameter(torch.randn(config.num_slots, width) * 0.02)  # [N, D]
+        self.action_in = nn.Linear(config.action_dim, width)
+        self.action_pos = nn.Parameter(torch.randn(config.chunk_size, width) * 0.02)  # [H, D]
+        self.time_mlp = nn.Sequential(nn.Linear(config.time_embed_dim, width), nn.SiLU(), nn.Linear(width, width))
+        self.blocks = nn.ModuleList(DiTBlock(config, cross=(i % 2 == 0)) for i in range(config.num_blocks))
+        self.out_norm = nn.LayerNorm(width)
+        self.action_out = nn.Linear(width, config.action_dim)
+
+    @property
+    def num_sites(self) -> int:
+        return self.config.num_sites
+
+    def encode_context(self, tokens: Tensor, mask: Tensor) -> ContextCache:
+        """Precompute every cross-attention block's keys/values: tokens [B, L, D_ctx], mask [B, L]."""
+        if tokens.dim() != 3 or tokens.shape[-1] != self.config.context_dim:
+            raise ValueError(f"context tokens have shape {tuple(tokens.shape)}: expected "
+                             f"[B, L, context_dim={self.config.context_dim}]")
+        if mask.shape != tokens.shape[:2] or mask.dtype != torch.bool:
+            raise ValueError(f"context mask has shape {tuple(mask.shape)} and dtype {mask.dtype}: "
+                             f"expected bool {tuple(tokens.shape[:2])}")
+        empty = ~mask.any(-1)
+        if bool(empty.any()):
+            raise ValueError(f"context mask has no valid token for batch rows {empty.nonzero().flatten().tolist()}")
+        keys, values = [], []
+        for block in self.blocks[0::2]:
+            k, v = block.attn.project_kv(tokens)
+            keys.append(k)
+            values.append(v)
+        return ContextCache(keys=keys, values=values, mask=mask)
+
+    def forward(self, noisy_actions: Tensor, tau: Tensor, context: ContextCache, memory: Memory,
+                state: TensorDict) -> tuple[Tensor, Tensor]:
+        """Velocity [C, B, H, d_a] and write features [C, J, B, N, D].
+
+        noisy_actions [C, B, H, d_a] (A^τ); tau [C, B]; ``state`` is W_t [B] read by every site.
+        """
+        c, b, horizon, _ = noisy_actions.shape
+        if horizon != self.config.chunk_size or tau.shape != (c, b) or context.batch_size != b:
+            raise ValueError(
+                f"noisy_actions {tuple(noisy_actions.shape)}, tau {tuple(tau.shape)}, context batch "
+                f"{context.batch_size}: expected [C, B, H={self.config.chunk_size}, d_a], [C, B] and B")
+        n, width = self.config.num_slots, self.config.width
+        cond = self.time_mlp(timestep_embedding(tau, self.config.time_embed_dim))  # [C, B, D]
+        actions = self.action_in(noisy_actions) + self.action_pos  # [C, B, H, D]
+        slots = self.slots.expand(c, b, n, width)  # [C, B, N, D]
+        x = torch.cat([slots, actions], dim=2).reshape(c * b, n + horizon, width)  # [C·B, N+H, D]
+        cond = cond.reshape(c * b, width)
+        mask = _repeat_evals(context.mask, c)  # [C·B, L]
+        write_features = []
+        for site in range(self.num_sites):
+            cross, self_block = self.blocks[2 * site], self.blocks[2 * site + 1]
+            kv = (_repeat_evals(context.keys[site], c), _repeat_evals(context.values[site], c), mask)
+            x = cross(x, cond, kv)
+            slots_read = memory.read(x[:, :n].reshape(c, b, n, width), state, site)  # [C, B, N, D]
+            x = torch.cat([slots_read.reshape(c * b, n, width), x[:, n:]], dim=1)
+            x = self_block(x, cond)
+            write_features.append(x[:, :n].reshape(c, b, n, width))
+        velocity = self.action_out(self.out_norm(x[:, n:])).reshape(c, b, horizon, -1)  # [C, B, H, d_a]
+        return velocity, torch.stack(write_features, dim=1)  # [C, J, B, N, D]
+
+
+def _repeat_evals(x: Tensor, num_evals: int) -> Tensor:
+    """[B, ...] -> [C·B, ...] (a view when C = 1)."""
+    return x.unsqueeze(0).expand(num_evals, *x.shape).reshape(num_evals * x.shape[0], *x.shape[1:])
