@@ -1,0 +1,134 @@
+"""Scripted expert for the button tasks (ButtonSequence, ButtonCount, RememberColor).
+
+Every press starts from the home region: the expert moves to a home target drawn afresh for each
+decision (uniform jitter around ``HOME_POS``), waits a random dwell of 0 or 1 policy calls, then
+reads the next button from the env's privileged program and progress, presses it and returns.
+The home target, the dwell and the approach do not depend on progress, so the arm's pose at a
+decision frame reveals nothing about how many presses were made.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Any
+
+import numpy as np
+import torch
+
+from recast_rl.envs.experts.base import GRIPPER_CLOSED, move_toward, unwrap
+from recast_rl.envs.tasks.button_base import (
+    CAP_REST_TOP,
+    HOME_POS,
+    PRESS_THRESHOLD,
+    TCP_TIP_OFFSET,
+    ButtonTaskEnv,
+)
+
+HOME_JITTER_XY = 0.015  # uniform +- jitter of the home target, drawn per decision
+HOME_JITTER_Z = 0.01
+HOME_TOLERANCE = 0.004  # m: at home when the TCP is this close to the home target
+APPROACH_CLEARANCE = 0.015  # fingertip height above the cap top before descending
+APPROACH_TOLERANCE = 0.006
+PRESS_OVERSHOOT = 0.003  # push the fingertip this far past the press threshold
+MOVE_GAIN = 1.5  # proportional gain of the TCP position servo
+DWELL_PROBABILITY = 0.5  # chance of a dwell of one policy call before a press
+
+
+class Phase(enum.IntEnum):
+    TO_HOME = 0
+    DWELL = 1
+    APPROACH = 2
+    PRESS = 3
+    RISE = 4
+    HOLD = 5  # program done: stay at home
+
+
+class ButtonExpert:
+    """Expert for every :class:`ButtonTaskEnv`. Interface: :class:`recast_rl.envs.experts.base.Expert`.
+
+    After each :meth:`act`, ``decision_frame`` ``[E]`` is True where that step's observation was the
+    one the expert chose its next press from (used by the memory tests).
+    """
+
+    def __init__(self) -> None:
+        self._rng = np.random.default_rng()
+        self.decision_frame = torch.zeros(0, dtype=torch.bool)
+
+    def reset(self, env: Any, seed: int | None = None) -> None:
+        base = self._check(env)
+        self._rng = np.random.default_rng(seed)
+        e = base.num_envs
+        self._phase = [Phase.TO_HOME] * e
+        self._home = [self._draw_home() for _ in range(e)]
+        self._dwell_left = [0] * e
+        self._target_button = [-1] * e
+        self._presses_at_start = [0] * e
+        self.decision_frame = torch.zeros(e, dtype=torch.bool)
+
+    def _check(self, env: Any) -> ButtonTaskEnv:
+        base = unwrap(env)
+        if not isinstance(base, ButtonTaskEnv):
+            raise TypeError(f"ButtonExpert drives ButtonTaskEnv tasks, got {type(base).__name__}")
+        return base
+
+    def _draw_home(self) -> np.ndarray:
+        jitter = self._rng.uniform(-1, 1, size=3) * np.array([HOME_JITTER_XY, HOME_JITTER_XY, HOME_JITTER_Z])
+        return np.asarray(HOME_POS) + jitter
+
+    def act(self, env: Any) -> torch.Tensor:
+        base = self._check(env)
+        if len(self._phase) != base.num_envs:
+            raise RuntimeError("call expert.reset(env, seed) after env.reset before act()")
+        tcp = base.agent.tcp.pose.p.cpu().numpy()  # [E, 3]
+        ready = base.ready_for_presses().cpu().numpy()  # [E]
+        progress = base.progress.cpu().numpy()
+        length = base.program_length.cpu().numpy()
+        presses = base.num_presses.cpu().numpy()
+        buttons = base.button_positions.cpu().numpy()  # [E, N, 3]
+        targets = np.zeros((base.num_envs, 3))
+        decision = np.zeros(base.num_envs, dtype=bool)
+        for i in range(base.num_envs):
+            approach = np.zeros(3)
+            b = self._target_button[i]
+            if b >= 0:
+                approach = buttons[i, b].copy()
+                approach[2] = CAP_REST_TOP + APPROACH_CLEARANCE + TCP_TIP_OFFSET
+            phase = self._phase[i]
+            if phase == Phase.TO_HOME and ready[i] and np.linalg.norm(tcp[i] - self._home[i]) < HOME_TOLERANCE:
+                phase = Phase.DWELL
+                self._dwell_left[i] = base.chunk_size if self._rng.random() < DWELL_PROBABILITY else 0
+            if phase == Phase.DWELL:
+                if self._dwell_left[i] > 0:
+                    self._dwell_left[i] -= 1
+                else:
+                    decision[i] = True
+                    if progress[i] >= length[i]:
+                        phase = Phase.HOLD
+                    else:
+                        b = int(base.next_button()[i])
+                        self._target_button[i] = b
+                        self._presses_at_start[i] = int(presses[i])
+                        approach = buttons[i, b].copy()
+                        approach[2] = CAP_REST_TOP + APPROACH_CLEARANCE + TCP_TIP_OFFSET
+                        phase = Phase.APPROACH
+            if phase == Phase.APPROACH and np.linalg.norm(tcp[i] - approach) < APPROACH_TOLERANCE:
+                phase = Phase.PRESS
+            if phase == Phase.PRESS and presses[i] > self._presses_at_start[i]:
+                phase = Phase.RISE
+            if phase == Phase.RISE and tcp[i, 2] > approach[2] - APPROACH_TOLERANCE:
+                phase = Phase.TO_HOME
+                self._home[i] = self._draw_home()
+                self._target_button[i] = -1
+            self._phase[i] = phase
+            if phase in (Phase.TO_HOME, Phase.DWELL, Phase.HOLD):
+                targets[i] = self._home[i]
+            elif phase == Phase.PRESS:
+                targets[i] = approach
+                targets[i, 2] = CAP_REST_TOP - PRESS_THRESHOLD - PRESS_OVERSHOOT + TCP_TIP_OFFSET
+            else:  # APPROACH, RISE
+                targets[i] = approach
+        self.decision_frame = torch.from_numpy(decision)
+        tcp_t = torch.from_numpy(tcp).float()
+        xyz = move_toward(tcp_t, torch.from_numpy(targets).float(), MOVE_GAIN)  # [E, 3]
+        gripper = torch.full((base.num_envs, 1), GRIPPER_CLOSED)
+        return torch.cat([xyz, gripper], dim=-1).to(base.device)

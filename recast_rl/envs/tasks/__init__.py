@@ -1,0 +1,20 @@
+"""ManiSkill3 memory tasks built from primitives. Importing this package registers them with gym.
+
+- ``ButtonSequence-v1``: press buttons in an instructed order (T1, T2).
+- ``ButtonCount-v1``: press one button k times (T3).
+- ``RememberColor-v1``: a colour cue shown only at the start picks the button to press.
+"""
+
+from recast_rl.envs.tasks.button_base import ButtonTaskEnv, episode_limit_steps
+from recast_rl.envs.tasks.button_sequence import ButtonSequenceEnv
+from recast_rl.envs.tasks.programs import NAMED_PROGRAMS, PALETTE, ProgramDistribution, instruction_text
+
+__all__ = [
+    "NAMED_PROGRAMS",
+    "PALETTE",
+    "ButtonSequenceEnv",
+    "ButtonTaskEnv",
+    "ProgramDistribution",
+    "episode_limit_steps",
+    "instruction_text",
+]

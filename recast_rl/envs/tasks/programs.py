@@ -1,0 +1,130 @@
+"""Button programs: validation, named programs (T1-T3), instruction text, a training distribution.
+
+A *program* is the instructed sequence of button presses, e.g. ``("orange", "blue", "blue")``.
+Programs are written with colour names; the envs turn them into button indices with
+:func:`program_to_indices`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+#: RGBA colour of every button colour name the tasks know (linear 0-1 floats).
+PALETTE: dict[str, tuple[float, float, float, float]] = {
+    "orange": (1.0, 0.45, 0.0, 1.0),
+    "blue": (0.05, 0.2, 0.9, 1.0),
+    "green": (0.1, 0.75, 0.2, 1.0),
+}
+
+MIN_PROGRAM_LENGTH = 1
+MAX_PROGRAM_LENGTH = 4
+
+#: The paper's memory tasks (Table 6): T1, T2, T3.
+NAMED_PROGRAMS: dict[str, tuple[str, ...]] = {
+    "T1": ("orange", "blue", "blue"),
+    "T2": ("blue", "orange", "orange"),
+    "T3": ("blue", "blue", "blue"),
+}
+
+_COUNT_WORDS = {1: "once", 2: "twice", 3: "three times", 4: "four times"}
+
+
+def validate_colors(colors: Sequence[str]) -> tuple[str, ...]:
+    """Check a tuple of button colour names (distinct, known) and return it as a tuple."""
+    colors = tuple(colors)
+    if not colors:
+        raise ValueError("colors must name at least one button colour, got an empty sequence")
+    unknown = [c for c in colors if c not in PALETTE]
+    if unknown:
+        raise ValueError(f"unknown button colour(s) {unknown} in colors={colors}; valid: {sorted(PALETTE)}")
+    if len(set(colors)) != len(colors):
+        raise ValueError(f"colors must be distinct, got {colors}")
+    return colors
+
+
+def resolve_program(program: str | Sequence[str], colors: Sequence[str]) -> tuple[str, ...]:
+    """A program given as a named program ("T1") or a colour sequence, checked against ``colors``.
+
+    Raises ``ValueError`` naming the bad entry and the valid choices.
+    """
+    if isinstance(program, str):
+        if program not in NAMED_PROGRAMS:
+            raise ValueError(
+                f"unknown named program {program!r}; valid names: {sorted(NAMED_PROGRAMS)} "
+                f"(or pass a list of colours such as ['orange', 'blue'])"
+            )
+        program = NAMED_PROGRAMS[program]
+    program = tuple(program)
+    if not MIN_PROGRAM_LENGTH <= len(program) <= MAX_PROGRAM_LENGTH:
+        raise ValueError(
+            f"sequence length must be in [{MIN_PROGRAM_LENGTH}, {MAX_PROGRAM_LENGTH}], "
+            f"got {len(program)} ({list(program)})"
+        )
+    for color in program:
+        if color not in colors:
+            raise ValueError(
+                f"unknown colour {color!r} in sequence {list(program)}; valid colours for this env: {list(colors)}"
+            )
+    return program
+
+
+def program_to_indices(program: Sequence[str], colors: Sequence[str]) -> list[int]:
+    """Button indices of a (resolved) program: ``colors.index`` of each press."""
+    return [list(colors).index(c) for c in program]
+
+
+def instruction_text(program: Sequence[str]) -> str:
+    """Instruction generated from a program: runs of one colour are counted.
+
+    >>> instruction_text(("orange", "blue", "blue"))
+    'press orange once, then blue twice'
+    >>> instruction_text(("blue", "blue", "blue"))
+    'press blue three times'
+    """
+    if not program:
+        raise ValueError("cannot write an instruction for an empty program")
+    runs: list[tuple[str, int]] = []
+    for color in program:
+        if runs and runs[-1][0] == color:
+            runs[-1] = (color, runs[-1][1] + 1)
+        else:
+            runs.append((color, 1))
+    parts = [f"{color} {_COUNT_WORDS[count]}" for color, count in runs]
+    return "press " + ", then ".join(parts)
+
+
+@dataclass(frozen=True)
+class ProgramDistribution:
+    """Training distribution of programs: length uniform in ``lengths``, each press uniform over colours.
+
+    Attributes:
+        lengths: allowed program lengths, each in [1, 4].
+        exclude: programs never sampled (e.g. held-out evaluation programs such as T1-T3), as names or
+            colour tuples.
+    """
+
+    lengths: tuple[int, ...] = (1, 2, 3, 4)
+    exclude: tuple[str | tuple[str, ...], ...] = ()
+
+    def __post_init__(self) -> None:
+        bad = [n for n in self.lengths if not MIN_PROGRAM_LENGTH <= n <= MAX_PROGRAM_LENGTH]
+        if not self.lengths or bad:
+            raise ValueError(
+                f"lengths must be a non-empty subset of [{MIN_PROGRAM_LENGTH}, {MAX_PROGRAM_LENGTH}], "
+                f"got {self.lengths}"
+            )
+
+    def sample(self, rng: np.random.RandomState, colors: Sequence[str]) -> tuple[str, ...]:
+        """One program; resamples until it is not excluded (raises if every program is excluded)."""
+        excluded = {resolve_program(p, colors) for p in self.exclude}
+        total = sum(len(colors) ** n for n in self.lengths)
+        if len(excluded) >= total:
+            raise ValueError(f"exclude={self.exclude} removes every program of lengths {self.lengths}")
+        while True:
+            length = int(rng.choice(self.lengths))
+            program = tuple(colors[int(i)] for i in rng.randint(0, len(colors), size=length))
+            if program not in excluded:
+                return program
