@@ -22,7 +22,12 @@ Layout of one env step (leading batch dims ``[*B]``: env batch, then time in a r
 
 Demo-store frames additionally carry ``task_id`` int64 [*B], ``episode`` int64 [*B],
 ``action_chunk`` float32 [*B, H, d_a] (A*_t = a_t .. a_{t+H-1}) and
-``action_chunk_mask`` bool [*B, H] (False where the chunk runs past the episode end).
+``action_chunk_mask`` bool [*B, H] (False where the chunk runs past the episode end),
+``frame_index`` int64 [*B] (the frame's env step within its episode), ``instruction_id`` int64 [*B]
+(row of the store's instruction table; windows give the text back under ``instruction``) and
+``episode_success`` bool [*B]. In a store, ``action`` is the per-step action float32 [*B, d_a].
+Windows sampled from a store are [B, T] and carry ``("collector", "mask")`` bool [B, T]
+(False at padded positions past an episode's end).
 """
 
 from __future__ import annotations
@@ -47,6 +52,9 @@ IS_INIT: NestedKey = "is_init"
 STEP_COUNT: NestedKey = "step_count"
 STEP_MASK: NestedKey = "_step"  # TorchRL's partial-step mask (MultiAction stops a chunk with it)
 RESET_MASK: NestedKey = "_reset"
+# bool [*B]: False asks ManiSkillEnv not to render cameras on this step (ChunkedActions sets it on
+# every step of a chunk but the last); absent means render. Done steps and resets always render.
+RENDER_MASK: NestedKey = "_render"
 
 # --- policy state -------------------------------------------------------------------------------
 FAST_STATE: NestedKey = "fast_state"
@@ -58,6 +66,10 @@ TASK_ID: NestedKey = "task_id"
 EPISODE: NestedKey = "episode"
 ACTION_CHUNK: NestedKey = "action_chunk"
 ACTION_CHUNK_MASK: NestedKey = "action_chunk_mask"
+FRAME_INDEX: NestedKey = "frame_index"  # int64 [*B]: env step of the frame within its episode
+INSTRUCTION_ID: NestedKey = "instruction_id"  # int64 [*B]: row of the store's instruction table
+EPISODE_SUCCESS: NestedKey = "episode_success"  # bool [*B]: the frame's episode ended in success
+WINDOW_MASK: NestedKey = ("collector", "mask")  # bool [B, T]: real (True) vs padded window positions
 
 
 def camera_key(camera: str) -> tuple[str, str]:

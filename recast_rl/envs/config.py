@@ -1,0 +1,121 @@
+"""Environment configs: one dataclass, one YAML per environment in the top-level ``envs/`` folder.
+
+``load_env_config("PickCube")`` reads ``envs/PickCube.yaml``; recipes select it with ``env=NAME``.
+Every length is in env steps (one ManiSkill control step); a policy call runs ``chunk_size`` of them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from recast_rl.envs.vulkan import PROJECT_ROOT
+
+ENVS_DIR = PROJECT_ROOT / "envs"
+OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
+BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda")
+
+
+@dataclass
+class EnvConfig:
+    """One environment: what to simulate, how the policy sees and drives it."""
+
+    task_id: str
+    """Registered ManiSkill env id, e.g. ``"PickCube-v1"`` or ``"ButtonSequence-v1"``."""
+    name: str = ""
+    """Config name (the YAML's file stem); informational."""
+    robot: str = "panda"
+    """ManiSkill robot uid (``"panda"``, ``"so100"``)."""
+    backend: str = "physx_cpu"
+    """Simulator: ``"physx_cpu"`` (one env per process) or ``"physx_cuda"`` (``num_envs`` per GPU)."""
+    num_envs: int = 1
+    """Parallel envs inside one simulator; > 1 only with ``physx_cuda``."""
+    obs_mode: str = "state"
+    """``"state"``, ``"rgb"`` or ``"rgb+state"``."""
+    control_mode: str = "pd_ee_delta_pos"
+    """ManiSkill controller of the robot."""
+    chunk_size: int = 8
+    """H: env steps per policy call (actions ``[.., H, d_a]``)."""
+    max_episode_steps: int = 100
+    """Episode limit in env steps (StepCounter truncates)."""
+    camera_size: tuple[int, int] = (64, 64)
+    """(height, width) of every camera."""
+    instructions: tuple[str, ...] = ("",)
+    """Texts an episode's instruction is drawn from (tasks may give their own)."""
+    reward_mode: str = "sparse"
+    """ManiSkill reward mode."""
+    task_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Extra keyword arguments of the task constructor."""
+
+    def __post_init__(self) -> None:
+        self.camera_size = tuple(self.camera_size)
+        self.instructions = tuple(self.instructions)
+        _expect(isinstance(self.task_id, str) and bool(self.task_id), "task_id", self.task_id, "a non-empty env id")
+        _expect(self.backend in BACKENDS, "backend", self.backend, f"one of {list(BACKENDS)}")
+        _expect(self.obs_mode in OBS_MODES, "obs_mode", self.obs_mode, f"one of {list(OBS_MODES)}")
+        _expect(_pos_int(self.num_envs), "num_envs", self.num_envs, "an int >= 1")
+        _expect(
+            self.num_envs == 1 or self.backend == "physx_cuda",
+            "num_envs",
+            self.num_envs,
+            "1 with backend 'physx_cpu' (use parallel workers instead) or backend 'physx_cuda'",
+        )
+        _expect(_pos_int(self.chunk_size), "chunk_size", self.chunk_size, "an int >= 1")
+        _expect(_pos_int(self.max_episode_steps), "max_episode_steps", self.max_episode_steps, "an int >= 1")
+        _expect(
+            len(self.camera_size) == 2 and all(_pos_int(s) for s in self.camera_size),
+            "camera_size",
+            self.camera_size,
+            "two ints >= 1 (height, width)",
+        )
+        _expect(
+            len(self.instructions) > 0 and all(isinstance(s, str) for s in self.instructions),
+            "instructions",
+            self.instructions,
+            "a non-empty list of str",
+        )
+        _expect(isinstance(self.control_mode, str), "control_mode", self.control_mode, "a str")
+        _expect(isinstance(self.task_kwargs, dict), "task_kwargs", self.task_kwargs, "a mapping")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EnvConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown EnvConfig fields {unknown}; expected fields among {sorted(names)}")
+        return cls(**data)
+
+
+def _pos_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 1
+
+
+def _expect(ok: bool, name: str, value: Any, expected: str) -> None:
+    if not ok:
+        raise ValueError(f"EnvConfig.{name}={value!r}; expected {expected}")
+
+
+def available_env_configs(envs_dir: Path = ENVS_DIR) -> list[str]:
+    """Names of the shipped env configs (``envs/*.yaml`` stems)."""
+    return sorted(p.stem for p in envs_dir.glob("*.yaml"))
+
+
+def load_env_config(name: str | Path, overrides: dict[str, Any] | None = None, envs_dir: Path = ENVS_DIR) -> EnvConfig:
+    """Load ``envs/<name>.yaml`` (or a path to a YAML file), then apply ``overrides``."""
+    path = Path(name)
+    if path.suffix not in (".yaml", ".yml"):
+        path = envs_dir / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"env config {name!r} not found at {path}; available: {available_env_configs(envs_dir)}"
+        )
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} holds a {type(data).__name__}; expected a mapping of EnvConfig fields")
+    data.setdefault("name", path.stem)
+    data.update(overrides or {})
+    return EnvConfig.from_dict(data)

@@ -1,0 +1,108 @@
+"""Build the TorchRL env stack from one :class:`~recast_rl.envs.config.EnvConfig`.
+
+::
+
+    TransformedEnv(
+        ManiSkillEnv(task, obs_mode, control_mode, ...),    # one env step = one ManiSkill control step
+        Compose(
+            StepCounter(max_episode_steps),                 # inside the chunk: counts env steps
+            ChunkedActions(),                               # MultiAction: actions [.., H, d_a]
+            InitTracker(),                                  # outside: once per policy call
+            policy.make_tensordict_primer(),                # outside: fast state advances once per call
+        ))
+
+With ``num_workers > 0`` (CPU simulator: one env per process) the first three layers run in each
+worker of a :class:`~torchrl.envs.ParallelEnv` and InitTracker + primer wrap the batch, so a chunk
+of H actions crosses the process boundary once per policy call.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+from typing import Any
+
+from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, StepCounter, TransformedEnv
+
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.maniskill import ManiSkillEnv
+from recast_rl.envs.transforms import ChunkedActions
+
+logger = logging.getLogger(__name__)
+
+
+TASK_PACKAGE = "recast_rl.envs.tasks"
+
+
+def register_project_tasks() -> None:
+    """Import recast-rl's own task suite (its ``@register_env`` and task hooks), once it exists."""
+    if importlib.util.find_spec(TASK_PACKAGE) is not None:
+        importlib.import_module(TASK_PACKAGE)
+
+
+def make_base_env(cfg: EnvConfig) -> ManiSkillEnv:
+    """The bare ManiSkill env of ``cfg`` (no step limit, one action per step)."""
+    register_project_tasks()
+    return ManiSkillEnv(
+        cfg.task_id,
+        obs_mode=cfg.obs_mode,
+        control_mode=cfg.control_mode,
+        robot=cfg.robot,
+        num_envs=cfg.num_envs,
+        sim_backend=cfg.backend,
+        camera_size=cfg.camera_size,
+        instructions=cfg.instructions,
+        reward_mode=cfg.reward_mode,
+        task_kwargs=cfg.task_kwargs,
+    )
+
+
+def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:
+    """Base env + StepCounter (env steps) + ChunkedActions (H per call): one process's part."""
+    return TransformedEnv(
+        make_base_env(cfg),
+        Compose(StepCounter(max_steps=cfg.max_episode_steps), ChunkedActions()),
+    )
+
+
+class _ChunkedEnvFactory:
+    """Picklable constructor for ParallelEnv workers."""
+
+    def __init__(self, cfg: EnvConfig) -> None:
+        self.cfg = cfg
+
+    def __call__(self) -> TransformedEnv:
+        return make_chunked_env(self.cfg)
+
+
+def make_env(cfg: EnvConfig, policy: Any | None = None, *, num_workers: int = 0) -> TransformedEnv:
+    """The full env stack of ``cfg``; ``policy`` (optional) adds its ``make_tensordict_primer()``.
+
+    Args:
+        cfg: the environment config.
+        policy: a stateful policy; its primer registers its state so ``step_mdp`` carries it.
+        num_workers: 0 builds one env in this process; ``n > 0`` runs ``n`` CPU simulators in a
+            ParallelEnv (batch ``[n]``).
+    """
+    if not isinstance(num_workers, int) or num_workers < 0:
+        raise ValueError(f"num_workers={num_workers!r}; expected an int >= 0")
+    if num_workers == 0:
+        env = make_chunked_env(cfg)
+        outer = env
+    else:
+        env = ParallelEnv(num_workers, _ChunkedEnvFactory(cfg))
+        outer = TransformedEnv(env)
+    outer.append_transform(InitTracker())
+    if policy is not None:
+        if not hasattr(policy, "make_tensordict_primer"):
+            raise TypeError(
+                f"policy {type(policy).__name__} has no make_tensordict_primer(); expected a stateful policy"
+            )
+        outer.append_transform(policy.make_tensordict_primer())
+    return outer
+
+
+def env_batch_size(env: EnvBase) -> tuple[int, ...]:
+    """Batch shape of an env built by :func:`make_env` (``()`` for one CPU env)."""
+    return tuple(env.batch_size)

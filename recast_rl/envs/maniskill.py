@@ -1,0 +1,318 @@
+"""A torch-native TorchRL env around one ManiSkill3 task (CPU or GPU simulator).
+
+Why not gymnasium's vector wrappers: they ignore TorchRL's ``"_step"`` mask, so
+:class:`~torchrl.envs.transforms.MultiAction` could not stop a chunk at a mid-chunk done.
+
+- Batch: ``num_envs == 1`` (CPU simulator, one env per process) gives ``batch_size == ()``;
+  ``num_envs > 1`` (GPU simulator, ``sim_backend="physx_cuda"``) gives ``batch_size == (N,)``.
+  Internally every tensor is ``[N, ...]`` as ManiSkill returns it; ``_out`` reshapes to the batch.
+- Partial resets: ``"_reset"`` selects the envs, passed to ManiSkill as ``options["env_idx"]``.
+- Partial steps (``num_envs > 1``): ManiSkill steps all envs at once, so envs whose ``"_step"`` is
+  False have their simulator state restored after the step and get their previous outputs back.
+- Rendering: ManiSkill runs with ``obs_mode="state_dict"`` (it never renders on its own) and this
+  env renders the cameras itself at reset, on done steps, and on steps whose ``"_render"`` entry is
+  absent or True. :class:`~recast_rl.envs.transforms.ChunkedActions` writes ``"_render"=False`` on
+  every step of a chunk but the last, so a chunk of H steps renders once. On a step that does not
+  render, ``images`` hold the last rendered frame (MultiAction keeps only the chunk's last
+  observation, so those are never seen by a policy).
+- Episode length is not ManiSkill's: the TorchRL ``StepCounter`` truncates (in env steps).
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import mani_skill.envs  # noqa: F401  (registers ManiSkill's tasks)
+import numpy as np
+import torch
+from mani_skill.utils.registration import REGISTERED_ENVS
+from tensordict import NonTensorData, NonTensorStack, TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
+from torchrl.envs import EnvBase
+
+from recast_rl import keys
+from recast_rl.envs.hooks import TaskHooks, task_hooks
+
+logger = logging.getLogger(__name__)
+
+OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
+SIM_BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda")
+
+
+def _index_state(state: Any, idx: torch.Tensor) -> Any:
+    """Rows ``idx`` of every tensor in a nested ManiSkill state dict."""
+    if isinstance(state, Mapping):
+        return {k: _index_state(v, idx) for k, v in state.items()}
+    return state[idx]
+
+
+class ManiSkillEnv(EnvBase):
+    """TorchRL env around ``gym.make(task_id, ...)`` of ManiSkill3.
+
+    Args:
+        task_id: a registered ManiSkill env id (``"PickCube-v1"``, or a recast-rl task).
+        obs_mode: ``"state"`` (proprio + task_state), ``"rgb"`` (images + proprio) or
+            ``"rgb+state"`` (all three). Every mode also gives instruction, success and eval flags.
+        control_mode: ManiSkill controller, e.g. ``"pd_ee_delta_pos"``.
+        robot: ManiSkill robot uid (``"panda"``, ``"so100"``); ``None`` keeps the task's default.
+        num_envs: parallel envs in one simulator; > 1 needs ``sim_backend="physx_cuda"``.
+        sim_backend: ``"physx_cpu"`` (default) or ``"physx_cuda"``.
+        camera_size: ``(height, width)`` of every task camera.
+        instructions: texts drawn per episode (seeded) unless the task's hooks give one.
+        reward_mode: ManiSkill reward mode (``"sparse"``, ``"dense"``, ``"normalized_dense"``, ...).
+        task_kwargs: extra keyword arguments for the task's constructor.
+        hooks: how ``task_state`` and instructions are made; default: the registry for ``task_id``.
+    """
+
+    def __init__(
+        self,
+        task_id: str,
+        *,
+        obs_mode: str = "state",
+        control_mode: str = "pd_ee_delta_pos",
+        robot: str | None = None,
+        num_envs: int = 1,
+        sim_backend: str = "physx_cpu",
+        camera_size: tuple[int, int] = (64, 64),
+        instructions: Sequence[str] = ("",),
+        reward_mode: str = "sparse",
+        task_kwargs: Mapping[str, Any] | None = None,
+        hooks: TaskHooks | None = None,
+    ) -> None:
+        if task_id not in REGISTERED_ENVS:
+            raise ValueError(
+                f"task_id={task_id!r} is not a registered ManiSkill env; expected one of {sorted(REGISTERED_ENVS)}"
+            )
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode={obs_mode!r}; expected one of {list(OBS_MODES)}")
+        if sim_backend not in SIM_BACKENDS:
+            raise ValueError(f"sim_backend={sim_backend!r}; expected one of {list(SIM_BACKENDS)}")
+        if num_envs < 1 or (num_envs > 1 and sim_backend != "physx_cuda"):
+            raise ValueError(
+                f"num_envs={num_envs} with sim_backend={sim_backend!r}; expected num_envs=1 on the CPU "
+                "simulator (use ParallelEnv for more) or num_envs>=1 with 'physx_cuda'"
+            )
+        if not instructions or not all(isinstance(s, str) for s in instructions):
+            raise ValueError(f"instructions={instructions!r}; expected a non-empty sequence of str")
+        self.task_id = task_id
+        self.obs_mode = obs_mode
+        self.control_mode = control_mode
+        self.num_envs = num_envs
+        self.camera_size = tuple(camera_size)
+        self.instructions = tuple(instructions)
+        self.hooks = hooks if hooks is not None else task_hooks(task_id)
+        self.use_images = obs_mode in ("rgb", "rgb+state")
+        self.use_task_state = obs_mode in ("state", "rgb+state")
+
+        make_kwargs: dict[str, Any] = dict(
+            obs_mode="state_dict",
+            control_mode=control_mode,
+            num_envs=num_envs,
+            sim_backend=sim_backend,
+            reward_mode=reward_mode,
+            sensor_configs=dict(height=self.camera_size[0], width=self.camera_size[1]),
+            **dict(task_kwargs or {}),
+        )
+        task_cls = REGISTERED_ENVS[task_id].cls
+        # tasks with a fixed robot (PickCubeSO100-v1) take no robot_uids: check the robot afterwards
+        if robot is not None and "robot_uids" in inspect.signature(task_cls.__init__).parameters:
+            make_kwargs["robot_uids"] = robot
+        self._gym_env = gym.make(task_id, **make_kwargs)
+        self._sim = self._gym_env.unwrapped  # ManiSkill BaseEnv: no TimeLimit / auto-reset wrappers
+        if robot is not None and self._sim.agent.uid != robot:
+            raise ValueError(f"robot={robot!r} for task {task_id}; this task's robot is {self._sim.agent.uid!r}")
+        supported = list(self._sim.agent.supported_control_modes)
+        if control_mode not in supported:
+            raise ValueError(f"control_mode={control_mode!r} for robot {robot!r}; expected one of {supported}")
+        batch_size = torch.Size([]) if num_envs == 1 else torch.Size([num_envs])
+        super().__init__(device=self._sim.device, batch_size=batch_size)
+
+        self._pending_seed: int | None = None
+        self._instruction_rng = np.random.default_rng(0)
+        self._instruction_now: list[str] = [self.instructions[0]] * num_envs
+        self._images: dict[str, torch.Tensor] = {}  # camera -> uint8 [N, C, H, W], last rendered
+        self._last_out: TensorDictBase | None = None  # previous step output (masked envs reuse it)
+        self.cameras: tuple[str, ...] = ()
+        if self.use_images:
+            self.cameras = tuple(self._sim.scene.sensors.keys())
+            if not self.cameras:
+                raise ValueError(f"obs_mode={obs_mode!r} but task {task_id} has no sensor cameras")
+
+        obs, info = self._sim.reset(seed=0)
+        self.eval_flags: tuple[str, ...] = self._eval_flags(info)
+        self._make_specs(obs, info)
+
+    # --- specs -----------------------------------------------------------------------------------
+    @staticmethod
+    def _eval_flags(info: Mapping[str, Any]) -> tuple[str, ...]:
+        return tuple(
+            sorted(
+                k for k, v in info.items() if k != "success" and isinstance(v, torch.Tensor) and v.dtype == torch.bool
+            )
+        )
+
+    def _make_specs(self, obs: Mapping[str, Any], info: Mapping[str, Any]) -> None:
+        B, dev = self.batch_size, self.device
+        flag = Categorical(2, shape=(*B, 1), dtype=torch.bool, device=dev)
+        obs_spec = Composite(shape=B, device=dev)
+        if self.use_images:
+            images = self._render()
+            obs_spec[keys.IMAGES] = Composite(
+                {
+                    cam: Bounded(0, 255, shape=(*B, *img.shape[1:]), dtype=torch.uint8, device=dev)
+                    for cam, img in images.items()
+                },
+                shape=B,
+                device=dev,
+            )
+        obs_spec[keys.PROPRIO] = Unbounded(shape=(*B, self._proprio(obs).shape[-1]), device=dev)
+        if self.use_task_state:
+            S = self.hooks.task_state(self._sim, obs, info).shape[-1]
+            obs_spec[keys.TASK_STATE] = Unbounded(shape=(*B, S), device=dev)
+        obs_spec[keys.INSTRUCTION] = NonTensor(shape=B, device=dev, example_data="pick up the cube")
+        obs_spec[keys.SUCCESS] = flag.clone()
+        obs_spec[keys.EVAL_FLAGS] = Composite({f: flag.clone() for f in self.eval_flags}, shape=B, device=dev)
+        self.observation_spec = obs_spec
+        space = self._sim.single_action_space
+        self.action_spec = Bounded(
+            low=torch.as_tensor(space.low, dtype=torch.float32, device=dev).expand(*B, *space.shape),
+            high=torch.as_tensor(space.high, dtype=torch.float32, device=dev).expand(*B, *space.shape),
+            shape=(*B, *space.shape),
+            dtype=torch.float32,
+            device=dev,
+        )
+        self.reward_spec = Unbounded(shape=(*B, 1), device=dev)
+        self.done_spec = Composite(
+            {k: flag.clone() for k in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)}, shape=B, device=dev
+        )
+
+    # --- observation pieces ------------------------------------------------------------------------
+    def _proprio(self, obs: Mapping[str, Any]) -> torch.Tensor:
+        """Robot joint positions (gripper fingers included) and TCP position, float ``[N, dq + 3]``."""
+        agent = self._sim.agent
+        if not hasattr(agent, "tcp_pose"):
+            raise AttributeError(f"robot {type(agent).__name__} has no tcp_pose; proprio needs it")
+        qpos = obs["agent"]["qpos"]  # [N, dq]
+        tcp = agent.tcp_pose.p  # [N, 3]
+        return torch.cat([qpos, tcp], dim=-1).float()
+
+    def _render(self) -> dict[str, torch.Tensor]:
+        """Render every camera, uint8 ``[N, 3, H, W]`` each (rgb only: no depth/segmentation)."""
+        sim = self._sim
+        for obj in sim._hidden_objects:  # e.g. goal markers, hidden from sensors as ManiSkill does
+            obj.hide_visual()
+        sim.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        images = {}
+        for cam in self.cameras:
+            sensor = sim.scene.sensors[cam]
+            sensor.capture()
+            rgb = sensor.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"]
+            images[cam] = rgb[..., :3].permute(0, 3, 1, 2).contiguous()  # [N, H, W, 3] -> [N, 3, H, W]
+        self._images = images
+        return images
+
+    def _draw_instructions(self, env_idx: torch.Tensor | None) -> None:
+        if self.hooks.instruction is not None:
+            self._instruction_now = list(self.hooks.instruction(self._sim))
+            return
+        idx = range(self.num_envs) if env_idx is None else env_idx.tolist()
+        for i in idx:
+            self._instruction_now[i] = self.instructions[self._instruction_rng.integers(len(self.instructions))]
+
+    def _out(self, tensors: dict[Any, torch.Tensor]) -> TensorDict:
+        """TensorDict of batch ``self.batch_size`` from ``[N, ...]`` tensors, plus the instruction."""
+        B = self.batch_size
+        td = TensorDict({k: v.reshape(*B, *v.shape[1:]) for k, v in tensors.items()}, batch_size=B, device=self.device)
+        if B:
+            td.set(keys.INSTRUCTION, NonTensorStack(*(NonTensorData(s) for s in self._instruction_now)))
+        else:
+            td.set_non_tensor(keys.INSTRUCTION, self._instruction_now[0])
+        return td
+
+    def _observe(self, obs: Mapping[str, Any], info: Mapping[str, Any], render: bool) -> dict[Any, torch.Tensor]:
+        out: dict[Any, torch.Tensor] = {keys.PROPRIO: self._proprio(obs)}
+        if self.use_images:
+            images = self._render() if render else self._images
+            for cam, img in images.items():
+                out[keys.camera_key(cam)] = img
+        if self.use_task_state:
+            out[keys.TASK_STATE] = self.hooks.task_state(self._sim, obs, info)
+        out[keys.SUCCESS] = info["success"].reshape(-1, 1).bool()
+        flags = self._eval_flags(info)
+        if flags != self.eval_flags:
+            raise RuntimeError(
+                f"task {self.task_id} evaluate() returned bool flags {flags}; expected the flags "
+                f"{self.eval_flags} it returned at construction"
+            )
+        for f in flags:
+            out[keys.eval_flag_key(f)] = info[f].reshape(-1, 1)
+        return out
+
+    # --- EnvBase API -------------------------------------------------------------------------------
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get(keys.RESET_MASK, None)
+        mask = None if mask is None else mask.reshape(self.num_envs)  # [N]
+        if mask is not None and not mask.any():
+            if self._last_out is None:
+                raise RuntimeError("partial reset with an all-False '_reset' before any full reset")
+            return self._last_out.exclude(*self.full_done_spec.keys(True, True), keys.REWARD).clone()
+        env_idx = None if mask is None or mask.all() else mask.nonzero().squeeze(-1)
+        options = {} if env_idx is None else {"env_idx": env_idx}
+        seed = None
+        if env_idx is None:
+            seed, self._pending_seed = self._pending_seed, None
+        obs, info = self._sim.reset(seed=seed, options=options)
+        self._draw_instructions(env_idx)
+        out = self._observe(obs, info, render=True)
+        false = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+        out.update({keys.DONE: false, keys.TERMINATED: false, keys.TRUNCATED: false})
+        td = self._out(out)
+        self._last_out = td.clone()
+        self._last_out.set(keys.REWARD, torch.zeros(*self.batch_size, 1, device=self.device))
+        return td
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(keys.ACTION).reshape(self.num_envs, -1)  # [N, d_a]
+        step_mask = tensordict.get(keys.STEP_MASK, None)  # bool [*B] or None (all step)
+        frozen = None
+        if step_mask is not None and not step_mask.all():
+            frozen = (~step_mask.reshape(self.num_envs)).nonzero().squeeze(-1)  # envs that must not move
+            saved = _index_state(self._sim.get_state_dict(), frozen)
+        render_flag = tensordict.get(keys.RENDER_MASK, None)
+        obs, reward, terminated, truncated, info = self._sim.step(action)
+        if frozen is not None:
+            self._sim.set_state_dict(saved, env_idx=frozen)
+        done = (terminated | truncated).reshape(-1, 1)  # [N, 1]
+        render = render_flag is None or bool(render_flag.any()) or bool(done.any())
+        out = self._observe(obs, info, render=self.use_images and render)
+        out[keys.REWARD] = reward.reshape(-1, 1).float()
+        out[keys.DONE] = done
+        out[keys.TERMINATED] = terminated.reshape(-1, 1)
+        out[keys.TRUNCATED] = truncated.reshape(-1, 1)
+        td = self._out(out)
+        if frozen is not None:  # envs that did not step report exactly what they reported before
+            keep = ~step_mask.reshape(*self.batch_size)  # [*B]
+            for key, old in self._last_out.exclude(keys.INSTRUCTION).items(True, True):
+                new = td.get(key)
+                td.set(key, torch.where(keep.reshape(*keep.shape, *([1] * (new.ndim - keep.ndim))), old, new))
+        self._last_out = td.copy()
+        return td
+
+    def _set_seed(self, seed: int | None) -> None:
+        """The next full reset reseeds ManiSkill (episode RNG) and the instruction draw with ``seed``."""
+        self._pending_seed = seed
+        self._instruction_rng = np.random.default_rng(seed)
+
+    def render_frames(self) -> dict[str, torch.Tensor]:
+        """Render now (e.g. for video), uint8 ``[*B, 3, H, W]`` per camera."""
+        if not self.use_images:
+            raise RuntimeError(f"obs_mode={self.obs_mode!r} has no cameras to render; use 'rgb' or 'rgb+state'")
+        return {cam: img.reshape(*self.batch_size, *img.shape[1:]) for cam, img in self._render().items()}
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        self._gym_env.close()
+        super().close(raise_if_closed=raise_if_closed)
