@@ -6,15 +6,19 @@
 """
 
 from recast_rl.envs.tasks.button_base import ButtonTaskEnv, episode_limit_steps
+from recast_rl.envs.tasks.button_count import ButtonCountEnv
 from recast_rl.envs.tasks.button_sequence import ButtonSequenceEnv
 from recast_rl.envs.tasks.programs import NAMED_PROGRAMS, PALETTE, ProgramDistribution, instruction_text
+from recast_rl.envs.tasks.remember_color import RememberColorEnv
 
 __all__ = [
     "NAMED_PROGRAMS",
     "PALETTE",
+    "ButtonCountEnv",
     "ButtonSequenceEnv",
     "ButtonTaskEnv",
     "ProgramDistribution",
+    "RememberColorEnv",
     "episode_limit_steps",
     "instruction_text",
 ]

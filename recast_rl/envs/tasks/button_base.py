@@ -33,6 +33,7 @@ from mani_skill.utils import sapien_utils
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs import Pose
 
+from recast_rl.envs.hooks import TaskHooks, whitelist_method
 from recast_rl.envs.tasks.programs import MAX_PROGRAM_LENGTH, PALETTE, validate_colors
 
 logger = logging.getLogger(__name__)
@@ -67,6 +68,10 @@ REWARD_PER_PRESS = 1.0
 REWARD_REACH_SCALE = 10.0  # tanh scale of the reaching term (1/m)
 REWARD_SUCCESS = 5.0
 REWARD_FAIL = -1.0
+
+
+def _memory_task_instructions(env: ButtonTaskEnv) -> list[str]:
+    return env.get_instructions()
 
 
 def expert_max_calls(num_presses: int, startup_calls: int = EXPERT_STARTUP_CALLS) -> int:
@@ -329,7 +334,8 @@ class ButtonTaskEnv(BaseEnv):
     def _get_obs_extra(self, info: dict) -> dict[str, torch.Tensor]:
         return {"tcp_pos": self.agent.tcp.pose.p, **self._task_state_dict()}
 
-    def _task_state_dict(self) -> dict[str, torch.Tensor]:
+    def _task_fields(self) -> dict[str, torch.Tensor]:
+        """Every candidate task field ``name -> [E, w]``; only ``TASK_STATE_FIELDS`` reach the observation."""
         e = self.num_envs
         program_onehot = torch.zeros(e, MAX_PROGRAM_LENGTH, self.num_buttons, device=self.device)
         valid = self._program >= 0  # [E, L]
@@ -340,15 +346,20 @@ class ButtonTaskEnv(BaseEnv):
             "program": program_onehot.reshape(e, -1),  # [E, L*N]
         }
 
+    def _task_state_dict(self) -> dict[str, torch.Tensor]:
+        fields = self._task_fields()
+        missing = [k for k in self.TASK_STATE_FIELDS if k not in fields]
+        if missing:
+            raise KeyError(f"TASK_STATE_FIELDS names {missing}, not computed by _task_fields ({sorted(fields)})")
+        return {k: fields[k] for k in self.TASK_STATE_FIELDS}
+
     def memory_task_state(self) -> torch.Tensor:
         """Whitelisted task observation ``[E, S]`` (fields: ``TASK_STATE_FIELDS``, widths: ``task_state_layout``)."""
-        fields = self._task_state_dict()
-        return torch.cat([fields[k] for k in self.TASK_STATE_FIELDS], dim=-1)
+        return torch.cat(list(self._task_state_dict().values()), dim=-1)
 
     def task_state_layout(self) -> list[tuple[str, int]]:
         """``(field, width)`` of each block of :meth:`memory_task_state`, in order."""
-        fields = self._task_state_dict()
-        return [(k, fields[k].shape[-1]) for k in self.TASK_STATE_FIELDS]
+        return [(k, v.shape[-1]) for k, v in self._task_state_dict().items()]
 
     def proprio_state(self) -> torch.Tensor:
         """Whitelisted proprioception ``[E, 12]``: qpos (7 arm joints, 2 fingers) then TCP position."""
@@ -357,3 +368,6 @@ class ButtonTaskEnv(BaseEnv):
     def get_instructions(self) -> list[str]:
         """Instruction text of each env's current episode ``[E]``."""
         return list(self._instructions)
+
+
+MEMORY_TASK_HOOKS = TaskHooks(task_state=whitelist_method("memory_task_state"), instruction=_memory_task_instructions)

@@ -8,7 +8,8 @@ from typing import Any
 import torch
 from mani_skill.utils.registration import register_env
 
-from recast_rl.envs.tasks.button_base import DEFAULT_CHUNK_SIZE, ButtonTaskEnv, episode_limit_steps
+from recast_rl.envs.hooks import register_task_hooks
+from recast_rl.envs.tasks.button_base import DEFAULT_CHUNK_SIZE, MEMORY_TASK_HOOKS, ButtonTaskEnv, episode_limit_steps
 from recast_rl.envs.tasks.ceiling import sequence_ceiling
 from recast_rl.envs.tasks.programs import (
     MAX_PROGRAM_LENGTH,
@@ -84,3 +85,6 @@ class ButtonSequenceEnv(ButtonTaskEnv):
             raise ValueError("this env samples its programs: pass program=... to memoryless_ceiling")
         limit = episode_limit_steps(len(program), self.chunk_size) if limit_steps is None else limit_steps
         return sequence_ceiling(program, limit // self.chunk_size)
+
+
+register_task_hooks("ButtonSequence-v1", MEMORY_TASK_HOOKS)
