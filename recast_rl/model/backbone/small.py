@@ -1,0 +1,203 @@
+"""The default encoder: small, trainable from scratch, fast on a CPU.
+
+Token layout (T = n_cameras·grid² + [proprio] + [task_state] + L)::
+
+    [cam_0 grid tokens | cam_1 grid tokens | ... | proprio | task_state | instruction (L, padded)]
+
+- Images: uint8 -> float in [-1, 1]; a conv stem shared by all cameras (stride-2 convs, GroupNorm,
+  GELU), adaptive average pooling to a fixed ``grid_size x grid_size`` grid, a linear map to D,
+  plus a learned position embedding per grid cell and a learned embedding per camera.
+- Instruction: ``WordHashTokenizer`` ids -> embedding + learned position embedding -> a few
+  pre-norm transformer layers whose attention ignores padding (so a valid token's output does not
+  depend on how far its batch is padded).
+- Proprio / task state: one token each from a 2-layer MLP.
+- A final LayerNorm over all tokens; padded positions are set to zero and masked False.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from recast_rl.model.backbone.base import VectorToken, VisionLanguageEncoder
+from recast_rl.model.backbone.tokenizer import PAD_ID, WordHashTokenizer
+
+
+@dataclass
+class SmallEncoderConfig:
+    """Configuration of ``SmallVisionLanguageEncoder`` (plain values only: saved as JSON with the policy)."""
+
+    token_dim: int = 128
+    """Width D of every output token."""
+    cameras: tuple[str, ...] = ("base_camera",)
+    """Camera names, in token order; may be empty for state-only policies."""
+    image_size: tuple[int, int] = (64, 64)
+    """(H, W) of every camera image (an int means square)."""
+    image_channels: int = 3
+    """C of every camera image (channels first)."""
+    stem_channels: tuple[int, ...] = (32, 64, 128)
+    """Output channels of the stride-2 conv layers of the image stem."""
+    grid_size: int = 4
+    """Each camera gives grid_size² tokens (adaptive average pooling of the stem's feature map)."""
+    proprio_dim: int = 0
+    """P, size of the proprio vector; 0 = not used (passing one then raises)."""
+    task_state_dim: int = 0
+    """S, size of the low-dimensional task state; 0 = not used (passing one then raises)."""
+    vocab_size: int = 4096
+    """Hashed word vocabulary, 2 special ids (pad, start) included."""
+    max_instruction_len: int = 32
+    """Most instruction tokens (start token included); longer instructions raise in tokenize()."""
+    text_layers: int = 1
+    """Transformer layers over the instruction tokens (0 = embeddings only)."""
+    text_heads: int = 4
+    """Attention heads of those layers; must divide token_dim."""
+
+    def __post_init__(self) -> None:
+        # Configs arrive from YAML/JSON as lists: normalise to tuples before checking.
+        if isinstance(self.image_size, int):
+            self.image_size = (self.image_size, self.image_size)
+        self.image_size = tuple(self.image_size)
+        self.cameras = tuple(self.cameras)
+        self.stem_channels = tuple(self.stem_channels)
+        for name in ("token_dim", "image_channels", "grid_size", "max_instruction_len", "text_heads"):
+            _positive(name, getattr(self, name))
+        for name in ("proprio_dim", "task_state_dim", "text_layers"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected an int >= 0, got {getattr(self, name)!r}")
+        if len(self.cameras) != len(set(self.cameras)) or not all(isinstance(c, str) and c for c in self.cameras):
+            raise ValueError(f"cameras: expected distinct non-empty names, got {list(self.cameras)}")
+        if not self.stem_channels or not all(isinstance(c, int) and c > 0 for c in self.stem_channels):
+            raise ValueError(f"stem_channels: expected a non-empty tuple of positive ints, got {self.stem_channels}")
+        stride = 2 ** len(self.stem_channels)
+        smallest = stride * self.grid_size
+        if len(self.image_size) != 2 or not all(isinstance(s, int) and s >= smallest for s in self.image_size):
+            raise ValueError(
+                f"image_size: expected (H, W) with both >= {smallest} "
+                f"(grid_size={self.grid_size} cells after a "
+                f"stride-{stride} stem), got {self.image_size}"
+            )
+        if self.vocab_size <= 2:
+            raise ValueError(f"vocab_size: expected > 2 (pad and start ids are reserved), got {self.vocab_size}")
+        if self.token_dim % self.text_heads:
+            raise ValueError(f"text_heads: expected a divisor of token_dim={self.token_dim}, got {self.text_heads}")
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able values (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+def _positive(name: str, value: object) -> None:
+    if not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name}: expected a positive int, got {value!r}")
+
+
+class ImageStem(nn.Module):
+    """uint8 [N, C, H, W] -> grid tokens [N, grid², D]."""
+
+    def __init__(self, in_channels: int, channels: tuple[int, ...], grid_size: int, token_dim: int) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        prev = in_channels
+        for i, c in enumerate(channels):
+            k = 5 if i == 0 else 3
+            layers += [nn.Conv2d(prev, c, k, stride=2, padding=k // 2), nn.GroupNorm(min(8, c), c), nn.GELU()]
+            prev = c
+        self.convs = nn.Sequential(*layers)
+        self.pool = nn.AdaptiveAvgPool2d(grid_size)
+        self.proj = nn.Linear(prev, token_dim)
+
+    def forward(self, images: Tensor) -> Tensor:
+        x = images.float() / 127.5 - 1.0  # [N, C, H, W] in [-1, 1]
+        x = self.pool(self.convs(x))  # [N, C', g, g]
+        return self.proj(x.flatten(2).transpose(1, 2))  # [N, g², D]
+
+
+class SmallVisionLanguageEncoder(VisionLanguageEncoder):
+    """Small trainable context encoder; see the module docstring for the token layout."""
+
+    def __init__(self, config: SmallEncoderConfig) -> None:
+        super().__init__()
+        self.config = config
+        d = config.token_dim
+        self.token_dim = d
+        self.cameras = config.cameras
+        self.image_size = config.image_size
+        self.image_channels = config.image_channels
+        self.proprio_dim = config.proprio_dim
+        self.task_state_dim = config.task_state_dim
+        self.tokenizer = WordHashTokenizer(config.vocab_size, config.max_instruction_len)
+
+        num_cells = config.grid_size**2
+        self.stem = ImageStem(config.image_channels, config.stem_channels, config.grid_size, d)
+        self.image_pos = nn.Parameter(torch.zeros(num_cells, d))  # [g², D]
+        self.camera_embed = nn.Parameter(torch.zeros(len(config.cameras), d))  # [n_cam, D]
+        self.proprio_token = VectorToken(config.proprio_dim, d) if config.proprio_dim else None
+        self.task_state_token = VectorToken(config.task_state_dim, d) if config.task_state_dim else None
+        self.word_embed = nn.Embedding(config.vocab_size, d, padding_idx=PAD_ID)
+        self.word_pos = nn.Parameter(torch.zeros(config.max_instruction_len, d))  # [L_max, D]
+        self.text = (
+            nn.TransformerEncoder(
+                nn.TransformerEncoderLayer(
+                    d,
+                    config.text_heads,
+                    dim_feedforward=2 * d,
+                    dropout=0.0,
+                    activation="gelu",
+                    batch_first=True,
+                    norm_first=True,
+                ),
+                config.text_layers,
+                enable_nested_tensor=False,
+            )
+            if config.text_layers
+            else None
+        )
+        self.out_norm = nn.LayerNorm(d)
+        for p in (self.image_pos, self.camera_embed, self.word_pos):
+            nn.init.trunc_normal_(p, std=0.02)
+        nn.init.trunc_normal_(self.word_embed.weight, std=0.02)
+
+    def tokenize(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
+        return self.tokenizer(instructions)
+
+    def num_tokens(self, instruction_len: int) -> int:
+        states = int(self.proprio_token is not None) + int(self.task_state_token is not None)
+        return len(self.cameras) * self.config.grid_size**2 + states + instruction_len
+
+    def forward(
+        self,
+        images: dict[str, Tensor] | None,
+        proprio: Tensor | None,
+        task_state: Tensor | None,
+        instruction_tokens: Tensor,
+        instruction_mask: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        batch = self.check_inputs(images, proprio, task_state, instruction_tokens, instruction_mask)
+        length = instruction_tokens.shape[1]
+        if length > self.config.max_instruction_len:
+            raise ValueError(
+                f"instruction_tokens: expected at most max_instruction_len={self.config.max_instruction_len} "
+                f"tokens, got {length}"
+            )
+        parts: list[Tensor] = []
+        if self.cameras:
+            stacked = torch.cat([images[c] for c in self.cameras])  # [n_cam·B, C, H, W]
+            grid = self.stem(stacked).unflatten(0, (len(self.cameras), batch))  # [n_cam, B, g², D]
+            grid = grid + self.image_pos + self.camera_embed[:, None, None, :]
+            parts.append(grid.permute(1, 0, 2, 3).flatten(1, 2))  # [B, n_cam·g², D]
+        if self.proprio_token is not None:
+            parts.append(self.proprio_token(proprio))  # [B, 1, D]
+        if self.task_state_token is not None:
+            parts.append(self.task_state_token(task_state))  # [B, 1, D]
+        words = self.word_embed(instruction_tokens) + self.word_pos[:length]  # [B, L, D]
+        if self.text is not None:
+            words = self.text(words, src_key_padding_mask=~instruction_mask)
+        parts.append(words)
+
+        tokens = self.out_norm(torch.cat(parts, dim=1))  # [B, T, D]
+        n_fixed = tokens.shape[1] - length
+        mask = torch.cat([instruction_mask.new_ones(batch, n_fixed), instruction_mask], dim=1)  # [B, T]
+        return tokens * mask.unsqueeze(-1), mask
