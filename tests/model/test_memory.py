@@ -229,5 +229,5 @@ def test_state_and_step_stay_fp32_under_autocast():
 
 
 def test_build_memory_rejects_unknown_kind():
-    with pytest.raises(ValueError, match="'recurrent'.*layer_local"):
+    with pytest.raises(ValueError, match=r"'recurrent'.*layer_local"):
         build_memory("recurrent", CFG)

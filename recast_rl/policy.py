@@ -1,0 +1,259 @@
+"""RecastPolicy: the stateful TorchRL policy that carries the execution memory across calls.
+
+One call (``forward``) reads the observation, ``is_init`` and the fast state W_t, generates an
+action chunk with K Euler evaluations that all read W_t, then forms W_{t+1} from those
+evaluations' write features (one update, C = K) and writes it to ``("next", "fast_state")``.
+Where ``is_init`` is true the incoming state is first replaced by W_0, per env.
+
+The state travels the way ``torchrl.modules.LSTMModule`` carries its hidden state::
+
+    env = TransformedEnv(base, Compose(InitTracker(), policy.make_tensordict_primer(), ...))
+
+Without the primer the env specs do not know ``fast_state``, ``step_mdp`` drops
+``("next", "fast_state")`` and every call would silently restart from W_0 (the state would never
+carry history). ``forward`` therefore refuses a tensordict without ``fast_state`` or without
+``is_init`` instead of guessing.
+
+Functional pieces for training (the unroll itself lives in the objective):
+``encode(obs) -> ContextCache``, ``velocity(obs, actions_tau, tau, state) -> (v, write_features)``
+and ``memory.update(state, write_features, tau)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from tensordict import NonTensorData, NonTensorStack, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor, nn
+from torchrl.data import Composite, Unbounded
+
+from recast_rl import keys
+from recast_rl.config import PolicyConfig, preset
+from recast_rl.model import flow
+from recast_rl.model.action_expert import ActionExpert, ContextCache
+from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder, VisionLanguageEncoder
+from recast_rl.model.memory import build_memory
+from recast_rl.model.normalizer import Normalizer
+
+
+class MissingPolicyStateError(KeyError):
+    """The tensordict lacks the fast state or ``is_init`` (the env is missing a transform)."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0])
+
+
+class RecastPolicy(TensorDictModuleBase):
+    """Flow-matching VLA policy with a fast-weight execution memory (or none, for Matched Base).
+
+    Reads ``images/<camera>``, ``proprio``, ``task_state``, ``instruction``, ``is_init`` and
+    ``fast_state``; writes ``action`` [*B, H, d_a] and ``("next", "fast_state")``.
+    """
+
+    def __init__(self, config: PolicyConfig, encoder: VisionLanguageEncoder) -> None:
+        super().__init__()
+        if encoder.token_dim != config.expert.context_dim:
+            raise ValueError(f"encoder.token_dim={encoder.token_dim} must equal "
+                             f"expert.context_dim={config.expert.context_dim}")
+        self.config = config
+        self.encoder = encoder
+        self.expert = ActionExpert(config.expert)
+        self.memory = build_memory(config.memory_kind, config.memory)
+        dims = {"action": config.expert.action_dim}
+        if encoder.proprio_dim:
+            dims["proprio"] = encoder.proprio_dim
+        if encoder.task_state_dim:
+            dims["task_state"] = encoder.task_state_dim
+        self.normalizer = Normalizer(dims)
+        self.noise_generator: torch.Generator | None = None
+        self._control_state: TensorDict | None = None
+        self._control_needs_init = True
+
+        obs_keys: list = [keys.camera_key(c) for c in encoder.cameras]
+        obs_keys += [keys.PROPRIO] if encoder.proprio_dim else []
+        obs_keys += [keys.TASK_STATE] if encoder.task_state_dim else []
+        obs_keys += [keys.INSTRUCTION, keys.IS_INIT]
+        self.state_keys = [(keys.FAST_STATE, name) for name in self.memory.state_shapes()]
+        self.in_keys = obs_keys + self.state_keys
+        self.out_keys = [keys.ACTION] + [("next", *k) for k in self.state_keys]
+
+    # --- construction ----------------------------------------------------------------------------
+    @classmethod
+    def from_preset(cls, name: str, memory: str = "shared", *, action_dim: int,
+                    cameras: tuple[str, ...] = (), image_size: tuple[int, int] = (64, 64),
+                    proprio_dim: int = 0, task_state_dim: int = 0, **overrides: Any) -> RecastPolicy:
+        """Build offline with the small default encoder; observation sizes as given."""
+        config = preset(name, memory_kind=memory, action_dim=action_dim, **overrides)
+        encoder = SmallVisionLanguageEncoder(SmallEncoderConfig(
+            token_dim=config.expert.context_dim, cameras=tuple(cameras), image_size=tuple(image_size),
+            proprio_dim=proprio_dim, task_state_dim=task_state_dim))
+        return cls(config, encoder)
+
+    @classmethod
+    def from_env(cls, env, name: str = "small", memory: str = "shared", **overrides: Any) -> RecastPolicy:
+        """Read camera, proprio, task-state and action sizes from a TorchRL env's specs."""
+        obs_spec = env.observation_spec
+        spec_keys = set(obs_spec.keys(True, True))
+        cameras = tuple(k[1] for k in spec_keys if isinstance(k, tuple) and k[0] == keys.IMAGES)
+        image_size = tuple(obs_spec[(keys.IMAGES, cameras[0])].shape[-2:]) if cameras else (64, 64)
+        dim = lambda key: obs_spec[key].shape[-1] if key in spec_keys else 0  # noqa: E731
+        action_dim = env.full_action_spec[keys.ACTION].shape[-1]
+        return cls.from_preset(name, memory, action_dim=action_dim, cameras=tuple(sorted(cameras)),
+                               image_size=image_size, proprio_dim=dim(keys.PROPRIO),
+                               task_state_dim=dim(keys.TASK_STATE), **overrides)
+
+    # --- state -----------------------------------------------------------------------------------
+    def make_tensordict_primer(self):
+        """A ``TensorDictPrimer`` that registers ``fast_state`` in the env specs (see module doc)."""
+        from torchrl.envs.transforms import TensorDictPrimer
+
+        shapes = self.memory.state_shapes()
+        if not shapes:
+            return TensorDictPrimer(Composite(), expand_specs=True)
+        return TensorDictPrimer({(keys.FAST_STATE, name): Unbounded(shape=shape) for name, shape in shapes.items()},
+                                expand_specs=True)
+
+    def initial_state(self, batch_size: int) -> TensorDict:
+        """W_0 for ``batch_size`` envs (an empty TensorDict for Matched Base)."""
+        return self.memory.initial_state(batch_size, device=self._device)
+
+    # --- functional pieces -----------------------------------------------------------------------
+    def encode(self, obs: TensorDictBase) -> ContextCache:
+        """Observation [B] (raw values) -> the expert's cross-attention keys/values."""
+        images = None
+        if self.encoder.cameras:
+            images = {c: obs.get(keys.camera_key(c)) for c in self.encoder.cameras}
+        proprio = self.normalizer.normalize("proprio", obs.get(keys.PROPRIO)) if self.encoder.proprio_dim else None
+        task_state = (self.normalizer.normalize("task_state", obs.get(keys.TASK_STATE))
+                      if self.encoder.task_state_dim else None)
+        ids, mask = self.encoder.tokenize(_instructions(obs))
+        tokens, token_mask = self.encoder(images, proprio, task_state, ids.to(self._device), mask.to(self._device))
+        return self.expert.encode_context(tokens, token_mask)
+
+    def velocity(self, obs: TensorDictBase, actions_tau: Tensor, tau: Tensor, state: TensorDict,
+                 context: ContextCache | None = None) -> tuple[Tensor, Tensor]:
+        """v and write features for noised, *normalised* chunks.
+
+        actions_tau [C, B, H, d_a] (or [B, H, d_a]), tau [C, B] (or [B]), state W_t [B]
+        -> v like actions_tau, write_features [C, J, B, N, D].
+        """
+        squeeze = actions_tau.dim() == 3
+        if squeeze:
+            actions_tau, tau = actions_tau.unsqueeze(0), tau.unsqueeze(0)
+        context = self.encode(obs) if context is None else context
+        v, write_features = self.expert(actions_tau, tau, context, self.memory, state)
+        return (v[0] if squeeze else v), write_features
+
+    def generate(self, obs: TensorDictBase, state: TensorDict) -> tuple[Tensor, TensorDict]:
+        """K Euler evaluations reading W_t, then one update (C = K): raw chunk [B, H, d_a], W_{t+1}."""
+        cfg = self.config.expert
+        batch = obs.batch_size[0]
+        context = self.encode(obs)
+        actions = torch.randn(1, batch, cfg.chunk_size, cfg.action_dim, device=self._device,
+                              generator=self.noise_generator)  # [1, B, H, d_a], τ = 0
+        step = 1.0 / self.config.num_flow_steps
+        features, taus = [], []
+        for tau_c in flow.euler_grid(self.config.num_flow_steps):
+            tau = torch.full((1, batch), tau_c, device=self._device)
+            v, z = self.expert(actions, tau, context, self.memory, state)
+            actions = actions + step * v
+            features.append(z)
+            taus.append(tau)
+        next_state = self.memory.update(state, torch.cat(features), torch.cat(taus))  # [K, J, B, N, D]
+        return self.normalizer.denormalize("action", actions[0]), next_state
+
+    # --- TorchRL entry point ---------------------------------------------------------------------
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch_shape = tensordict.batch_size
+        flat = tensordict.reshape(-1) if len(batch_shape) else tensordict.unsqueeze(0)
+        batch = flat.batch_size[0]
+        if keys.IS_INIT not in flat:
+            raise MissingPolicyStateError(
+                f"tensordict has no {keys.IS_INIT!r}: add torchrl.envs.InitTracker() to the env "
+                "(recast_rl.envs.make_env(cfg, policy) does) so the fast state resets at episode starts")
+        is_init = flat.get(keys.IS_INIT).reshape(batch)
+        if self.state_keys:
+            if keys.FAST_STATE not in flat:
+                raise MissingPolicyStateError(
+                    f"tensordict has no {keys.FAST_STATE!r}: append policy.make_tensordict_primer() to the env "
+                    "(without it the state is dropped between calls and every call restarts from W_0)")
+            state = flat.get(keys.FAST_STATE).to_tensordict()
+            state = self.memory.reset(state, is_init)
+        else:
+            state = self.memory.initial_state(batch)
+        actions, next_state = self.generate(flat, state)
+        actions = actions.reshape(*batch_shape, *actions.shape[1:])
+        tensordict.set(keys.ACTION, actions)
+        if self.state_keys:
+            # Record the state this call really read (W_0 where is_init), then W_{t+1}.
+            tensordict.set(keys.FAST_STATE, state.reshape(batch_shape))
+            tensordict.set(keys.NEXT_FAST_STATE, next_state.reshape(batch_shape))
+        return tensordict
+
+    # --- plain control-loop API (robot scripts outside TorchRL) -----------------------------------
+    def reset(self) -> None:
+        """Start a new episode: the next ``act`` reads W_0."""
+        self._control_state = None
+        self._control_needs_init = True
+
+    @torch.no_grad()
+    def act(self, observation: Mapping[str, Any]) -> Tensor:
+        """One policy call on a raw observation; returns the chunk [H, d_a] (or [B, H, d_a]).
+
+        ``observation`` maps ``images`` ({camera: uint8 [C, H, W]}), ``proprio``, ``task_state``
+        and ``instruction`` (str) to values, unbatched or with a leading batch dim.
+        """
+        obs, unbatched = _observation_tensordict(observation, self.encoder)
+        batch = obs.batch_size[0]
+        obs.set(keys.IS_INIT, torch.full((batch, 1), self._control_needs_init, dtype=torch.bool))
+        if self.state_keys:
+            state = self._control_state if self._control_state is not None else self.initial_state(batch)
+            if state.batch_size[0] != batch:
+                raise ValueError(f"observation batch {batch} differs from the episode's batch "
+                                 f"{state.batch_size[0]}: call reset() first")
+            obs.set(keys.FAST_STATE, state)
+        out = self.forward(obs.to(self._device))
+        if self.state_keys:
+            self._control_state = out.get(keys.NEXT_FAST_STATE)
+        self._control_needs_init = False
+        action = out.get(keys.ACTION)
+        return action[0] if unbatched else action
+
+    @property
+    def _device(self) -> torch.device:
+        return self.expert.slots.device
+
+
+def _instructions(obs: TensorDictBase) -> list[str]:
+    """The instruction text of each env in a flat [B] observation."""
+    if keys.INSTRUCTION not in obs:
+        raise KeyError(f"observation has no {keys.INSTRUCTION!r} (the instruction text)")
+    value = obs[keys.INSTRUCTION]  # a str when shared by the batch, else a list of str
+    texts = [value] * obs.batch_size[0] if isinstance(value, str) else list(value)
+    if len(texts) != obs.batch_size[0] or not all(isinstance(t, str) for t in texts):
+        raise ValueError(f"{keys.INSTRUCTION!r} must hold one string per env, got {texts!r}")
+    return texts
+
+
+def _observation_tensordict(observation: Mapping[str, Any], encoder: nn.Module) -> tuple[TensorDict, bool]:
+    """A raw observation dict -> TensorDict [B]. A str instruction means one unbatched env."""
+    instruction = observation.get(keys.INSTRUCTION)
+    if isinstance(instruction, str):
+        texts, unbatched = [instruction], True
+    elif isinstance(instruction, list | tuple) and instruction and all(isinstance(t, str) for t in instruction):
+        texts, unbatched = list(instruction), False
+    else:
+        raise ValueError(f"observation[{keys.INSTRUCTION!r}] is {instruction!r}: expected a str (one env) "
+                         "or a list of str (one per env)")
+    data: dict[str, Any] = {}
+    for key in (keys.PROPRIO, keys.TASK_STATE):
+        if key in observation:
+            data[key] = torch.as_tensor(observation[key], dtype=torch.float32)
+    if keys.IMAGES in observation:
+        data[keys.IMAGES] = {c: torch.as_tensor(v) for c, v in observation[keys.IMAGES].items()}
+    td = TensorDict(data, batch_size=[]).unsqueeze(0) if unbatched else TensorDict(data, batch_size=[len(texts)])
+    td.set(keys.INSTRUCTION, NonTensorStack(*(NonTensorData(t) for t in texts), batch_size=td.batch_size))
+    return td, unbatched

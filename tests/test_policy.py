@@ -1,0 +1,195 @@
+"""RecastPolicy as a stateful TorchRL policy: state carried, reset, recomputable, and guarded."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.envs.transforms import MultiAction
+
+from recast_rl import keys
+from recast_rl.envs.stateful_env import StatefulTransformedEnv
+from recast_rl.model import flow
+from recast_rl.policy import MissingPolicyStateError, RecastPolicy
+from tests.support.toy_env import ToyEnv
+
+OBS = dict(action_dim=3, proprio_dim=5, task_state_dim=4)
+
+
+def _policy(memory="shared", seed=0):
+    torch.manual_seed(seed)
+    policy = RecastPolicy.from_preset("tiny", memory, **OBS).eval()
+    with torch.no_grad():  # move every parameter off its init so the memory path is fully active
+        for p in policy.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    policy.noise_generator = torch.Generator().manual_seed(123)
+    return policy
+
+
+def _env(policy, episode_lens=(9,)):
+    transforms = Compose(MultiAction(), InitTracker(), policy.make_tensordict_primer())
+    return StatefulTransformedEnv(ToyEnv(episode_lens), transforms)
+
+
+def _replay_call(policy, frame, noise):
+    """The deployment loop transcribed independently: K Euler steps reading W_t, one update."""
+    obs = frame.unsqueeze(0) if frame.batch_dims == 0 else frame
+    state = obs.get(keys.FAST_STATE).to_tensordict()
+    context = policy.encode(obs)
+    actions, feats, taus = noise, [], []
+    for tau_c in flow.euler_grid(policy.config.num_flow_steps):
+        tau = torch.full((1, obs.batch_size[0]), tau_c)
+        v, z = policy.expert(actions, tau, context, policy.memory, state)
+        actions = actions + v / policy.config.num_flow_steps
+        feats.append(z)
+        taus.append(tau)
+    return policy.normalizer.denormalize("action", actions[0]), policy.memory.update(
+        state, torch.cat(feats), torch.cat(taus))
+
+
+def _assert_state_equal(a, b):
+    for name in keys.FAST_STATE_FIELDS:
+        torch.testing.assert_close(a[name], b[name], rtol=1e-5, atol=1e-6)
+
+
+def _w0(policy):
+    return TensorDict({k: v.detach() for k, v in policy.memory.init_state.items()}, [])
+
+
+@pytest.mark.parametrize("memory", ["shared", "layer_local"])
+def test_two_episode_rollout_carries_resets_and_recomputes_the_state(memory):
+    policy = _policy(memory)
+    env = _env(policy, (9,))  # H=4 -> 3 policy calls per episode
+    with torch.no_grad():
+        rollout = env.rollout(6, policy, break_when_any_done=False)[0]  # [T]
+    is_init = rollout[keys.IS_INIT].squeeze(-1)
+    assert is_init.tolist() == [True, False, False, True, False, False]
+    noise_gen = torch.Generator().manual_seed(123)
+    h, d_a = policy.config.expert.chunk_size, policy.config.expert.action_dim
+    for t in range(6):
+        frame = rollout[t]
+        if is_init[t]:
+            _assert_state_equal(frame[keys.FAST_STATE], _w0(policy))
+        else:  # the call read the previous call's W_{t+1}
+            _assert_state_equal(frame[keys.FAST_STATE], rollout[t - 1][keys.NEXT_FAST_STATE])
+        nxt = frame[keys.NEXT_FAST_STATE]
+        assert not torch.allclose(nxt["w1"], frame[keys.FAST_STATE]["w1"])
+        noise = torch.randn(1, 1, h, d_a, generator=noise_gen)
+        actions, replayed = _replay_call(policy, frame, noise)
+        torch.testing.assert_close(frame[keys.ACTION], actions[0], rtol=1e-5, atol=1e-6)
+        _assert_state_equal(nxt, replayed[0])
+
+
+def test_collector_batches_spanning_episode_boundaries_keep_the_state():
+    policy = _policy()
+    collector = Collector(_env(policy, (9,)), policy, frames_per_batch=4, total_frames=12)
+    frames = torch.cat([batch.reshape(-1) for batch in collector])  # 12 calls, batches of 4
+    collector.shutdown()
+    is_init = frames[keys.IS_INIT].squeeze(-1)
+    assert is_init.tolist() == [True, False, False] * 4
+    for t in range(12):
+        if is_init[t]:
+            _assert_state_equal(frames[t][keys.FAST_STATE], _w0(policy))
+        else:  # includes t = 4 and t = 8, the first calls of the second and third batch
+            _assert_state_equal(frames[t][keys.FAST_STATE], frames[t - 1][keys.NEXT_FAST_STATE])
+
+
+def test_batched_envs_with_different_episode_lengths_reset_per_env():
+    policy = _policy()
+    with torch.no_grad():
+        rollout = _env(policy, (9, 5)).rollout(6, policy, break_when_any_done=False)  # [2, T]
+    is_init = rollout[keys.IS_INIT].squeeze(-1)
+    assert is_init[0].tolist() == [True, False, False, True, False, False]
+    assert is_init[1].tolist() == [True, False, True, False, True, False]
+    for env_i in range(2):
+        for t in range(6):
+            state = rollout[env_i, t][keys.FAST_STATE]
+            expected = _w0(policy) if is_init[env_i, t] else rollout[env_i, t - 1][keys.NEXT_FAST_STATE]
+            _assert_state_equal(state, expected)
+
+
+def test_plain_transformed_env_loses_the_last_update_of_an_episode():
+    """Why StatefulTransformedEnv exists: TorchRL's skipped-step path overwrites ("next", state)."""
+    policy = _policy()
+    env = TransformedEnv(ToyEnv((9,)), Compose(MultiAction(), InitTracker(), policy.make_tensordict_primer()))
+    with torch.no_grad():
+        rollout = env.rollout(3, policy, break_when_any_done=False)[0]
+    last = rollout[2]  # the chunk that hit done at its first step, then skipped the rest
+    torch.testing.assert_close(last[keys.NEXT_FAST_STATE]["w1"], last[keys.FAST_STATE]["w1"])
+
+
+def test_missing_primer_is_reported():
+    policy = _policy()
+    env = TransformedEnv(ToyEnv((9,)), Compose(MultiAction(), InitTracker()))
+    with pytest.raises(MissingPolicyStateError, match="make_tensordict_primer"):
+        env.rollout(3, policy, break_when_any_done=False)
+
+
+def test_missing_init_tracker_is_reported():
+    policy = _policy()
+    env = TransformedEnv(ToyEnv((9,)), Compose(MultiAction(), policy.make_tensordict_primer()))
+    with pytest.raises(MissingPolicyStateError, match="InitTracker"):
+        env.rollout(3, policy, break_when_any_done=False)
+
+
+def test_matched_base_has_no_state_keys_and_rolls_out():
+    policy = _policy("none")
+    assert not any(keys.FAST_STATE in (k if isinstance(k, tuple) else (k,)) for k in policy.in_keys + policy.out_keys)
+    assert sum(p.numel() for p in policy.memory.parameters()) == 0
+    with torch.no_grad():
+        rollout = _env(policy).rollout(3, policy, break_when_any_done=False)
+    assert keys.FAST_STATE not in rollout
+    assert rollout[keys.ACTION].shape == (1, 3, policy.config.expert.chunk_size, 3)
+
+
+def test_control_loop_api_holds_the_state_and_resets():
+    policy = _policy()
+    obs = ToyEnv((9,)).reset()[0]
+    raw = {keys.PROPRIO: obs[keys.PROPRIO], keys.TASK_STATE: obs[keys.TASK_STATE],
+           keys.INSTRUCTION: "press blue twice"}
+    policy.reset()
+    policy.noise_generator.manual_seed(7)
+    first = policy.act(raw)
+    second = policy.act(raw)  # same observation, later state
+    policy.reset()
+    policy.noise_generator.manual_seed(7)
+    again = policy.act(raw)
+    assert first.shape == (policy.config.expert.chunk_size, 3)
+    torch.testing.assert_close(again, first)
+    policy.noise_generator.manual_seed(7)
+    assert not torch.allclose(policy.act(raw), first)  # the third call reads W_2, not W_0
+    assert not torch.allclose(second, first)
+
+
+def test_normalisation_statistics_are_saved_and_applied():
+    policy = _policy()
+    policy.normalizer.set_statistics("action", torch.full((3,), 5.0), torch.full((3,), 0.001))
+    state = policy.state_dict()
+    assert torch.equal(state["normalizer.action_mean"], torch.full((3,), 5.0))
+    torch.testing.assert_close(state["normalizer.action_std"], torch.full((3,), 0.01))  # MIN_STD floor
+    raw = {keys.PROPRIO: torch.zeros(5), keys.TASK_STATE: torch.zeros(4), keys.INSTRUCTION: "go"}
+    policy.reset()
+    chunk = policy.act(raw)
+    assert (chunk - 5.0).abs().max() < 1.0  # denormalised around the demo mean
+    with pytest.raises(ValueError, match=r"proprio mean has shape \(2,\)"):
+        policy.normalizer.set_statistics("proprio", torch.zeros(2), torch.ones(2))
+
+
+def test_from_env_reads_sizes_from_specs():
+    env = ToyEnv((9,), proprio_dim=6, task_state_dim=2, action_dim=4)
+    policy = RecastPolicy.from_env(env, "tiny")
+    assert policy.encoder.proprio_dim == 6 and policy.encoder.task_state_dim == 2
+    assert policy.config.expert.action_dim == 4
+
+
+def test_velocity_shapes_and_single_eval_form():
+    policy = _policy()
+    obs = ToyEnv((9, 9)).reset()
+    h = policy.config.expert.chunk_size
+    state = policy.initial_state(2)
+    x, tau = torch.randn(3, 2, h, 3), torch.rand(3, 2)
+    v, z = policy.velocity(obs, x, tau, state)
+    assert v.shape == x.shape
+    assert z.shape[:3] == (3, policy.config.memory.num_sites, 2)
+    v1, _ = policy.velocity(obs, x[0], tau[0], state)
+    torch.testing.assert_close(v1, v[0], rtol=1e-5, atol=1e-6)
