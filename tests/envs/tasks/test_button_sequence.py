@@ -1,0 +1,137 @@
+"""ButtonSequence-v1: press registration, re-arming, failure, the hold, the whitelist."""
+
+import gymnasium as gym
+import pytest
+import torch
+
+from recast_rl.envs.experts import ButtonExpert
+from recast_rl.envs.experts.button_expert import Phase
+from recast_rl.envs.tasks.button_base import HOLD_CALLS, episode_limit_steps
+from recast_rl.envs.tasks.programs import NAMED_PROGRAMS
+from tests.envs.tasks.conftest import ABOVE_TCP_Z, DOWN_TCP_Z
+
+ENV = "ButtonSequence-v1"
+
+
+def idx(driver, color):
+    return driver.base.colors.index(color)
+
+
+def test_press_registers_once_and_rearms_on_rise(make_driver):
+    d = make_driver(ENV, sequence=["blue", "blue"])
+    b = idx(d, "blue")
+    d.goto(d.button_xyz(b, ABOVE_TCP_Z))
+    assert d.press_log == []
+    d.goto(d.button_xyz(b, DOWN_TCP_Z), steps=20)  # stay pushed down: still one press
+    assert d.press_log == [b]
+    assert d.base.progress.item() == 1
+    assert not d.base._armed[0, b]
+    d.goto(d.button_xyz(b, ABOVE_TCP_Z), steps=8)
+    assert d.base._armed[0, b]
+    d.goto(d.button_xyz(b, DOWN_TCP_Z), steps=8)
+    assert d.press_log == [b, b]
+    assert d.base.progress.item() == 2
+
+
+def test_cap_follows_fingertip_and_springs_back(make_driver):
+    d = make_driver(ENV, sequence=["blue"])
+    b = idx(d, "blue")
+    rest_z = d.base.button_caps[b].pose.p[0, 2].item()
+    d.goto(d.button_xyz(b, DOWN_TCP_Z), steps=20)
+    assert d.base.button_caps[b].pose.p[0, 2].item() < rest_z - 0.005
+    d.goto(d.button_xyz(b, ABOVE_TCP_Z), steps=8)
+    assert d.base.button_caps[b].pose.p[0, 2].item() == pytest.approx(rest_z)
+
+
+def test_hovering_near_a_cap_is_no_press(make_driver):
+    d = make_driver(ENV, sequence=["blue"])
+    d.goto(d.button_xyz(idx(d, "blue"), ABOVE_TCP_Z), steps=25)
+    assert d.press_log == []
+
+
+def test_wrong_press_fails_and_terminates(make_driver):
+    d = make_driver(ENV, sequence="T1")  # orange first
+    d.press(idx(d, "blue"))
+    assert d.info["fail"].item()
+    assert d.terminated
+    assert not d.info["success"].item()
+
+
+def test_extra_press_after_program_fails(make_driver):
+    d = make_driver(ENV, sequence=["orange"])
+    d.press(idx(d, "orange"))
+    assert d.info["program_complete"].item() and not d.terminated
+    d.press(idx(d, "orange"))
+    assert d.info["fail"].item() and d.terminated and not d.info["success"].item()
+
+
+def test_success_needs_the_hold(make_driver):
+    d = make_driver(ENV, sequence=["orange", "blue"], chunk_size=4)
+    d.press(idx(d, "orange"))
+    d.goto(d.button_xyz(idx(d, "blue"), ABOVE_TCP_Z))
+    d.goto(d.button_xyz(idx(d, "blue"), DOWN_TCP_Z), steps=1)
+    while d.base.progress.item() < 2:
+        d.goto(d.button_xyz(idx(d, "blue"), DOWN_TCP_Z), steps=1)
+    hold = HOLD_CALLS * 4
+    assert d.base.hold_steps == hold
+    for _ in range(hold - 1):
+        d.goto(d.button_xyz(idx(d, "blue"), ABOVE_TCP_Z), steps=1)
+        assert not d.info["success"].item() and not d.terminated
+    d.idle(1)
+    assert d.info["success"].item() and d.terminated
+
+
+def test_sequence_from_reset_options_and_instruction(make_driver):
+    d = make_driver(ENV, sequence="T1")
+    assert d.base.get_instructions() == ["press orange once, then blue twice"]
+    d.env.reset(seed=1, options={"sequence": "T2"})
+    assert d.base.get_instructions() == ["press blue once, then orange twice"]
+    assert d.base.program[0, :3].tolist() == [idx(d, c) for c in NAMED_PROGRAMS["T2"]]
+
+
+def test_unknown_colour_in_sequence_lists_valid_colours():
+    with pytest.raises(ValueError, match=r"'red'.*valid colours for this env: \['orange', 'blue'\]"):
+        gym.make(ENV, sequence=["red"], obs_mode="state")
+
+
+def test_sampled_programs_follow_the_distribution(make_driver):
+    d = make_driver(ENV, seed=0)
+    lengths = set()
+    for seed in range(12):
+        d.env.reset(seed=seed)
+        lengths.add(d.base.program_length.item())
+    assert lengths <= {1, 2, 3, 4} and len(lengths) >= 3
+
+
+def test_state_observation_is_the_whitelist(make_driver):
+    d = make_driver(ENV, sequence="T1", colors=("orange", "blue", "green"))
+    obs = d.base.get_obs(unflattened=True)
+    assert set(obs["agent"]) == {"qpos"}  # no qvel, no controller state
+    assert set(obs["extra"]) == {"tcp_pos", "button_pos", "button_color", "program"}
+    layout = dict(d.base.task_state_layout())
+    assert layout == {"button_pos": 3 * 2, "button_color": 3 * 3, "program": 4 * 3}
+    flat = d.base.get_obs()
+    assert flat.shape == (1, 9 + 3 + sum(layout.values()))
+    assert torch.equal(flat[:, 12:], d.base.memory_task_state())
+    assert torch.equal(flat[:, :12], d.base.proprio_state())
+
+
+def test_different_histories_give_identical_observations(make_driver):
+    d = make_driver(ENV, seed=3, sequence="T1")
+    robot = d.base.agent.robot
+    obs0, q0, v0 = d.base.get_obs(), robot.get_qpos().clone(), robot.get_qvel().clone()
+    expert = ButtonExpert()
+    expert.reset(d.env, seed=3)
+    while not (d.base.progress.item() == 1 and expert._phase[0] == Phase.DWELL):
+        d.step(expert.act(d.env))
+    obs_after = d.base.get_obs()
+    robot.set_qpos(q0)
+    robot.set_qvel(v0)
+    assert d.base.progress.item() == 1  # a different history ...
+    assert torch.equal(d.base.get_obs(), obs0)  # ... and the same observation
+    assert not torch.equal(obs_after, obs0)  # (the arm had moved: the test compares something)
+
+
+def test_episode_limit_is_about_one_and_a_half_expert_lengths():
+    assert episode_limit_steps(3, 8) == 160
+    assert gym.spec(ENV).max_episode_steps == episode_limit_steps(4, 8)
