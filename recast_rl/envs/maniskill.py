@@ -114,6 +114,9 @@ class ManiSkillEnv(EnvBase):
             num_envs=num_envs,
             sim_backend=sim_backend,
             reward_mode=reward_mode,
+            # unseeded resets draw their episode seed from the (seeded) main RNG; without this ManiSkill
+            # samples them from torch's global RNG and episodes after the first are not reproducible
+            enhanced_determinism=True,
             sensor_configs=dict(height=self.camera_size[0], width=self.camera_size[1]),
             **dict(task_kwargs or {}),
         )
@@ -121,13 +124,15 @@ class ManiSkillEnv(EnvBase):
         # tasks with a fixed robot (PickCubeSO100-v1) take no robot_uids: check the robot afterwards
         if robot is not None and "robot_uids" in inspect.signature(task_cls.__init__).parameters:
             make_kwargs["robot_uids"] = robot
-        self._gym_env = gym.make(task_id, **make_kwargs)
+        try:
+            self._gym_env = gym.make(task_id, **make_kwargs)
+        except AssertionError as err:  # ManiSkill asserts on an unknown controller, listing the valid ones
+            if "not in supported modes" in str(err):
+                raise ValueError(f"control_mode={control_mode!r} for task {task_id}; expected: {err}") from err
+            raise
         self._sim = self._gym_env.unwrapped  # ManiSkill BaseEnv: no TimeLimit / auto-reset wrappers
         if robot is not None and self._sim.agent.uid != robot:
             raise ValueError(f"robot={robot!r} for task {task_id}; this task's robot is {self._sim.agent.uid!r}")
-        supported = list(self._sim.agent.supported_control_modes)
-        if control_mode not in supported:
-            raise ValueError(f"control_mode={control_mode!r} for robot {robot!r}; expected one of {supported}")
         batch_size = torch.Size([]) if num_envs == 1 else torch.Size([num_envs])
         super().__init__(device=self._sim.device, batch_size=batch_size)
 

@@ -1,0 +1,37 @@
+"""A stand-in stateful chunk policy for env tests (the LSTMModule pattern, without a network)."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Unbounded
+from torchrl.envs import TensorDictPrimer
+
+from recast_rl import keys
+
+CALLS = "calls"  # int64 [*B, 1]: policy calls since the episode began (the stand-in fast state)
+
+
+class CountingChunkPolicy(TensorDictModuleBase):
+    """Emits a constant chunk ``[*B, H, d_a]`` and advances a counter state once per call.
+
+    The counter is reset where ``is_init`` is True (``torch.where``), read from ``calls`` and
+    written to ``("next", calls)``, exactly like a recurrent policy's state.
+    """
+
+    def __init__(self, chunk_size: int, action_dim: int, value: float = 0.0) -> None:
+        super().__init__()
+        self.in_keys = [keys.IS_INIT, CALLS]
+        self.out_keys = [keys.ACTION, ("next", CALLS)]
+        self.chunk_size, self.action_dim, self.value = chunk_size, action_dim, value
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        calls = td.get(CALLS)  # [*B, 1]
+        calls = torch.where(td.get(keys.IS_INIT), torch.zeros_like(calls), calls)
+        td.set(keys.ACTION, torch.full((*td.shape, self.chunk_size, self.action_dim), self.value))
+        td.set(("next", CALLS), calls + 1)
+        return td
+
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        return TensorDictPrimer({CALLS: Unbounded(shape=(1,), dtype=torch.int64)}, expand_specs=True)
