@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -44,7 +44,8 @@ class ButtonSequenceEnv(ButtonTaskEnv):
         sequence: the program, as colour names or a named program ("T1", "T2", "T3"); ``None``
             samples one per episode from ``program_distribution``. ``reset(options={"sequence": ...})``
             overrides it for that reset only.
-        program_distribution: training distribution used when no sequence is given.
+        program_distribution: training distribution used when no sequence is given (or its fields as a
+            mapping, e.g. ``{"lengths": [1, 2, 3, 4], "exclude": ["T1", "T2", "T3"]}``).
         colors: the buttons (default orange, blue).
         chunk_size: the policy's chunk length H (the hold is 2 H steps).
     """
@@ -53,12 +54,14 @@ class ButtonSequenceEnv(ButtonTaskEnv):
         self,
         *args: Any,
         sequence: str | Sequence[str] | None = None,
-        program_distribution: ProgramDistribution | None = None,
+        program_distribution: ProgramDistribution | Mapping[str, Any] | None = None,
         colors: Sequence[str] = ("orange", "blue"),
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         **kwargs: Any,
     ) -> None:
         self._fixed_program = None if sequence is None else resolve_program(sequence, tuple(colors))
+        if isinstance(program_distribution, Mapping):  # from a YAML config
+            program_distribution = ProgramDistribution(**program_distribution)
         self.program_distribution = program_distribution or ProgramDistribution()
         super().__init__(*args, colors=colors, chunk_size=chunk_size, **kwargs)
 

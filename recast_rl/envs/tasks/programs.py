@@ -110,6 +110,8 @@ class ProgramDistribution:
     exclude: tuple[str | tuple[str, ...], ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "lengths", tuple(int(n) for n in self.lengths))
+        object.__setattr__(self, "exclude", tuple(p if isinstance(p, str) else tuple(p) for p in self.exclude))
         bad = [n for n in self.lengths if not MIN_PROGRAM_LENGTH <= n <= MAX_PROGRAM_LENGTH]
         if not self.lengths or bad:
             raise ValueError(
