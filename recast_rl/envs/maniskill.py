@@ -180,7 +180,8 @@ class ManiSkillEnv(EnvBase):
             obs_spec[keys.TASK_STATE] = Unbounded(shape=(*B, S), device=dev)
         obs_spec[keys.INSTRUCTION] = NonTensor(shape=B, device=dev, example_data="pick up the cube")
         obs_spec[keys.SUCCESS] = flag.clone()
-        obs_spec[keys.EVAL_FLAGS] = Composite({f: flag.clone() for f in self.eval_flags}, shape=B, device=dev)
+        if self.eval_flags:  # omitted when the task has none (empty Composites break ParallelEnv)
+            obs_spec[keys.EVAL_FLAGS] = Composite({f: flag.clone() for f in self.eval_flags}, shape=B, device=dev)
         self.observation_spec = obs_spec
         space = self._sim.single_action_space
         self.action_spec = Bounded(

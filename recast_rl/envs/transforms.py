@@ -36,6 +36,13 @@ class ChunkedActions(MultiAction):
         return td
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        preset = tensordict.get("next", None)  # what the policy wrote for next, e.g. ("next", fast_state)
         out = super()._inv_call(tensordict)
         out.pop(keys.RENDER_MASK, None)
+        step = out.get(keys.STEP_MASK, None)
+        if preset is not None and step is not None and not step.any():
+            # Every env finished inside the chunk. TorchRL then builds "next" from the root entries
+            # (EnvBase._skip_tensordict) and drops the policy's ("next", state): the state update of
+            # this call would be lost. Put it at the root so "next" carries it.
+            out.update(preset)
         return out

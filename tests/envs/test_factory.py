@@ -1,0 +1,80 @@
+"""make_env's transform order (primer outside the chunk), Collector rollouts, video, ParallelEnv."""
+
+from __future__ import annotations
+
+import imageio.v2 as imageio
+import pytest
+import torch
+from torchrl.collectors import Collector
+
+from recast_rl import keys
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.factory import make_env
+from recast_rl.envs.video import write_rollout_mp4
+from tests.envs.helpers import CALLS, CountingChunkPolicy
+
+H = 4
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return CountingChunkPolicy(chunk_size=H, action_dim=4)
+
+
+@pytest.fixture(scope="module")
+def env(policy):
+    env = make_env(EnvConfig(task_id="PushCube-v1", obs_mode="rgb", chunk_size=H, max_episode_steps=10), policy)
+    yield env
+    env.close()
+
+
+def test_fast_state_advances_once_per_policy_call(env, policy):
+    env.set_seed(0)
+    rollout = env.rollout(6, policy, break_when_any_done=False)  # 6 policy calls; episodes of 10 env steps
+    steps = rollout["next", keys.STEP_COUNT].squeeze(-1).tolist()
+    calls = rollout["next", CALLS].squeeze(-1).tolist()
+    # H=4, limit 10: calls of 4, 4, 2 (truncated mid-chunk) env steps, then a new episode
+    assert steps == [4, 8, 10, 4, 8, 10]
+    assert calls == [1, 2, 3, 1, 2, 3]  # one advance per call, reset on is_init, never lost by step_mdp
+    assert rollout[keys.IS_INIT].squeeze(-1).tolist() == [True, False, False, True, False, False]
+
+
+def test_collector_rollout(policy):
+    # its own env: a Collector closes its env when it has collected total_frames
+    env = make_env(EnvConfig(task_id="PushCube-v1", obs_mode="rgb", chunk_size=H, max_episode_steps=10), policy)
+    collector = Collector(env, policy, frames_per_batch=4, total_frames=8)
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+    assert len(batches) == 2
+    batch = batches[0]
+    assert batch[keys.ACTION].shape == (4, H, 4)
+    assert batch["next", keys.camera_key("base_camera")].shape == (4, 3, 64, 64)
+    assert batch["next", CALLS].squeeze(-1).tolist() == [1, 2, 3, 1]
+    assert batch["next", keys.STEP_COUNT].squeeze(-1).tolist() == [4, 8, 10, 4]
+
+
+def test_rollout_writes_readable_mp4(env, policy, tmp_path):
+    rollout = env.rollout(3, policy, break_when_any_done=False)
+    path = write_rollout_mp4(rollout, "base_camera", tmp_path / "rollout.mp4", fps=5)
+    frames = imageio.mimread(path)
+    assert len(frames) == 4 and frames[0].shape == (64, 64, 3)
+
+
+@pytest.mark.slow  # ~40 s on 2 cores: each worker imports torch + ManiSkill
+def test_parallel_env_two_workers_partial_reset(policy):
+    env = make_env(EnvConfig(task_id="PushCube-v1", chunk_size=H, max_episode_steps=100), policy, num_workers=2)
+    try:
+        assert env.batch_size == (2,)
+        td = env.reset()
+        td = policy(td)
+        td = env.step(td)
+        nxt = td["next"]
+        assert nxt[keys.STEP_COUNT].squeeze(-1).tolist() == [H, H]
+        reset_td = nxt.clone().set(keys.RESET_MASK, torch.tensor([[True], [False]]))
+        after = env.reset(reset_td)
+        assert after[keys.STEP_COUNT].squeeze(-1).tolist() == [0, H]
+        assert after[keys.IS_INIT].squeeze(-1).tolist() == [True, False]
+    finally:
+        env.close()
