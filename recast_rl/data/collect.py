@@ -1,0 +1,256 @@
+"""Collect scripted-expert demonstrations through the TorchRL env into a :class:`DemoStore`.
+
+The expert runs on the *per-step* env: :func:`recast_rl.envs.factory.make_base_env` plus the
+same ``StepCounter`` episode limit as :func:`~recast_rl.envs.factory.make_env`, but without
+``ChunkedActions`` (one action per env step). Every env step becomes a stored frame, so the
+trainer may pick windows of stride 1 or H from the same store; the observations are exactly those
+the deployed policy sees (same wrapper code), only not subsampled. Camera frames are rendered
+only when the env's ``obs_mode`` has images, i.e. only when they are stored.
+
+Resuming: the store's task table records, per env config, how many episodes were committed and
+``next_seed``; :func:`collect_demos` continues from there until the target count is reached.
+Episodes that failed after the last commit are re-run on resume (seeds are deterministic, so a
+failed seed fails again and is skipped again).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import logging
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.envs import StepCounter, TransformedEnv
+
+from recast_rl import keys
+from recast_rl.data.demo_store import METADATA, DemoStore
+from recast_rl.data.schema import key_str, schema_from_episode
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.factory import make_base_env
+
+logger = logging.getLogger(__name__)
+
+#: task id -> "module:Class" of its scripted expert (``expert.reset(env, seed)``, ``expert.act(env)``)
+EXPERTS: dict[str, str] = {
+    "ButtonSequence-v1": "recast_rl.envs.experts.button_expert:ButtonExpert",
+    "ButtonCount-v1": "recast_rl.envs.experts.button_expert:ButtonExpert",
+    "RememberColor-v1": "recast_rl.envs.experts.button_expert:ButtonExpert",
+}
+
+#: the observation fields a frame stores (those the env gives), plus the per-step action
+STORED_FIELDS: tuple[NestedKey, ...] = (keys.IMAGES, keys.PROPRIO, keys.TASK_STATE, keys.ACTION)
+
+
+@dataclass(frozen=True)
+class Episode:
+    frames: TensorDict  # [T] stored fields only
+    instruction: str
+    success: bool
+    seed: int
+
+
+@dataclass
+class CollectStats:
+    """Per env config: what one :func:`collect_demos` call did."""
+
+    env: str
+    committed: int = 0
+    attempts: int = 0
+    successes: int = 0
+    failures_dropped: int = 0
+    frames: int = 0
+    seconds: float = 0.0
+
+    @property
+    def demos_per_s(self) -> float:
+        return self.committed / self.seconds if self.seconds else 0.0
+
+
+def make_collection_env(cfg: EnvConfig) -> TransformedEnv:
+    """The per-step env an expert is run through: base env + StepCounter(cfg.max_episode_steps)."""
+    return TransformedEnv(make_base_env(cfg), StepCounter(max_steps=cfg.max_episode_steps))
+
+
+def load_expert(cfg: EnvConfig, spec: str | None = None) -> Any:
+    """The scripted expert of ``cfg.task_id`` (or ``spec`` = ``"module:Class"``), constructed."""
+    if spec is None:
+        if cfg.task_id not in EXPERTS:
+            raise KeyError(
+                f"no scripted expert registered for task {cfg.task_id!r} (env config {cfg.name!r}); "
+                f"tasks with experts: {sorted(EXPERTS)}; pass expert='module:Class' to use another"
+            )
+        spec = EXPERTS[cfg.task_id]
+    module, _, name = spec.partition(":")
+    if not name:
+        raise ValueError(f"expert spec {spec!r}: expected 'module:Class'")
+    return getattr(importlib.import_module(module), name)()
+
+
+def _sim(env: TransformedEnv) -> Any:
+    # the experts read privileged state from the raw ManiSkill env under the TorchRL wrapper
+    return env.base_env._sim
+
+
+def run_expert_episode(env: TransformedEnv, expert: Any, seed: int, max_steps: int) -> Episode:
+    """Reset ``env`` with ``seed``, run ``expert`` until done (success, failure or the step limit)."""
+    if env.batch_size != torch.Size([]):
+        raise ValueError(f"collection runs one env per process; env batch_size is {list(env.batch_size)}")
+    sim = _sim(env)
+    env.set_seed(seed)
+    first = env.reset()
+    expert.reset(sim, seed)
+    action_shape = env.action_spec.shape
+
+    def policy(td: TensorDictBase) -> TensorDictBase:
+        return td.set(keys.ACTION, expert.act(sim).reshape(action_shape))
+
+    rollout = env.rollout(max_steps, policy, tensordict=first, auto_reset=False, break_when_any_done=True)  # [T]
+    instruction = rollout[0][keys.INSTRUCTION]
+    present = [k for k in STORED_FIELDS if k in rollout]
+    frames = rollout.select(*present).clone()
+    success = bool(rollout.get(("next", keys.SUCCESS))[-1].item())
+    return Episode(frames, instruction, success, seed)
+
+
+def pad_fields(frames: TensorDict, pad_to: Mapping[NestedKey, int]) -> TensorDict:
+    """Zero-pad low-dim fields ``[T, d]`` to ``[T, pad_to[key]]`` (tasks of one store must agree)."""
+    for key, width in pad_to.items():
+        key = unravel_key(key)
+        value = frames.get(key)  # [T, d]
+        if value.ndim != 2 or value.shape[1] > width:
+            raise ValueError(f"pad_to[{key_str(key)}]={width}: field has shape {list(value.shape[1:])} per frame")
+        frames.set(key, torch.nn.functional.pad(value, (0, width - value.shape[1])))
+    return frames
+
+
+def _task_info(cfg: EnvConfig, pad_to: Mapping[NestedKey, int]) -> dict:
+    info = dataclasses.asdict(cfg)
+    info["camera_size"] = list(cfg.camera_size)
+    info["instructions"] = list(cfg.instructions)
+    info["pad_to"] = {key_str(k): v for k, v in pad_to.items()}
+    return json.loads(json.dumps(info))  # as it reads back from the store (tuples -> lists)
+
+
+def collect_demos(
+    out: str | Path,
+    env_cfgs: Sequence[EnvConfig],
+    episodes: int,
+    *,
+    chunk_size: int | None = None,
+    keep_failures: bool = False,
+    seed: int = 0,
+    max_attempts: int | None = None,
+    pad_to: Mapping[NestedKey, int] | None = None,
+    expert: str | None = None,
+    durable: bool = True,
+    progress: Callable[[str, int, int, CollectStats], Any] | None = None,
+) -> list[CollectStats]:
+    """Collect ``episodes`` expert demos per env config into the store at ``out`` (resuming).
+
+    Args:
+        out: store directory; an existing store is resumed (same H and schema required).
+        env_cfgs: one or more env configs; each becomes a task (named by ``cfg.name``).
+        episodes: target number of *stored* episodes per env config.
+        chunk_size: H of the store's action chunks; default: the configs' ``chunk_size`` (must agree).
+        keep_failures: store failed episodes too (flagged ``episode_success=False``).
+        seed: first reset seed of a task new to the store (later: the task's ``next_seed``).
+        max_attempts: give up (RuntimeError) after this many episodes of one task in this call;
+            default ``10 * episodes``.
+        pad_to: zero-pad low-dim fields, e.g. ``{"task_state": 32}``, so tasks share a schema.
+        expert: ``"module:Class"`` overriding the expert table (same expert for every config).
+        durable: fsync every committed episode (leave on outside tests).
+        progress: called as ``progress(env_name, committed_total, target, stats)`` after each episode.
+    """
+    if episodes < 0:
+        raise ValueError(f"episodes must be >= 0, got {episodes}")
+    names = [c.name for c in env_cfgs]
+    if len(set(names)) != len(names) or not all(names):
+        raise ValueError(f"env configs need distinct non-empty names (task names in the store); got {names}")
+    sizes = {c.chunk_size for c in env_cfgs}
+    if chunk_size is None:
+        if len(sizes) != 1:
+            raise ValueError(f"env configs disagree on chunk_size {sorted(sizes)}; pass chunk_size= explicitly")
+        (chunk_size,) = sizes
+    pad_to = dict(pad_to or {})
+    max_attempts = 10 * episodes if max_attempts is None else max_attempts
+    out = Path(out)
+    store: DemoStore | None = DemoStore.open(out, chunk_size, writable=True) if (out / METADATA).exists() else None
+    results = []
+    try:
+        for cfg in env_cfgs:
+            stats = CollectStats(cfg.name)
+            results.append(stats)
+            task_info = _task_info(cfg, pad_to)
+            done_before, next_seed = 0, seed
+            if store is not None and cfg.name in [t.name for t in store.tasks]:
+                task = store.tasks[store.task_id(cfg.name)]
+                if task.info != task_info:
+                    raise ValueError(
+                        f"env {cfg.name!r}: the store collected it with config {task.info}, now {task_info}; "
+                        "resume with the same config or use another store"
+                    )
+                done_before, next_seed = task.num_episodes, max(seed, task.next_seed)
+            if done_before >= episodes:
+                logger.info("env %s: store already holds %d/%d episodes", cfg.name, done_before, episodes)
+                continue
+            logger.info("env %s: collecting %d episodes from seed %d", cfg.name, episodes - done_before, next_seed)
+            env = make_collection_env(cfg)
+            scripted = load_expert(cfg, expert)
+            start = time.perf_counter()
+            try:
+                while done_before + stats.committed < episodes:
+                    if stats.attempts >= max_attempts:
+                        raise RuntimeError(
+                            f"env {cfg.name}: {stats.attempts} attempts gave {stats.committed} stored episodes "
+                            f"({stats.failures_dropped} failures dropped); the expert's success rate is too low "
+                            f"for episodes={episodes} (raise max_attempts or fix the expert)"
+                        )
+                    ep = run_expert_episode(env, scripted, next_seed, cfg.max_episode_steps)
+                    next_seed += 1
+                    stats.attempts += 1
+                    stats.successes += ep.success
+                    if not ep.success and not keep_failures:
+                        stats.failures_dropped += 1
+                        logger.debug("env %s seed %d failed; dropped", cfg.name, ep.seed)
+                        continue
+                    frames = pad_fields(ep.frames, pad_to)
+                    if store is None:
+                        store = DemoStore.create(out, chunk_size, schema_from_episode(frames))
+                    store.add_episode(
+                        frames,
+                        task=cfg.name,
+                        instruction=ep.instruction,
+                        success=ep.success,
+                        seed=ep.seed,
+                        task_info=task_info,
+                        durable=durable,
+                    )
+                    stats.committed += 1
+                    stats.frames += frames.batch_size[0]
+                    stats.seconds = time.perf_counter() - start
+                    if progress is not None:
+                        progress(cfg.name, done_before + stats.committed, episodes, stats)
+            finally:
+                env.close()
+            logger.info(
+                "env %s: %d episodes (%d frames) in %.1f s, %.2f demos/s; %d/%d attempts succeeded",
+                cfg.name,
+                stats.committed,
+                stats.frames,
+                stats.seconds,
+                stats.demos_per_s,
+                stats.successes,
+                stats.attempts,
+            )
+    finally:
+        if store is not None:
+            store.close()
+    return results

@@ -1,0 +1,76 @@
+"""Collect scripted-expert demonstrations into a demo store (resumable).
+
+    python recipes/collect_demos.py env=ButtonSequence episodes=200 out=demos/buttons
+    python recipes/collect_demos.py 'env=[ButtonSequence,ButtonCount]' episodes=100 out=demos/memory
+
+One stored frame per env step (the per-step env: base env + StepCounter, no ChunkedActions), so
+training can use windows of stride 1 or H. Rerunning the same command after an interruption
+resumes: finished episodes are kept, a half-written one is discarded. See docs/data.md.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import hydra
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from tqdm import tqdm
+
+from recast_rl.data.collect import CollectStats, collect_demos
+from recast_rl.envs.config import EnvConfig, load_env_config
+
+logger = logging.getLogger("collect_demos")
+
+
+def make_env_configs(cfg: DictConfig) -> list[EnvConfig]:
+    names = list(cfg.env) if isinstance(cfg.env, ListConfig) else [cfg.env]
+    overrides = OmegaConf.to_container(cfg.env_overrides, resolve=True)
+    if cfg.obs_mode is not None:
+        overrides["obs_mode"] = cfg.obs_mode
+    return [load_env_config(str(name), overrides) for name in names]
+
+
+def make_progress(env_cfgs: list[EnvConfig], episodes: int):
+    bars: dict[str, tqdm] = {}
+
+    def progress(env: str, committed: int, target: int, stats: CollectStats) -> None:
+        if env not in bars:
+            bars[env] = tqdm(total=target, initial=committed - 1, desc=env, unit="demo")
+        bar = bars[env]
+        bar.update(1)
+        bar.set_postfix(demos_s=f"{stats.demos_per_s:.2f}", success=f"{stats.successes}/{stats.attempts}")
+        if committed >= target:
+            bar.close()
+
+    return progress
+
+
+@hydra.main(config_path="configs", config_name="collect_demos", version_base=None)
+def main(cfg: DictConfig) -> None:
+    logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    env_cfgs = make_env_configs(cfg)
+    results = collect_demos(
+        cfg.out,
+        env_cfgs,
+        cfg.episodes,
+        chunk_size=cfg.chunk_size,
+        keep_failures=cfg.keep_failures,
+        seed=cfg.seed,
+        max_attempts=cfg.max_attempts,
+        pad_to=OmegaConf.to_container(cfg.pad_to, resolve=True),
+        expert=cfg.expert,
+        progress=make_progress(env_cfgs, cfg.episodes),
+    )
+    for r in results:
+        logger.info(
+            "%s: +%d episodes (%d frames), %d attempts, %.2f demos/s",
+            r.env,
+            r.committed,
+            r.frames,
+            r.attempts,
+            r.demos_per_s,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,148 @@
+"""collect_demos: the library loop in-process (fast) and the Hydra recipe as a subprocess (slow)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from recast_rl import keys
+from recast_rl.data import DemoStore
+from recast_rl.data.collect import collect_demos
+from recast_rl.envs.config import load_env_config
+
+ROOT = Path(__file__).resolve().parents[2]
+RECIPE = ROOT / "recipes" / "collect_demos.py"
+# short, state-only episodes (~30 env steps): one press of the orange button
+ONE_PRESS = {"obs_mode": "state", "task_kwargs": {"chunk_size": 8, "sequence": ["orange"]}}
+
+
+def one_press(name="ButtonSequence", **extra):
+    return load_env_config(name, {**ONE_PRESS, **extra})
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_collect_then_resume_after_an_interruption(tmp_path):
+    out = tmp_path / "store"
+    cfg = one_press()
+
+    def stop_after_two(env, committed, target, stats):
+        if committed == 2:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        collect_demos(out, [cfg], 4, durable=False, progress=stop_after_two)
+    store = DemoStore.open(out, chunk_size=8)
+    assert store.num_episodes == 2
+    before = store.frames().clone()
+    (stats,) = collect_demos(out, [cfg], 4, durable=False)
+    assert stats.committed == 2
+    store = DemoStore.open(out, chunk_size=8)
+    assert store.num_episodes == 4
+    assert (store.frames()[: before.shape[0]] == before).all(), "finished episodes changed on resume"
+    (task,) = store.tasks
+    assert task.name == "ButtonSequence" and task.num_episodes == 4 and task.next_seed == 4
+    assert task.info["task_id"] == "ButtonSequence-v1" and task.info["obs_mode"] == "state"
+    ep = store.episode(3)
+    assert ep[keys.INSTRUCTION] == "press orange once"
+    assert ep[keys.IS_INIT][:, 0].tolist() == [True] + [False] * (ep.shape[0] - 1)
+    assert ep[keys.ACTION].shape == (ep.shape[0], 4) and ep[keys.PROPRIO].shape[0] == ep.shape[0]
+    assert keys.IMAGES not in ep  # obs_mode=state: nothing rendered, nothing stored
+    assert all(e.success for e in store.episodes())
+    # a rerun with the target reached collects nothing
+    assert collect_demos(out, [cfg], 4, durable=False)[0].committed == 0
+
+
+def test_resume_with_another_config_is_refused(tmp_path):
+    collect_demos(tmp_path / "s", [one_press()], 1, durable=False)
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        collect_demos(tmp_path / "s", [one_press(max_episode_steps=150)], 2, durable=False)
+
+
+def test_failures_are_dropped_unless_kept(tmp_path):
+    too_short = one_press(max_episode_steps=4)  # the expert cannot press in 4 steps
+    with pytest.raises(RuntimeError, match="2 attempts gave 0 stored episodes"):
+        collect_demos(tmp_path / "a", [too_short], 1, max_attempts=2, durable=False)
+    assert not (tmp_path / "a").exists()  # nothing stored, no empty store created
+    (stats,) = collect_demos(tmp_path / "b", [too_short], 2, keep_failures=True, durable=False)
+    store = DemoStore.open(tmp_path / "b")
+    assert stats.successes == 0 and [(e.length, e.success) for e in store.episodes()] == [(4, False)] * 2
+
+
+def test_recipe_puts_several_envs_in_one_store(tmp_path):
+    spec = importlib.util.spec_from_file_location("collect_demos_recipe", RECIPE)
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    with initialize_config_dir(config_dir=str(RECIPE.parent / "configs"), version_base=None):
+        cfg = compose(
+            "collect_demos",
+            overrides=[
+                "env=[ButtonSequence,ButtonCount]",
+                "episodes=1",
+                f"out={tmp_path / 'multi'}",
+                "obs_mode=state",
+                "+env_overrides.task_kwargs={chunk_size: 8}",
+                "+env_overrides.max_episode_steps=192",
+                "seed=3",
+            ],
+        )
+    recipe.main(cfg)
+    store = DemoStore.open(tmp_path / "multi", chunk_size=8)
+    assert [t.name for t in store.tasks] == ["ButtonSequence", "ButtonCount"]
+    assert [e.task_id for e in store.episodes()] == [0, 1]
+    texts = [store.episode(i)[keys.INSTRUCTION] for i in range(2)]
+    assert texts[0].startswith("press") and texts[1].startswith("press") and texts[0] != texts[1]
+    window = store.window_sampler(2, 16, stride=8).sample()
+    assert torch.equal(window[keys.TASK_ID][:, 0], window[keys.EPISODE][:, 0])  # task i <-> episode i here
+
+
+def _run_recipe(out: Path, episodes: int, **popen) -> subprocess.Popen:
+    args = [
+        sys.executable,
+        str(RECIPE),
+        "env=ButtonSequence",
+        f"episodes={episodes}",
+        f"out={out}",
+        "obs_mode=state",
+        "+env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}",
+    ]
+    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
+
+
+@pytest.mark.slow
+def test_recipe_resumes_after_being_killed(tmp_path):
+    out = tmp_path / "store"
+    proc = _run_recipe(out, 40)
+    deadline = time.monotonic() + 240
+    committed = 0
+    while committed < 3:  # wait until a few episodes are committed, then kill mid-collection
+        assert proc.poll() is None, proc.stdout.read()
+        assert time.monotonic() < deadline, "collection did not start in time"
+        time.sleep(0.2)
+        meta = out / "metadata.json"
+        committed = json.loads(meta.read_text())["num_episodes"] if meta.exists() else 0
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    store = DemoStore.open(out)  # verifies bookkeeping columns of the committed rows
+    killed_at = store.num_episodes
+    assert 3 <= killed_at < 40
+    before = store.frames().clone()
+    proc = _run_recipe(out, killed_at + 3)
+    log, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 0, log
+    store = DemoStore.open(out)
+    assert store.num_episodes == killed_at + 3
+    assert (store.frames()[: before.shape[0]] == before).all()
+    assert store.tasks[0].next_seed == killed_at + 3
