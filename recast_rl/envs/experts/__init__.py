@@ -1,6 +1,50 @@
-"""Scripted experts: ``expert.reset(env, seed)`` then ``expert.act(env) -> [num_envs, 4]`` each env step."""
+"""Scripted experts on privileged state, one interface for every task.
+
+    expert = make_expert("ButtonSequence-v1")
+    obs, info = env.reset(seed=s)          # env: the raw ManiSkill env (gym.make(...) or .unwrapped)
+    expert.reset(env, seed=s)
+    while not done:
+        action = expert.act(env)           # float32 [num_envs, 4], pd_ee_delta_pos (xyz in [-1, 1], gripper)
+        obs, reward, terminated, truncated, info = env.step(action)
+"""
+
+from __future__ import annotations
 
 from recast_rl.envs.experts.base import Expert
 from recast_rl.envs.experts.button_expert import ButtonExpert
+from recast_rl.envs.experts.markov_experts import (
+    MARKOV_EXPERTS,
+    PickCubeExpert,
+    PushCubeExpert,
+    StackCubeExpert,
+    WaypointExpert,
+)
 
-__all__ = ["ButtonExpert", "Expert"]
+MEMORY_TASK_IDS: tuple[str, ...] = ("ButtonSequence-v1", "ButtonCount-v1", "RememberColor-v1")
+
+
+def expert_task_ids() -> list[str]:
+    """Every task id with a scripted expert."""
+    return sorted([*MEMORY_TASK_IDS, *MARKOV_EXPERTS])
+
+
+def make_expert(task_id: str) -> Expert:
+    """A fresh expert for ``task_id``; raises ``KeyError`` listing the task ids that have one."""
+    if task_id in MEMORY_TASK_IDS:
+        return ButtonExpert()
+    if task_id in MARKOV_EXPERTS:
+        return MARKOV_EXPERTS[task_id]()
+    raise KeyError(f"no scripted expert for task {task_id!r}; experts exist for {expert_task_ids()}")
+
+
+__all__ = [
+    "MEMORY_TASK_IDS",
+    "ButtonExpert",
+    "Expert",
+    "PickCubeExpert",
+    "PushCubeExpert",
+    "StackCubeExpert",
+    "WaypointExpert",
+    "expert_task_ids",
+    "make_expert",
+]
