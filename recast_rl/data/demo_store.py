@@ -246,12 +246,10 @@ class DemoStore:
             if diff:
                 raise StoreMismatchError(f"schema of {path} differs from the expected one:\n  " + "\n  ".join(diff))
         cls._check_files(path, meta)
-        store = cls(path, meta, writable=writable)
-        if writable:
-            store._acquire_lock()
+        store = cls(path, meta, writable=False)
         if verify:
             store._verify_rows()
-        return store
+        return store._acquire_lock() if writable else store
 
     @classmethod
     def open_or_create(

@@ -212,4 +212,7 @@ def check_episode(episode: TensorDictBase, schema: Iterable[FieldSpec]) -> int:
                 f"field {key_str(key)}: received {list(value.shape[1:])} {value.dtype} per frame, "
                 f"expected {spec.describe()}"
             )
+        if value.dtype.is_floating_point and not torch.isfinite(value).all():
+            frame = int((~torch.isfinite(value)).reshape(length, -1).any(1).nonzero()[0])
+            raise SchemaError(f"field {key_str(key)}: non-finite value at frame {frame} of {length}")
     return length

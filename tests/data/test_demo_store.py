@@ -76,6 +76,10 @@ def test_episode_with_wrong_fields_is_rejected(filled_store, make_episode):
     ep["velocity"] = torch.zeros(4, 3)
     with pytest.raises(SchemaError, match=r"unexpected \['velocity'\]"):
         filled_store.add_episode(ep, task="A", instruction="x")
+    ep = make_episode(4)
+    ep[keys.ACTION][2, 1] = float("nan")
+    with pytest.raises(SchemaError, match="field action: non-finite value at frame 2 of 4"):
+        filled_store.add_episode(ep, task="A", instruction="x")
     ep = make_episode(4).exclude(keys.TASK_STATE)
     with pytest.raises(SchemaError, match=r"missing \['task_state'\]"):
         filled_store.add_episode(ep, task="A", instruction="x")
