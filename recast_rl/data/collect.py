@@ -34,16 +34,10 @@ from recast_rl import keys
 from recast_rl.data.demo_store import METADATA, DemoStore
 from recast_rl.data.schema import key_str, schema_from_episode
 from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.experts import make_expert
 from recast_rl.envs.factory import make_base_env
 
 logger = logging.getLogger(__name__)
-
-#: task id -> "module:Class" of its scripted expert (``expert.reset(env, seed)``, ``expert.act(env)``)
-EXPERTS: dict[str, str] = {
-    "ButtonSequence-v1": "recast_rl.envs.experts.button_expert:ButtonExpert",
-    "ButtonCount-v1": "recast_rl.envs.experts.button_expert:ButtonExpert",
-    "RememberColor-v1": "recast_rl.envs.experts.button_expert:ButtonExpert",
-}
 
 #: the observation fields a frame stores (those the env gives), plus the per-step action
 STORED_FIELDS: tuple[NestedKey, ...] = (keys.IMAGES, keys.PROPRIO, keys.TASK_STATE, keys.ACTION)
@@ -80,14 +74,10 @@ def make_collection_env(cfg: EnvConfig) -> TransformedEnv:
 
 
 def load_expert(cfg: EnvConfig, spec: str | None = None) -> Any:
-    """The scripted expert of ``cfg.task_id`` (or ``spec`` = ``"module:Class"``), constructed."""
+    """The scripted expert of ``cfg.task_id`` (:func:`recast_rl.envs.experts.make_expert`), or the
+    class ``spec`` = ``"module:Class"`` constructed without arguments."""
     if spec is None:
-        if cfg.task_id not in EXPERTS:
-            raise KeyError(
-                f"no scripted expert registered for task {cfg.task_id!r} (env config {cfg.name!r}); "
-                f"tasks with experts: {sorted(EXPERTS)}; pass expert='module:Class' to use another"
-            )
-        spec = EXPERTS[cfg.task_id]
+        return make_expert(cfg.task_id)
     module, _, name = spec.partition(":")
     if not name:
         raise ValueError(f"expert spec {spec!r}: expected 'module:Class'")

@@ -10,7 +10,7 @@ keep_failures: false   # also store failed episodes (episode_success=False)
 seed: 0                # first reset seed of an env new to the store (resumes continue from the store's next_seed)
 max_attempts: null     # per env and call; null: 10 x episodes
 pad_to: {}             # zero-pad low-dim fields so several tasks share a schema, e.g. {task_state: 32}
-expert: null           # "module:Class" overriding the task -> expert table of recast_rl.data.collect
+expert: null           # "module:Class" overriding recast_rl.envs.experts.make_expert(task_id)
 env_overrides: {}      # extra EnvConfig fields for every env, e.g. {max_episode_steps: 200}
 log_level: INFO
 
