@@ -15,16 +15,33 @@ from recast_rl.envs.factory import make_base_env, make_env
 ALL_CONFIGS = sorted(p.stem for p in Path(ENVS_DIR).glob("*.yaml"))
 
 
-@pytest.mark.parametrize("name", ALL_CONFIGS)
-def test_check_env_specs_every_shipped_config(name):
-    env = make_env(load_env_config(name))
+def _check_config(name: str, overrides: dict) -> None:
+    env = make_env(load_env_config(name, overrides))
     try:
         check_env_specs(env)
         td = env.reset()
-        assert isinstance(td[keys.INSTRUCTION], str) and td[keys.INSTRUCTION] in env.base_env.instructions
+        text = td[keys.INSTRUCTION]
+        assert isinstance(text, str)
+        if env.base_env.hooks.instruction is None:  # drawn from the config; tasks may write their own
+            assert text in env.base_env.instructions
         assert td.get(keys.PROPRIO).dtype == torch.float32
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("name", ALL_CONFIGS)
+def test_check_env_specs_every_config_state_obs(name):
+    _check_config(name, {"obs_mode": "state"})
+
+
+def test_check_env_specs_shipped_camera_config():
+    _check_config("PickCube", {})  # rgb+state as shipped
+
+
+@pytest.mark.slow  # every config with its shipped obs mode (cameras): ~5-15 s each on 2 cores
+@pytest.mark.parametrize("name", ALL_CONFIGS)
+def test_check_env_specs_every_config_as_shipped(name):
+    _check_config(name, {})
 
 
 @pytest.fixture(scope="module")
