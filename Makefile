@@ -12,7 +12,7 @@ $(PY):
 	$(PY) -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install -e '.[dev]'
+	$(PY) -m pip install -e '.[dev,vlm]'
 	touch $@
 
 # SAPIEN needs Vulkan even for state obs: lavapipe (Mesa 25) unpacked into third_party/vulkan/.

@@ -8,7 +8,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.envs.transforms import MultiAction
 
 from recast_rl import keys
-from recast_rl.envs.stateful_env import StatefulTransformedEnv
+from recast_rl.envs.transforms import ChunkedActions
 from recast_rl.model import flow
 from recast_rl.policy import MissingPolicyStateError, RecastPolicy
 from tests.support.toy_env import ToyEnv
@@ -27,8 +27,8 @@ def _policy(memory="shared", seed=0):
 
 
 def _env(policy, episode_lens=(9,)):
-    transforms = Compose(MultiAction(), InitTracker(), policy.make_tensordict_primer())
-    return StatefulTransformedEnv(ToyEnv(episode_lens), transforms)
+    transforms = Compose(ChunkedActions(), InitTracker(), policy.make_tensordict_primer())
+    return TransformedEnv(ToyEnv(episode_lens), transforms)
 
 
 def _replay_call(policy, frame, noise):
@@ -108,8 +108,8 @@ def test_batched_envs_with_different_episode_lengths_reset_per_env():
             _assert_state_equal(state, expected)
 
 
-def test_plain_transformed_env_loses_the_last_update_of_an_episode():
-    """Why StatefulTransformedEnv exists: TorchRL's skipped-step path overwrites ("next", state)."""
+def test_plain_multi_action_loses_the_last_update_of_an_episode():
+    """Why ChunkedActions re-sets the policy's next state: TorchRL's skipped-step path overwrites it."""
     policy = _policy()
     env = TransformedEnv(ToyEnv((9,)), Compose(MultiAction(), InitTracker(), policy.make_tensordict_primer()))
     with torch.no_grad():

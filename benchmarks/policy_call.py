@@ -1,0 +1,95 @@
+"""Wall time of one action-expert call: RecastVLA vs Matched Base vs layer-local, side by side.
+
+One call = cross-attention keys/values of given VL tokens, K Euler evaluations of the DiT (every
+evaluation reads W_t) and, with memory, one write step from the K evaluations' features. The
+three organisations share the same DiT code and weights shape; only the memory differs. Timings
+are interleaved (A, B, C, A, B, C, ...) so machine noise hits all three alike; the median is
+reported, with the FLOP ratio from ``torch.utils.flop_counter`` next to the time ratio.
+
+    python benchmarks/policy_call.py                    # small and paper, batch 1 and 8
+    python benchmarks/policy_call.py --presets small --repeats 50
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from recast_rl.config import preset
+from recast_rl.model import flow
+from recast_rl.model.action_expert import ActionExpert
+from recast_rl.model.memory import build_memory
+
+MEMORIES = ("none", "shared", "layer_local")
+
+
+def build(preset_name: str, memory_kind: str, context_len: int, batch: int):
+    torch.manual_seed(0)
+    cfg = preset(preset_name, memory_kind=memory_kind)
+    expert, memory = ActionExpert(cfg.expert).eval(), build_memory(memory_kind, cfg.memory).eval()
+    tokens = torch.randn(batch, context_len, cfg.expert.context_dim)  # [B, L, D_ctx]
+    mask = torch.ones(batch, context_len, dtype=torch.bool)
+    state = memory.initial_state(batch)
+    noise = torch.randn(1, batch, cfg.expert.chunk_size, cfg.expert.action_dim)
+
+    @torch.no_grad()
+    def call() -> None:
+        context = expert.encode_context(tokens, mask)
+        actions, feats, taus = noise, [], []
+        for tau_c in flow.euler_grid(cfg.num_flow_steps):
+            tau = torch.full((1, batch), tau_c)
+            v, z = expert(actions, tau, context, memory, state)
+            actions = actions + v / cfg.num_flow_steps
+            feats.append(z)
+            taus.append(tau)
+        memory.update(state, torch.cat(feats), torch.cat(taus))
+
+    return call
+
+
+def flops(call) -> int:
+    with FlopCounterMode(display=False) as counter:
+        call()
+    return counter.get_total_flops()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", nargs="+", default=["small", "paper"])
+    parser.add_argument("--batches", nargs="+", type=int, default=[1, 8])
+    parser.add_argument("--context-len", type=int, default=64, help="VL tokens per env")
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    print(f"torch {torch.__version__}, {args.threads} threads, context_len={args.context_len}, K=4, H=8")
+    header = (f"{'preset':<7}{'batch':>6}" + "".join(f"{m + ' ms':>16}" for m in MEMORIES)
+              + f"{'shared/base':>13}{'local/base':>12}{'flops s/b':>11}{'flops l/b':>11}")
+    print(header)
+    print("-" * len(header))
+    for name in args.presets:
+        for batch in args.batches:
+            calls = {m: build(name, m, args.context_len, batch) for m in MEMORIES}
+            counted = {m: flops(c) for m, c in calls.items()}
+            for c in calls.values():  # warm-up
+                c()
+            times: dict[str, list[float]] = {m: [] for m in MEMORIES}
+            for _ in range(args.repeats):
+                for m, c in calls.items():
+                    start = time.perf_counter()
+                    c()
+                    times[m].append(time.perf_counter() - start)
+            med = {m: statistics.median(t) * 1e3 for m, t in times.items()}
+            row = f"{name:<7}{batch:>6}" + "".join(f"{med[m]:>16.2f}" for m in MEMORIES)
+            row += f"{med['shared'] / med['none']:>13.3f}{med['layer_local'] / med['none']:>12.3f}"
+            row += f"{counted['shared'] / counted['none']:>11.3f}{counted['layer_local'] / counted['none']:>11.3f}"
+            print(row, flush=True)
+
+
+if __name__ == "__main__":
+    main()
