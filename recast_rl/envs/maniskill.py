@@ -133,6 +133,8 @@ class ManiSkillEnv(EnvBase):
         self._sim = self._gym_env.unwrapped  # ManiSkill BaseEnv: no TimeLimit / auto-reset wrappers
         if robot is not None and self._sim.agent.uid != robot:
             raise ValueError(f"robot={robot!r} for task {task_id}; this task's robot is {self._sim.agent.uid!r}")
+        if not hasattr(type(self._sim.agent), "tcp_pose"):
+            raise AttributeError(f"robot {type(self._sim.agent).__name__} has no tcp_pose; proprio needs it")
         batch_size = torch.Size([]) if num_envs == 1 else torch.Size([num_envs])
         super().__init__(device=self._sim.device, batch_size=batch_size)
 
@@ -140,7 +142,7 @@ class ManiSkillEnv(EnvBase):
         self._instruction_rng = np.random.default_rng(0)
         self._instruction_now: list[str] = [self.instructions[0]] * num_envs
         self._images: dict[str, torch.Tensor] = {}  # camera -> uint8 [N, C, H, W], last rendered
-        self._last_out: TensorDictBase | None = None  # previous step output (masked envs reuse it)
+        self._last_out: TensorDictBase | None = None  # num_envs > 1: previous output (masked envs reuse it)
         self.cameras: tuple[str, ...] = ()
         if self.use_images:
             self.cameras = tuple(self._sim.scene.sensors.keys())
@@ -199,11 +201,8 @@ class ManiSkillEnv(EnvBase):
     # --- observation pieces ------------------------------------------------------------------------
     def _proprio(self, obs: Mapping[str, Any]) -> torch.Tensor:
         """Robot joint positions (gripper fingers included) and TCP position, float ``[N, dq + 3]``."""
-        agent = self._sim.agent
-        if not hasattr(agent, "tcp_pose"):
-            raise AttributeError(f"robot {type(agent).__name__} has no tcp_pose; proprio needs it")
         qpos = obs["agent"]["qpos"]  # [N, dq]
-        tcp = agent.tcp_pose.p  # [N, 3]
+        tcp = self._sim.agent.tcp_pose.p  # [N, 3]
         return torch.cat([qpos, tcp], dim=-1).float()
 
     def _render(self) -> dict[str, torch.Tensor]:
@@ -232,12 +231,18 @@ class ManiSkillEnv(EnvBase):
     def _out(self, tensors: dict[Any, torch.Tensor]) -> TensorDict:
         """TensorDict of batch ``self.batch_size`` from ``[N, ...]`` tensors, plus the instruction."""
         B = self.batch_size
-        td = TensorDict({k: v.reshape(*B, *v.shape[1:]) for k, v in tensors.items()}, batch_size=B, device=self.device)
+        source: dict[str, Any] = {}
+        for key, value in tensors.items():
+            value = value.reshape(*B, *value.shape[1:])
+            if isinstance(key, tuple):  # one level of nesting: images/<camera>, eval/<flag>
+                source.setdefault(key[0], {})[key[1]] = value
+            else:
+                source[key] = value
         if B:
-            td.set(keys.INSTRUCTION, NonTensorStack(*(NonTensorData(s) for s in self._instruction_now)))
+            source[keys.INSTRUCTION] = NonTensorStack(*(NonTensorData(s) for s in self._instruction_now))
         else:
-            td.set_non_tensor(keys.INSTRUCTION, self._instruction_now[0])
-        return td
+            source[keys.INSTRUCTION] = NonTensorData(self._instruction_now[0])
+        return TensorDict(source, batch_size=B, device=self.device)
 
     def _observe(self, obs: Mapping[str, Any], info: Mapping[str, Any], render: bool) -> dict[Any, torch.Tensor]:
         out: dict[Any, torch.Tensor] = {keys.PROPRIO: self._proprio(obs)}
@@ -248,13 +253,12 @@ class ManiSkillEnv(EnvBase):
         if self.use_task_state:
             out[keys.TASK_STATE] = self.hooks.task_state(self._sim, obs, info)
         out[keys.SUCCESS] = info["success"].reshape(-1, 1).bool()
-        flags = self._eval_flags(info)
-        if flags != self.eval_flags:
-            raise RuntimeError(
-                f"task {self.task_id} evaluate() returned bool flags {flags}; expected the flags "
-                f"{self.eval_flags} it returned at construction"
-            )
-        for f in flags:
+        for f in self.eval_flags:
+            if f not in info:
+                raise RuntimeError(
+                    f"task {self.task_id} evaluate() returned {sorted(info)}; expected the bool flags "
+                    f"{self.eval_flags} it returned at construction"
+                )
             out[keys.eval_flag_key(f)] = info[f].reshape(-1, 1)
         return out
 
@@ -262,10 +266,10 @@ class ManiSkillEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get(keys.RESET_MASK, None)
         mask = None if mask is None else mask.reshape(self.num_envs)  # [N]
-        if mask is not None and not mask.any():
-            if self._last_out is None:
-                raise RuntimeError("partial reset with an all-False '_reset' before any full reset")
-            return self._last_out.exclude(*self.full_done_spec.keys(True, True), keys.REWARD).clone()
+        if mask is not None and not mask.any():  # nothing to reset: observe the current state
+            info = self._sim.get_info()
+            out = self._observe(self._sim.get_obs(info, unflattened=True), info, render=True)
+            return self._out(out)
         env_idx = None if mask is None or mask.all() else mask.nonzero().squeeze(-1)
         options = {} if env_idx is None else {"env_idx": env_idx}
         seed = None
@@ -277,8 +281,9 @@ class ManiSkillEnv(EnvBase):
         false = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
         out.update({keys.DONE: false, keys.TERMINATED: false, keys.TRUNCATED: false})
         td = self._out(out)
-        self._last_out = td.clone()
-        self._last_out.set(keys.REWARD, torch.zeros(*self.batch_size, 1, device=self.device))
+        if self.num_envs > 1:
+            self._last_out = td.clone()
+            self._last_out.set(keys.REWARD, torch.zeros(*self.batch_size, 1, device=self.device))
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -305,7 +310,8 @@ class ManiSkillEnv(EnvBase):
             for key, old in self._last_out.exclude(keys.INSTRUCTION).items(True, True):
                 new = td.get(key)
                 td.set(key, torch.where(keep.reshape(*keep.shape, *([1] * (new.ndim - keep.ndim))), old, new))
-        self._last_out = td.copy()
+        if self.num_envs > 1:
+            self._last_out = td.copy()
         return td
 
     def _set_seed(self, seed: int | None) -> None:
