@@ -193,3 +193,34 @@ def test_velocity_shapes_and_single_eval_form():
     assert z.shape[:3] == (3, policy.config.memory.num_sites, 2)
     v1, _ = policy.velocity(obs, x[0], tau[0], state)
     torch.testing.assert_close(v1, v[0], rtol=1e-5, atol=1e-6)
+
+
+def test_a_loaded_policy_acts_like_the_saved_one_on_raw_observations():
+    policy = _policy()
+    policy.normalizer.set_statistics("proprio", torch.arange(5.0), torch.full((5,), 2.0))
+    policy.normalizer.set_statistics("action", torch.full((3,), 0.5), torch.full((3,), 0.2))
+    clone = RecastPolicy.from_preset("tiny", **OBS).eval()
+    clone.load_state_dict(policy.state_dict())
+    raw = {keys.PROPRIO: torch.randn(5), keys.TASK_STATE: torch.randn(4), keys.INSTRUCTION: "press blue twice"}
+    chunks = []
+    for p in (policy, clone):
+        p.noise_generator = torch.Generator().manual_seed(3)
+        p.reset()
+        chunks.append(torch.stack([p.act(raw), p.act(raw)]))
+    torch.testing.assert_close(chunks[0], chunks[1])
+
+
+@pytest.mark.parametrize("memory", ["shared", "layer_local"])
+def test_a_later_call_trains_every_memory_parameter_through_the_update(memory):
+    """An action loss at call 2 reaches the write path of call 1 (key/value, gate, step size, W_0)."""
+    policy = _policy(memory).train()
+    obs = ToyEnv((9, 9)).reset()
+    h = policy.config.expert.chunk_size
+    state = policy.initial_state(2)
+    x, tau = torch.randn(2, 2, h, 3), torch.rand(2, 2)
+    _, z = policy.velocity(obs, x, tau, state)
+    state = policy.memory.update(state, z, tau)
+    v, _ = policy.velocity(obs, x, tau, state)
+    v.pow(2).mean().backward()
+    for name, p in policy.memory.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
