@@ -4,7 +4,11 @@ Every press starts from the home region: the expert moves to a home target drawn
 decision (uniform jitter around ``HOME_POS``), waits a random dwell of 0 or 1 policy calls, then
 reads the next button from the env's privileged program and progress, presses it and returns.
 The home target, the dwell and the approach do not depend on progress, so the arm's pose at a
-decision frame reveals nothing about how many presses were made.
+decision frame reveals nothing about how many presses were made. Two details make that hold for
+the first decision too (which starts from ManiSkill's rest pose, not from a button): every return
+ends with the same short descent onto the home target, and the expert decides only once the arm
+and the fingers have settled (privileged joint velocities), so the residual tracking error and
+the closing gripper carry no trace of where the arm came from.
 """
 
 from __future__ import annotations
@@ -25,8 +29,10 @@ from recast_rl.envs.tasks.button_base import (
 )
 
 HOME_JITTER_XY = 0.015  # uniform +- jitter of the home target, drawn per decision
-HOME_JITTER_Z = 0.01
-HOME_TOLERANCE = 0.004  # m: at home when the TCP is this close to the home target
+HOME_JITTER_Z = 0.015
+HOME_TOLERANCE = 0.001  # m: at home when the TCP is this close to the home target ...
+SETTLE_QVEL = 0.05  # rad/s: ... and every joint (fingers included) is slower than this
+PRE_HOME_LIFT = 0.015  # every return to home ends with the same short descent from this height above it
 APPROACH_CLEARANCE = 0.015  # fingertip height above the cap top before descending
 APPROACH_TOLERANCE = 0.006
 PRESS_OVERSHOOT = 0.003  # push the fingertip this far past the press threshold
@@ -35,12 +41,13 @@ DWELL_PROBABILITY = 0.5  # chance of a dwell of one policy call before a press
 
 
 class Phase(enum.IntEnum):
-    TO_HOME = 0
-    DWELL = 1
-    APPROACH = 2
-    PRESS = 3
-    RISE = 4
-    HOLD = 5  # program done: stay at home
+    PRE_HOME = 0  # above the home target
+    TO_HOME = 1  # down onto it, then settle
+    DWELL = 2
+    APPROACH = 3
+    PRESS = 4
+    RISE = 5
+    HOLD = 6  # program done: stay at home
 
 
 class ButtonExpert:
@@ -58,7 +65,7 @@ class ButtonExpert:
         base = self._check(env)
         self._rng = np.random.default_rng(seed)
         e = base.num_envs
-        self._phase = [Phase.TO_HOME] * e
+        self._phase = [Phase.PRE_HOME] * e
         self._home = [self._draw_home() for _ in range(e)]
         self._dwell_left = [0] * e
         self._target_button = [-1] * e
@@ -85,6 +92,7 @@ class ButtonExpert:
         length = base.program_length.cpu().numpy()
         presses = base.num_presses.cpu().numpy()
         buttons = base.button_positions.cpu().numpy()  # [E, N, 3]
+        settled = (base.agent.robot.get_qvel().abs().amax(-1) < SETTLE_QVEL).cpu().numpy()  # [E]
         targets = np.zeros((base.num_envs, 3))
         decision = np.zeros(base.num_envs, dtype=bool)
         for i in range(base.num_envs):
@@ -94,7 +102,11 @@ class ButtonExpert:
                 approach = buttons[i, b].copy()
                 approach[2] = CAP_REST_TOP + APPROACH_CLEARANCE + TCP_TIP_OFFSET
             phase = self._phase[i]
-            if phase == Phase.TO_HOME and ready[i] and np.linalg.norm(tcp[i] - self._home[i]) < HOME_TOLERANCE:
+            pre_home = self._home[i] + np.array([0.0, 0.0, PRE_HOME_LIFT])
+            if phase == Phase.PRE_HOME and np.linalg.norm(tcp[i] - pre_home) < APPROACH_TOLERANCE:
+                phase = Phase.TO_HOME
+            home_err = np.linalg.norm(tcp[i] - self._home[i])
+            if phase == Phase.TO_HOME and ready[i] and settled[i] and home_err < HOME_TOLERANCE:
                 phase = Phase.DWELL
                 self._dwell_left[i] = base.chunk_size if self._rng.random() < DWELL_PROBABILITY else 0
             if phase == Phase.DWELL:
@@ -116,11 +128,13 @@ class ButtonExpert:
             if phase == Phase.PRESS and presses[i] > self._presses_at_start[i]:
                 phase = Phase.RISE
             if phase == Phase.RISE and tcp[i, 2] > approach[2] - APPROACH_TOLERANCE:
-                phase = Phase.TO_HOME
+                phase = Phase.PRE_HOME
                 self._home[i] = self._draw_home()
                 self._target_button[i] = -1
             self._phase[i] = phase
-            if phase in (Phase.TO_HOME, Phase.DWELL, Phase.HOLD):
+            if phase == Phase.PRE_HOME:
+                targets[i] = pre_home
+            elif phase in (Phase.TO_HOME, Phase.DWELL, Phase.HOLD):
                 targets[i] = self._home[i]
             elif phase == Phase.PRESS:
                 targets[i] = approach

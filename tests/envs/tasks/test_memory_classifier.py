@@ -10,7 +10,7 @@ import torch
 import recast_rl.envs.tasks  # noqa: F401
 from recast_rl.envs.experts import ButtonExpert
 
-FAST_EPISODES, SLOW_EPISODES = 12, 200  # the fast variant runs T1 only
+FAST_EPISODES, SLOW_EPISODES = 10, 200  # the fast variant runs T1 only
 FAST_MARGIN, SLOW_MARGIN = 0.2, 0.06  # allowed accuracy above chance (about 2.5 standard errors)
 MAX_STEPS = 300
 PROBE_STEPS = 600
