@@ -90,6 +90,43 @@ def torchrl_stack_state(task: str, steps: int, actions: torch.Tensor, H: int) ->
     return run
 
 
+def stubbed_sim(env_base, steps: int, step_fn: Callable[[], None]) -> float:
+    """Seconds per env step of the TorchRL layers alone: the ManiSkill step is replaced by a
+    constant result, so what remains is the wrapper + TorchRL cost (independent of machine load)."""
+    sim = env_base._sim
+    result = sim.step(torch.zeros(env_base.action_spec.shape[-1]))
+    real_step, sim.step = sim.step, (lambda action: result)
+    try:
+        t0 = time.perf_counter()
+        step_fn()
+        return (time.perf_counter() - t0) / steps
+    finally:
+        sim.step = real_step
+
+
+def wrapper_cost(task: str, steps: int, H: int) -> dict[str, float]:
+    base = make_base_env(EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL))
+    stack = make_env(
+        EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL, chunk_size=H, max_episode_steps=LONG)
+    )
+    a, chunk = torch.zeros(base.action_spec.shape[-1]), torch.zeros(H, base.action_spec.shape[-1])
+
+    def run_base() -> None:
+        td = base.reset()
+        for _ in range(steps):
+            _, td = base.step_and_maybe_reset(td.set(keys.ACTION, a))
+
+    def run_stack() -> None:
+        td = stack.reset()
+        for _ in range(steps // H):
+            _, td = stack.step_and_maybe_reset(td.set(keys.ACTION, chunk))
+
+    return {
+        "ManiSkillEnv step_and_maybe_reset": stubbed_sim(base, steps, run_base),
+        f"make_env stack, H={H} chunks": stubbed_sim(stack.base_env, steps - steps % H, run_stack),
+    }
+
+
 def camera_stack(task: str, calls: int, H: int, every_step: bool) -> Callable[[], float]:
     cfg = EnvConfig(task_id=task, obs_mode="rgb", control_mode=CONTROL, chunk_size=H, max_episode_steps=LONG)
     if every_step:  # torchrl's MultiAction: no "_render" hint, the base env renders every step
@@ -157,6 +194,13 @@ def main() -> None:
     print("| variant | env steps/s | time vs raw |\n|---|---:|---:|")
     for name, secs in state.items():
         print(f"| {name} | {args.steps / secs:.0f} | {secs / raw:.3f} |")
+
+    cost = wrapper_cost(args.task, args.steps, args.chunk)
+    print("\n## wrapper + TorchRL cost alone (ManiSkill step stubbed out)")
+    print("| variant | ms per env step | share of a raw step |\n|---|---:|---:|")
+    raw_step = raw / args.steps
+    for name, secs in cost.items():
+        print(f"| {name} | {1e3 * secs:.3f} | {secs / raw_step:.1%} |")
 
     cam = best_of(
         max(1, args.rounds - 1),
