@@ -90,21 +90,25 @@ def torchrl_stack_state(task: str, steps: int, actions: torch.Tensor, H: int) ->
     return run
 
 
-def stubbed_sim(env_base, steps: int, step_fn: Callable[[], None]) -> float:
-    """Seconds per env step of the TorchRL layers alone: the ManiSkill step is replaced by a
-    constant result, so what remains is the wrapper + TorchRL cost (independent of machine load)."""
+def stubbed_sim(env_base, steps: int, step_fn: Callable[[], None], rounds: int) -> float:
+    """Seconds per env step of the TorchRL layers alone (best of ``rounds``): the ManiSkill step
+    is replaced by a constant result, so what remains is the wrapper + TorchRL cost."""
     sim = env_base._sim
     result = sim.step(torch.zeros(env_base.action_spec.shape[-1]))
     real_step, sim.step = sim.step, (lambda action: result)
     try:
-        t0 = time.perf_counter()
-        step_fn()
-        return (time.perf_counter() - t0) / steps
+        step_fn()  # warm-up
+        best = float("inf")
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            step_fn()
+            best = min(best, time.perf_counter() - t0)
+        return best / steps
     finally:
         sim.step = real_step
 
 
-def wrapper_cost(task: str, steps: int, H: int) -> dict[str, float]:
+def wrapper_cost(task: str, steps: int, H: int, rounds: int) -> dict[str, float]:
     base = make_base_env(EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL))
     stack = make_env(
         EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL, chunk_size=H, max_episode_steps=LONG)
@@ -122,8 +126,8 @@ def wrapper_cost(task: str, steps: int, H: int) -> dict[str, float]:
             _, td = stack.step_and_maybe_reset(td.set(keys.ACTION, chunk))
 
     return {
-        "ManiSkillEnv step_and_maybe_reset": stubbed_sim(base, steps, run_base),
-        f"make_env stack, H={H} chunks": stubbed_sim(stack.base_env, steps - steps % H, run_stack),
+        "ManiSkillEnv step_and_maybe_reset": stubbed_sim(base, steps, run_base, rounds),
+        f"make_env stack, H={H} chunks": stubbed_sim(stack.base_env, steps - steps % H, run_stack, rounds),
     }
 
 
@@ -195,7 +199,7 @@ def main() -> None:
     for name, secs in state.items():
         print(f"| {name} | {args.steps / secs:.0f} | {secs / raw:.3f} |")
 
-    cost = wrapper_cost(args.task, args.steps, args.chunk)
+    cost = wrapper_cost(args.task, args.steps, args.chunk, args.rounds)
     print("\n## wrapper + TorchRL cost alone (ManiSkill step stubbed out)")
     print("| variant | ms per env step | share of a raw step |\n|---|---:|---:|")
     raw_step = raw / args.steps

@@ -5,7 +5,7 @@
     TransformedEnv(
         ManiSkillEnv(task, obs_mode, control_mode, ...),    # one env step = one ManiSkill control step
         Compose(
-            StepCounter(max_episode_steps),                 # inside the chunk: counts env steps
+            ChunkStepCounter(max_episode_steps),            # inside the chunk: counts env steps
             ChunkedActions(),                               # MultiAction: actions [.., H, d_a]
             InitTracker(),                                  # outside: once per policy call
             policy.make_tensordict_primer(),                # outside: fast state advances once per call
@@ -23,11 +23,11 @@ import importlib.util
 import logging
 from typing import Any
 
-from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, StepCounter, TransformedEnv
+from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, TransformedEnv
 
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.maniskill import ManiSkillEnv
-from recast_rl.envs.transforms import ChunkedActions
+from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
 
 logger = logging.getLogger(__name__)
 
@@ -59,10 +59,10 @@ def make_base_env(cfg: EnvConfig) -> ManiSkillEnv:
 
 
 def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:
-    """Base env + StepCounter (env steps) + ChunkedActions (H per call): one process's part."""
+    """Base env + ChunkStepCounter (env steps) + ChunkedActions (H per call): one process's part."""
     return TransformedEnv(
         make_base_env(cfg),
-        Compose(StepCounter(max_steps=cfg.max_episode_steps), ChunkedActions()),
+        Compose(ChunkStepCounter(max_steps=cfg.max_episode_steps), ChunkedActions()),
     )
 
 

@@ -1,10 +1,11 @@
-"""Transforms of the env stack: chunked actions that render only the chunk's last frame."""
+"""Transforms of the env stack: chunked actions that render only the chunk's last frame, and a
+step counter that does not count the steps a batched env skipped inside a chunk."""
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs.transforms import MultiAction
+from torchrl.envs.transforms import MultiAction, StepCounter
 
 from recast_rl import keys
 
@@ -46,3 +47,29 @@ class ChunkedActions(MultiAction):
             # this call would be lost. Put it at the root so "next" carries it.
             out.update(preset)
         return out
+
+
+class ChunkStepCounter(StepCounter):
+    """:class:`StepCounter` that honours ``"_step"``: an env masked out of a step keeps its count.
+
+    With a batch-locked env (ManiSkill's GPU simulator, ``num_envs > 1``), :class:`MultiAction`
+    keeps stepping the batch after one env is done and masks it with ``"_step"``; torchrl's
+    StepCounter would still add 1 to its ``step_count`` (an episode of 2 steps inside a chunk of
+    4 would report 4). Masked envs keep their count and their done / terminated / truncated.
+    """
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        step = tensordict.get(keys.STEP_MASK, None)  # bool [*B] or None
+        next_tensordict = super()._step(tensordict, next_tensordict)
+        if step is None or step.all():
+            return next_tensordict
+        keep = ~step.reshape(tensordict.shape)  # [*B]
+        held = [*self.step_count_keys, *self.truncated_keys, *self.done_keys, *self.parent.done_keys]
+        for key in dict.fromkeys(held):  # in the input: the values the env had before this step
+            old = tensordict.get(key, None)
+            if old is None:
+                continue
+            new = next_tensordict.get(key)
+            mask = keep.reshape(*keep.shape, *([1] * (new.ndim - keep.ndim)))
+            next_tensordict.set(key, torch.where(mask, old, new))
+        return next_tensordict
