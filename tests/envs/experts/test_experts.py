@@ -9,7 +9,7 @@ from recast_rl.envs.experts.measure import measure_expert
 
 CASES = [
     ("ButtonSequence-v1", {}),  # the training distribution: programs of length 1-4
-    ("ButtonSequence-v1", {"sequence": "T1"}),
+    ("ButtonSequence-v1", {"sequence": "T1", "max_episode_steps": 160}),  # envs/ButtonSequence-T1.yaml
     ("ButtonSequence-v1", {"colors": ["orange", "blue", "green"]}),
     ("ButtonCount-v1", {}),
     ("RememberColor-v1", {}),
