@@ -43,6 +43,10 @@ def unwrap(env: Any) -> BaseEnv:
     return base
 
 
-def move_toward(tcp: torch.Tensor, target: torch.Tensor, gain: float) -> torch.Tensor:
-    """Normalised ee-delta action ``[E, 3]`` that moves the TCP ``[E, 3]`` toward ``target`` ``[E, 3]``."""
-    return (gain * (target - tcp) / EE_DELTA_LIMIT).clamp(-1.0, 1.0)
+def move_toward(tcp: torch.Tensor, target: torch.Tensor, gain: float, max_action: float = 1.0) -> torch.Tensor:
+    """Normalised ee-delta action ``[E, 3]`` that moves the TCP ``[E, 3]`` toward ``target`` ``[E, 3]``.
+
+    ``max_action`` < 1 caps the commanded step: near the edge of the workspace the controller's IK
+    fails on a 10 cm step and the arm stops, while smaller steps still converge.
+    """
+    return (gain * (target - tcp) / EE_DELTA_LIMIT).clamp(-max_action, max_action)
