@@ -54,6 +54,8 @@ BUTTON_POS_JITTER = 0.01  # uniform +- xy jitter of each button, per episode
 HOME_CLEARANCE = 0.05  # fingertip height above the cap tops at the home pose
 HOME_POS = (0.0, 0.0, CAP_REST_TOP + HOME_CLEARANCE + TCP_TIP_OFFSET)  # nominal home TCP position
 HIDDEN_Z = -1.0  # z where objects not in the scene right now are parked (under the table)
+CAMERA_EYE = (0.25, 0.0, 0.22)  # base camera: in front of the row, looking back at the buttons and the arm
+CAMERA_TARGET = (-0.02, 0.0, 0.03)
 
 # --- timing (policy calls of H env steps) --------------------------------------------------------
 DEFAULT_CHUNK_SIZE = 8
@@ -128,7 +130,7 @@ class ButtonTaskEnv(BaseEnv):
     # --- scene -----------------------------------------------------------------------------------
     @property
     def _default_sensor_configs(self) -> list[CameraConfig]:
-        pose = sapien_utils.look_at(eye=[0.3, 0, 0.45], target=[0.0, 0, 0.0])
+        pose = sapien_utils.look_at(eye=CAMERA_EYE, target=CAMERA_TARGET)
         return [CameraConfig("base_camera", pose=pose, width=128, height=128, fov=np.pi / 2, near=0.01, far=100)]
 
     @property
