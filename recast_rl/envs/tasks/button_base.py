@@ -310,17 +310,21 @@ class ButtonTaskEnv(BaseEnv):
         return self._pressed_now
 
     # --- evaluation ------------------------------------------------------------------------------
+    def program_complete(self) -> torch.Tensor:
+        """``[E]`` all presses done, no failure (the hold may still be running). Privileged: kept out of
+        ``evaluate()``, whose flags the TorchRL wrapper publishes next to the observation."""
+        return (self._progress >= self._program_len) & ~self._failed
+
     def evaluate(self) -> dict[str, torch.Tensor]:
-        complete = (self._progress >= self._program_len) & ~self._failed
-        success = complete & (self._steps_since_press >= self.hold_steps)
-        return {"success": success, "fail": self._failed.clone(), "program_complete": complete}
+        success = self.program_complete() & (self._steps_since_press >= self.hold_steps)
+        return {"success": success, "fail": self._failed.clone()}
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict) -> torch.Tensor:
         frac = self._progress.float() / self._program_len.clamp(min=1).float()  # [E]
         nxt = self._program.gather(1, self._progress.clamp(max=MAX_PROGRAM_LENGTH - 1)[:, None])[:, 0]
         target = self._button_pos[torch.arange(self.num_envs, device=self.device), nxt.clamp(min=0)]  # [E, 3]
         dist = torch.linalg.norm(self.agent.tcp.pose.p[:, :2] - target[:, :2], dim=-1)  # [E]
-        reach = (1 - torch.tanh(REWARD_REACH_SCALE * dist)) * ~info["program_complete"]
+        reach = (1 - torch.tanh(REWARD_REACH_SCALE * dist)) * ~self.program_complete()
         reward = REWARD_PER_PRESS * frac * self._program_len.float() + 0.5 * reach
         reward = torch.where(info["success"], torch.full_like(reward, REWARD_SUCCESS), reward)
         return torch.where(info["fail"], torch.full_like(reward, REWARD_FAIL), reward)

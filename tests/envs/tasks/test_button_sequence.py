@@ -60,7 +60,8 @@ def test_wrong_press_fails_and_terminates(make_driver):
 def test_extra_press_after_program_fails(make_driver):
     d = make_driver(ENV, sequence=["orange"])
     d.press(idx(d, "orange"))
-    assert d.info["program_complete"].item() and not d.terminated
+    assert d.base.program_complete().item() and not d.terminated
+    assert set(d.info) == {"elapsed_steps", "success", "fail"}  # no progress flag next to the observation
     d.press(idx(d, "orange"))
     assert d.info["fail"].item() and d.terminated and not d.info["success"].item()
 
@@ -135,3 +136,13 @@ def test_different_histories_give_identical_observations(make_driver):
 def test_episode_limit_is_about_one_and_a_half_expert_lengths():
     assert episode_limit_steps(3, 8) == 160
     assert gym.spec(ENV).max_episode_steps == episode_limit_steps(4, 8)
+
+
+def test_dense_reward_rises_with_progress_and_marks_failure(make_driver):
+    d = make_driver(ENV, sequence=["orange", "orange"], reward_mode="dense")
+    _, r0, *_ = d.env.step(torch.tensor([[0.0, 0.0, 0.0, -1.0]]))
+    d.press(idx(d, "orange"))
+    _, r1, *_ = d.env.step(torch.tensor([[0.0, 0.0, 0.0, -1.0]]))
+    assert r1.item() > r0.item() + 0.5  # one press earns REWARD_PER_PRESS
+    d.press(idx(d, "blue"))
+    assert d.info["fail"].item()
