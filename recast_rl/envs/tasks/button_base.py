@@ -68,6 +68,7 @@ EPISODE_LIMIT_FACTOR = 1.5  # episode limit = this x the expert's longest episod
 # --- reward --------------------------------------------------------------------------------------
 REWARD_PER_PRESS = 1.0
 REWARD_REACH_SCALE = 10.0  # tanh scale of the reaching term (1/m)
+REWARD_REACH_WEIGHT = 0.5  # weight of the reaching term (below one press)
 REWARD_SUCCESS = 5.0
 REWARD_FAIL = -1.0
 
@@ -325,7 +326,7 @@ class ButtonTaskEnv(BaseEnv):
         target = self._button_pos[torch.arange(self.num_envs, device=self.device), nxt.clamp(min=0)]  # [E, 3]
         dist = torch.linalg.norm(self.agent.tcp.pose.p[:, :2] - target[:, :2], dim=-1)  # [E]
         reach = (1 - torch.tanh(REWARD_REACH_SCALE * dist)) * ~self.program_complete()
-        reward = REWARD_PER_PRESS * frac * self._program_len.float() + 0.5 * reach
+        reward = REWARD_PER_PRESS * frac * self._program_len.float() + REWARD_REACH_WEIGHT * reach
         reward = torch.where(info["success"], torch.full_like(reward, REWARD_SUCCESS), reward)
         return torch.where(info["fail"], torch.full_like(reward, REWARD_FAIL), reward)
 
