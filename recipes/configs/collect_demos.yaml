@@ -14,6 +14,10 @@ expert: null           # "module:Class" overriding recast_rl.envs.experts.make_e
 env_overrides: {}      # extra EnvConfig fields for every env, e.g. {max_episode_steps: 200}
 log_level: INFO
 
+defaults:
+  - _self_
+  - override hydra/job_logging: stdout   # log to the terminal only (no collect_demos.log in the cwd)
+
 hydra:
   run:
     dir: .             # write nothing next to the store
