@@ -33,7 +33,8 @@ def build(preset_name: str, memory_kind: str, context_len: int, batch: int):
     expert, memory = ActionExpert(cfg.expert).eval(), build_memory(memory_kind, cfg.memory).eval()
     tokens = torch.randn(batch, context_len, cfg.expert.context_dim)  # [B, L, D_ctx]
     mask = torch.ones(batch, context_len, dtype=torch.bool)
-    state = memory.initial_state(batch)
+    # A materialised state, as in a rollout (the policy's reset/update outputs are dense tensors).
+    state = memory.initial_state(batch).apply(lambda t: t.contiguous())
     noise = torch.randn(1, batch, cfg.expert.chunk_size, cfg.expert.action_dim)
 
     @torch.no_grad()

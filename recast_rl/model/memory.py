@@ -202,17 +202,15 @@ class _FastWeightMemory(nn.Module):
         """Refuse (or reset) envs whose state is non-finite or drifted past max_drift_ratio·‖W_0‖."""
         with torch.no_grad():
             batch = state.batch_size[0]
-            finite = torch.ones(batch, dtype=torch.bool, device=state.device)
             drift_sq = torch.zeros(batch, device=state.device)
             init_sq = torch.zeros((), device=state.device)
             for name in FAST_STATE_FIELDS:
                 w = state.get(name)
                 w0 = self.init_state[name].detach().to(w.device)
-                finite &= torch.isfinite(w).reshape(batch, -1).all(-1)
-                drift_sq += (w - w0).pow(2).reshape(batch, -1).sum(-1)
+                drift_sq += (w - w0).reshape(batch, -1).pow(2).sum(-1)
                 init_sq += w0.pow(2).sum()
-            limit = self.config.max_drift_ratio * init_sq.sqrt()
-            bad = ~finite | (drift_sq.sqrt() > limit)
+            drift = drift_sq.sqrt()  # [B]; a non-finite entry anywhere makes it non-finite
+            bad = ~torch.isfinite(drift) | (drift > self.config.max_drift_ratio * init_sq.sqrt())
             if not bool(bad.any()):
                 return state
             envs = bad.nonzero().flatten().tolist()
