@@ -97,12 +97,12 @@ class RecastPolicy(TensorDictModuleBase):
         """Read camera, proprio, task-state and action sizes from a TorchRL env's specs."""
         obs_spec = env.observation_spec
         spec_keys = set(obs_spec.keys(True, True))
-        cameras = tuple(k[1] for k in spec_keys if isinstance(k, tuple) and k[0] == keys.IMAGES)
+        cameras = tuple(sorted(k[1] for k in spec_keys if isinstance(k, tuple) and k[0] == keys.IMAGES))
         image_size = tuple(obs_spec[(keys.IMAGES, cameras[0])].shape[-2:]) if cameras else (64, 64)
         proprio_dim = obs_spec[keys.PROPRIO].shape[-1] if keys.PROPRIO in spec_keys else 0
         task_state_dim = obs_spec[keys.TASK_STATE].shape[-1] if keys.TASK_STATE in spec_keys else 0
         action_dim = env.full_action_spec[keys.ACTION].shape[-1]
-        return cls.from_preset(name, memory, action_dim=action_dim, cameras=tuple(sorted(cameras)),
+        return cls.from_preset(name, memory, action_dim=action_dim, cameras=cameras,
                                image_size=image_size, proprio_dim=proprio_dim, task_state_dim=task_state_dim,
                                **overrides)
 

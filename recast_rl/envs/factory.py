@@ -62,7 +62,10 @@ def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:
     """Base env + ChunkStepCounter (env steps) + ChunkedActions (H per call): one process's part."""
     return TransformedEnv(
         make_base_env(cfg),
-        Compose(ChunkStepCounter(max_steps=cfg.max_episode_steps), ChunkedActions()),
+        Compose(
+            ChunkStepCounter(max_steps=cfg.max_episode_steps),
+            ChunkedActions(max_episode_steps=cfg.max_episode_steps),
+        ),
     )
 
 
@@ -98,6 +101,14 @@ def make_env(cfg: EnvConfig, policy: Any | None = None, *, num_workers: int = 0)
         if not hasattr(policy, "make_tensordict_primer"):
             raise TypeError(
                 f"policy {type(policy).__name__} has no make_tensordict_primer(); expected a stateful policy"
+            )
+        policy_chunk = getattr(getattr(getattr(policy, "config", None), "expert", None), "chunk_size", None)
+        if policy_chunk is not None and policy_chunk != cfg.chunk_size:
+            raise ValueError(
+                f"policy chunk_size={policy_chunk} differs from the env config's chunk_size={cfg.chunk_size}: "
+                "MultiAction runs as many steps as the policy emits, so the env's per-call timing "
+                "(episode limits, the button tasks' hold) would silently change; build the policy with "
+                f"chunk_size={cfg.chunk_size}"
             )
         outer.append_transform(policy.make_tensordict_primer())
     return outer

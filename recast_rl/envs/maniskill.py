@@ -299,7 +299,8 @@ class ManiSkillEnv(EnvBase):
         if frozen is not None:
             self._sim.set_state_dict(saved, env_idx=frozen)
         done = (terminated | truncated).reshape(-1, 1)  # [N, 1]
-        render = render_flag is None or bool(render_flag.any()) or bool(done.any())
+        newly_done = done if frozen is None else done & step_mask.reshape(-1, 1)  # frozen envs stay done
+        render = render_flag is None or bool(render_flag.any()) or bool(newly_done.any())
         out = self._observe(obs, info, render=self.use_images and render)
         out[keys.REWARD] = reward.reshape(-1, 1).float()
         out[keys.DONE] = done
@@ -311,6 +312,8 @@ class ManiSkillEnv(EnvBase):
             for key, old in self._last_out.exclude(keys.INSTRUCTION).items(True, True):
                 new = td.get(key)
                 td.set(key, torch.where(keep.reshape(*keep.shape, *([1] * (new.ndim - keep.ndim))), old, new))
+            # a skipped step earns nothing (TorchRL's skip convention), not a repeat of the last reward
+            td.set(keys.REWARD, torch.where(keep.reshape(*keep.shape, 1), 0.0, td.get(keys.REWARD)))
         if self.num_envs > 1:
             self._last_out = td.copy()
         return td

@@ -20,20 +20,30 @@ class ChunkedActions(MultiAction):
     call several times cheaper on CPU (``benchmarks/env_throughput.py``).
     """
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, *, max_episode_steps: int | None = None, **kwargs) -> None:
+        """``max_episode_steps``: the step limit of the ``StepCounter`` inside the chunk. The step it
+        truncates is rendered too (the base env cannot see that limit), so the last observation of
+        a truncated episode is never a frame left over from an earlier step."""
         if kwargs.get("stack_observations", False):
             raise ValueError(
                 "stack_observations=True keeps every step's observation, so every frame would have "
                 "to be rendered; use torchrl's MultiAction for that"
             )
+        if max_episode_steps is not None and (not isinstance(max_episode_steps, int) or max_episode_steps <= 0):
+            raise ValueError(f"max_episode_steps={max_episode_steps!r}; expected a positive int or None")
         super().__init__(stack_observations=False, **kwargs)
+        self.max_episode_steps = max_episode_steps
 
     def _write_chunk_action(self, td, index, global_idx, active, *, actions):
         td = super()._write_chunk_action(td, index, global_idx, active, actions=actions)
-        if index == len(actions) - 1:
+        render = torch.full(td.shape, index == len(actions) - 1, dtype=torch.bool, device=td.device)
+        count = td.get(keys.STEP_COUNT, None)  # [*B, 1], env steps taken before this one
+        if self.max_episode_steps is not None and count is not None:
+            render |= (count.reshape(td.shape) + 1) >= self.max_episode_steps  # this step truncates
+        if render.all():
             td.pop(keys.RENDER_MASK, None)  # absent: render
         else:
-            td.set(keys.RENDER_MASK, torch.zeros(td.shape, dtype=torch.bool, device=td.device))
+            td.set(keys.RENDER_MASK, render)
         return td
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -145,3 +145,15 @@ def test_truncation_of_one_env_survives_masked_steps(batched_env):
     assert out.get(keys.DONE).squeeze(-1).tolist() == [True, True, True]
     assert out.get(keys.TRUNCATED).squeeze(-1).tolist() == [False, True, True]
     assert out.get(keys.TERMINATED).squeeze(-1).tolist() == [True, False, False]
+
+
+def test_masked_steps_earn_no_reward(batched_env):
+    """Env 0 succeeds (reward 1) at step 2; the two steps it is masked out of add nothing."""
+    env, _ = batched_env
+    chunked = TransformedEnv(env, Compose(ChunkStepCounter(max_steps=100), ChunkedActions()))
+    td = chunked.reset()
+    chunk = torch.full((N, 4, 2), 0.1)
+    chunk[0] = 0.5
+    rewards = chunked.step(td.set(keys.ACTION, chunk))["next"].get(keys.REWARD)  # [N, 4, 1] stacked
+    assert rewards[0].squeeze(-1).tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert rewards[1:].abs().sum() == 0

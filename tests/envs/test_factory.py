@@ -8,7 +8,7 @@ import torch
 from torchrl.collectors import Collector
 
 from recast_rl import keys
-from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.factory import make_env
 from recast_rl.envs.video import write_rollout_mp4
 from tests.envs.helpers import CALLS, CountingChunkPolicy
@@ -78,3 +78,12 @@ def test_parallel_env_two_workers_partial_reset(policy):
         assert after[keys.IS_INIT].squeeze(-1).tolist() == [True, False]
     finally:
         env.close()
+
+
+def test_make_env_refuses_a_policy_with_another_chunk_size():
+    from recast_rl.policy import RecastPolicy
+
+    cfg = load_env_config("PushCube", {"obs_mode": "state"})
+    policy = RecastPolicy.from_preset("tiny", action_dim=4, proprio_dim=12)  # H=4 against the config's 8
+    with pytest.raises(ValueError, match=r"policy chunk_size=4 differs from the env config's chunk_size=8"):
+        make_env(cfg, policy)

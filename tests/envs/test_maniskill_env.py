@@ -168,3 +168,23 @@ def test_success_mid_chunk_stops_the_chunk_and_renders_terminal_frame(monkeypatc
     finally:
         restore()
         env.close()
+
+
+def test_truncation_mid_chunk_renders_the_final_frame():
+    """The limit falls inside a chunk (10 = 8 + 2): the last observation is that step's frame."""
+    env = make_env(EnvConfig(task_id="PushCube-v1", obs_mode="rgb", chunk_size=8, max_episode_steps=10))
+    calls, restore = _count_renders(env)
+    try:
+        sweep = torch.zeros(8, 4)
+        sweep[:, 2] = 1.0  # move the arm up every step, so every frame differs
+        td = env.reset().set(keys.ACTION, sweep)
+        td = env.step(td)["next"].set(keys.ACTION, sweep)
+        out = env.step(td)["next"]
+        assert out.get(keys.STEP_COUNT).item() == 10 and out.get(keys.TRUNCATED).item()
+        assert len(calls) == 1 + 2  # reset, end of chunk 1, the truncated step 10
+        now = env.base_env.render_frames()["base_camera"]  # the sim is still at step 10
+        assert torch.equal(out.get(keys.camera_key("base_camera")), now)
+        assert not torch.equal(td.get(keys.camera_key("base_camera")), now)  # step 8's frame differs
+    finally:
+        restore()
+        env.close()
