@@ -20,8 +20,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from recast_rl.config import preset
-from recast_rl.model import flow
-from recast_rl.model.action_expert import ActionExpert
+from recast_rl.model.action_expert import ActionExpert, sample_chunk
 from recast_rl.model.memory import build_memory
 
 MEMORIES = ("none", "shared", "layer_local")
@@ -35,19 +34,11 @@ def build(preset_name: str, memory_kind: str, context_len: int, batch: int):
     mask = torch.ones(batch, context_len, dtype=torch.bool)
     # A materialised state, as in a rollout (the policy's reset/update outputs are dense tensors).
     state = memory.initial_state(batch).apply(lambda t: t.contiguous())
-    noise = torch.randn(1, batch, cfg.expert.chunk_size, cfg.expert.action_dim)
+    noise = torch.randn(batch, cfg.expert.chunk_size, cfg.expert.action_dim)
 
     @torch.no_grad()
-    def call() -> None:
-        context = expert.encode_context(tokens, mask)
-        actions, feats, taus = noise, [], []
-        for tau_c in flow.euler_grid(cfg.num_flow_steps):
-            tau = torch.full((1, batch), tau_c)
-            v, z = expert(actions, tau, context, memory, state)
-            actions = actions + v / cfg.num_flow_steps
-            feats.append(z)
-            taus.append(tau)
-        memory.update(state, torch.cat(feats), torch.cat(taus))
+    def call() -> None:  # the policy's own deployment call, from VL tokens on
+        sample_chunk(expert, memory, expert.encode_context(tokens, mask), noise, state, cfg.num_flow_steps)
 
     return call
 

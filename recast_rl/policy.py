@@ -32,8 +32,7 @@ from torchrl.data import Composite, Unbounded
 
 from recast_rl import keys
 from recast_rl.config import PolicyConfig, preset
-from recast_rl.model import flow
-from recast_rl.model.action_expert import ActionExpert, ContextCache
+from recast_rl.model.action_expert import ActionExpert, ContextCache, sample_chunk
 from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder, VisionLanguageEncoder
 from recast_rl.model.memory import build_memory
 from recast_rl.model.normalizer import Normalizer
@@ -151,20 +150,11 @@ class RecastPolicy(TensorDictModuleBase):
     def generate(self, obs: TensorDictBase, state: TensorDict) -> tuple[Tensor, TensorDict]:
         """K Euler evaluations reading W_t, then one update (C = K): raw chunk [B, H, d_a], W_{t+1}."""
         cfg = self.config.expert
-        batch = obs.batch_size[0]
-        context = self.encode(obs)
-        actions = torch.randn(1, batch, cfg.chunk_size, cfg.action_dim, device=self._device,
-                              generator=self.noise_generator)  # [1, B, H, d_a], τ = 0
-        step = 1.0 / self.config.num_flow_steps
-        features, taus = [], []
-        for tau_c in flow.euler_grid(self.config.num_flow_steps):
-            tau = torch.full((1, batch), tau_c, device=self._device)
-            v, z = self.expert(actions, tau, context, self.memory, state)
-            actions = actions + step * v
-            features.append(z)
-            taus.append(tau)
-        next_state = self.memory.update(state, torch.cat(features), torch.cat(taus))  # [K, J, B, N, D]
-        return self.normalizer.denormalize("action", actions[0]), next_state
+        noise = torch.randn(obs.batch_size[0], cfg.chunk_size, cfg.action_dim, device=self._device,
+                            generator=self.noise_generator)  # [B, H, d_a], τ = 0
+        actions, next_state = sample_chunk(self.expert, self.memory, self.encode(obs), noise, state,
+                                           self.config.num_flow_steps)
+        return self.normalizer.denormalize("action", actions), next_state
 
     # --- TorchRL entry point ---------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -25,6 +25,7 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 
 from recast_rl.config import ExpertConfig
+from recast_rl.model import flow
 from recast_rl.model.memory import LayerLocalMemory, NoMemory, SharedMemory
 
 Memory = SharedMemory | LayerLocalMemory | NoMemory
@@ -173,6 +174,23 @@ class ActionExpert(nn.Module):
             write_features.append(x[:, :n].reshape(c, b, n, width))
         velocity = self.action_out(self.out_norm(x[:, n:])).reshape(c, b, horizon, -1)  # [C, B, H, d_a]
         return velocity, torch.stack(write_features, dim=1)  # [C, J, B, N, D]
+
+
+def sample_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, noise: Tensor, state: TensorDict,
+                 num_steps: int) -> tuple[Tensor, TensorDict]:
+    """One deployment call: K Euler evaluations that all read W_t, then one update from their
+    write features (C = K). noise [B, H, d_a] (τ = 0) -> chunk [B, H, d_a] (normalised), W_{t+1}."""
+    batch = noise.shape[0]
+    actions = noise.unsqueeze(0)  # [1, B, H, d_a]
+    features, taus = [], []
+    for tau_c in flow.euler_grid(num_steps):
+        tau = torch.full((1, batch), tau_c, dtype=noise.dtype, device=noise.device)
+        v, z = expert(actions, tau, context, memory, state)
+        actions = actions + v / num_steps
+        features.append(z)
+        taus.append(tau)
+    next_state = memory.update(state, torch.cat(features), torch.cat(taus))  # features [K, J, B, N, D]
+    return actions[0], next_state
 
 
 def _repeat_evals(x: Tensor, num_evals: int) -> Tensor:
