@@ -23,15 +23,6 @@ from recast_rl.envs.factory import make_env
 from recast_rl.policy import RecastPolicy
 
 
-def state_drift(state, init_state) -> torch.Tensor:
-    """‖W_t - W_0‖ per frame of a [T] batch of states."""
-    total = 0.0
-    for name in keys.FAST_STATE_FIELDS:
-        diff = state[name] - init_state[name].detach()
-        total = total + diff.pow(2).flatten(1).sum(-1)
-    return total.sqrt()
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="PushCube")
@@ -66,8 +57,8 @@ def main() -> None:
     steps = batch[("next", keys.STEP_COUNT)].reshape(-1)
     rows = [f"{'call':>4} {'is_init':>8} {'env steps':>10} {'|W_t - W_0|':>12} {'|W_t+1 - W_0|':>14}"]
     has_state = policy.memory.has_state
-    before = state_drift(batch[keys.FAST_STATE], policy.memory.init_state) if has_state else None
-    after = state_drift(batch[keys.NEXT_FAST_STATE], policy.memory.init_state) if has_state else None
+    before = policy.memory.drift(batch.get(keys.FAST_STATE)) if has_state else None
+    after = policy.memory.drift(batch.get(keys.NEXT_FAST_STATE)) if has_state else None
     for t in range(batch.shape[0]):
         drift = f"{before[t]:>12.4f} {after[t]:>14.4f}" if has_state else f"{'-':>12} {'-':>14}"
         rows.append(f"{t:>4} {bool(is_init[t])!s:>8} {int(steps[t]):>10} {drift}")

@@ -198,19 +198,22 @@ class _FastWeightMemory(nn.Module):
         raise NotImplementedError
 
     # --- guard -----------------------------------------------------------------------------------
-    def _guard(self, state: TensorDict) -> TensorDict:
-        """Refuse (or reset) envs whose state is non-finite or drifted past max_drift_ratio·‖W_0‖."""
+    def drift(self, state: TensorDict) -> Tensor:
+        """‖W_t - W_0‖ per env over all state fields: state [B] -> [B] (no gradient)."""
         with torch.no_grad():
             batch = state.batch_size[0]
             drift_sq = torch.zeros(batch, device=state.device)
-            init_sq = torch.zeros((), device=state.device)
             for name in FAST_STATE_FIELDS:
                 w = state.get(name)
-                w0 = self.init_state[name].detach().to(w.device)
-                drift_sq += (w - w0).reshape(batch, -1).pow(2).sum(-1)
-                init_sq += w0.pow(2).sum()
-            drift = drift_sq.sqrt()  # [B]; a non-finite entry anywhere makes it non-finite
-            bad = ~torch.isfinite(drift) | (drift > self.config.max_drift_ratio * init_sq.sqrt())
+                drift_sq += (w - self.init_state[name].detach().to(w.device)).reshape(batch, -1).pow(2).sum(-1)
+            return drift_sq.sqrt()
+
+    def _guard(self, state: TensorDict) -> TensorDict:
+        """Refuse (or reset) envs whose state is non-finite or drifted past max_drift_ratio·‖W_0‖."""
+        with torch.no_grad():
+            drift = self.drift(state)  # [B]; a non-finite entry anywhere makes it non-finite
+            init_norm = torch.sqrt(sum(w0.detach().pow(2).sum() for w0 in self.init_state.values()))
+            bad = ~torch.isfinite(drift) | (drift > self.config.max_drift_ratio * init_norm)
             if not bool(bad.any()):
                 return state
             envs = bad.nonzero().flatten().tolist()

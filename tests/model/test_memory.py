@@ -231,3 +231,12 @@ def test_state_and_step_stay_fp32_under_autocast():
 def test_build_memory_rejects_unknown_kind():
     with pytest.raises(ValueError, match=r"'recurrent'.*layer_local"):
         build_memory("recurrent", CFG)
+
+
+def test_drift_is_the_per_env_distance_from_w0():
+    memory = _perturbed(LayerLocalMemory(CFG))
+    state = _random_state(memory)
+    expected = torch.sqrt(sum((state[k] - memory.init_state[k].detach()).pow(2).flatten(1).sum(-1)
+                              for k in FAST_STATE_FIELDS))
+    torch.testing.assert_close(memory.drift(state), expected)
+    assert memory.drift(memory.initial_state(B)).abs().max() == 0
