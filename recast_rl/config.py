@@ -11,19 +11,15 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from recast_rl.validation import is_positive_int, require
+
 MemoryKind = Literal["shared", "layer_local", "none"]
 MEMORY_KINDS: tuple[str, ...] = ("shared", "layer_local", "none")
 DIVERGENCE_POLICIES: tuple[str, ...] = ("raise", "reset")
 
 
-def _require(condition: bool, name: str, value: Any, expected: str) -> None:
-    if not condition:
-        raise ValueError(f"{name}={value!r} is invalid: expected {expected}")
-
-
 def _positive_int(name: str, value: Any) -> None:
-    _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name, value,
-             "a positive integer")
+    require(is_positive_int(value), name, value, "a positive integer")
 
 
 @dataclass
@@ -52,9 +48,9 @@ class MemoryConfig:
     def __post_init__(self) -> None:
         for name in ("width", "num_sites", "memory_dim", "memory_hidden", "flow_gate_hidden"):
             _positive_int(f"memory.{name}", getattr(self, name))
-        _require(self.base_lr > 0, "memory.base_lr", self.base_lr, "a positive float")
-        _require(self.max_drift_ratio > 0, "memory.max_drift_ratio", self.max_drift_ratio, "a positive float")
-        _require(self.on_divergence in DIVERGENCE_POLICIES, "memory.on_divergence", self.on_divergence,
+        require(self.base_lr > 0, "memory.base_lr", self.base_lr, "a positive float")
+        require(self.max_drift_ratio > 0, "memory.max_drift_ratio", self.max_drift_ratio, "a positive float")
+        require(self.on_divergence in DIVERGENCE_POLICIES, "memory.on_divergence", self.on_divergence,
                  f"one of {DIVERGENCE_POLICIES}")
 
 
@@ -83,11 +79,11 @@ class ExpertConfig:
         for name in ("width", "num_blocks", "num_heads", "num_slots", "chunk_size", "action_dim",
                      "context_dim", "time_embed_dim"):
             _positive_int(f"expert.{name}", getattr(self, name))
-        _require(self.num_blocks % 2 == 0, "expert.num_blocks", self.num_blocks,
+        require(self.num_blocks % 2 == 0, "expert.num_blocks", self.num_blocks,
                  "an even number (cross- and self-attention blocks alternate)")
-        _require(self.width % self.num_heads == 0, "expert.width", self.width,
+        require(self.width % self.num_heads == 0, "expert.width", self.width,
                  f"a multiple of expert.num_heads={self.num_heads}")
-        _require(self.mlp_ratio > 0, "expert.mlp_ratio", self.mlp_ratio, "a positive float")
+        require(self.mlp_ratio > 0, "expert.mlp_ratio", self.mlp_ratio, "a positive float")
 
     @property
     def num_sites(self) -> int:
@@ -110,11 +106,11 @@ class PolicyConfig:
             self.expert = ExpertConfig(**self.expert)
         if isinstance(self.memory, dict):
             self.memory = MemoryConfig(**self.memory)
-        _require(self.memory_kind in MEMORY_KINDS, "memory_kind", self.memory_kind, f"one of {MEMORY_KINDS}")
+        require(self.memory_kind in MEMORY_KINDS, "memory_kind", self.memory_kind, f"one of {MEMORY_KINDS}")
         _positive_int("num_flow_steps", self.num_flow_steps)
-        _require(self.memory.width == self.expert.width, "memory.width", self.memory.width,
+        require(self.memory.width == self.expert.width, "memory.width", self.memory.width,
                  f"equal to expert.width={self.expert.width}")
-        _require(self.memory.num_sites == self.expert.num_sites, "memory.num_sites", self.memory.num_sites,
+        require(self.memory.num_sites == self.expert.num_sites, "memory.num_sites", self.memory.num_sites,
                  f"expert.num_blocks / 2 = {self.expert.num_sites}")
 
     def to_dict(self) -> dict[str, Any]:

@@ -14,6 +14,7 @@ from typing import Any
 import yaml
 
 from recast_rl.envs.vulkan import PROJECT_ROOT
+from recast_rl.validation import is_positive_int, require
 
 ENVS_DIR = PROJECT_ROOT / "envs"
 OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
@@ -57,17 +58,17 @@ class EnvConfig:
         _expect(isinstance(self.task_id, str) and bool(self.task_id), "task_id", self.task_id, "a non-empty env id")
         _expect(self.backend in BACKENDS, "backend", self.backend, f"one of {list(BACKENDS)}")
         _expect(self.obs_mode in OBS_MODES, "obs_mode", self.obs_mode, f"one of {list(OBS_MODES)}")
-        _expect(_pos_int(self.num_envs), "num_envs", self.num_envs, "an int >= 1")
+        _expect(is_positive_int(self.num_envs), "num_envs", self.num_envs, "an int >= 1")
         _expect(
             self.num_envs == 1 or self.backend == "physx_cuda",
             "num_envs",
             self.num_envs,
             "1 with backend 'physx_cpu' (use parallel workers instead) or backend 'physx_cuda'",
         )
-        _expect(_pos_int(self.chunk_size), "chunk_size", self.chunk_size, "an int >= 1")
-        _expect(_pos_int(self.max_episode_steps), "max_episode_steps", self.max_episode_steps, "an int >= 1")
+        _expect(is_positive_int(self.chunk_size), "chunk_size", self.chunk_size, "an int >= 1")
+        _expect(is_positive_int(self.max_episode_steps), "max_episode_steps", self.max_episode_steps, "an int >= 1")
         _expect(
-            len(self.camera_size) == 2 and all(_pos_int(s) for s in self.camera_size),
+            len(self.camera_size) == 2 and all(is_positive_int(s) for s in self.camera_size),
             "camera_size",
             self.camera_size,
             "two ints >= 1 (height, width)",
@@ -90,13 +91,8 @@ class EnvConfig:
         return cls(**data)
 
 
-def _pos_int(x: Any) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool) and x >= 1
-
-
 def _expect(ok: bool, name: str, value: Any, expected: str) -> None:
-    if not ok:
-        raise ValueError(f"EnvConfig.{name}={value!r}; expected {expected}")
+    require(ok, f"EnvConfig.{name}", value, expected)
 
 
 def available_env_configs(envs_dir: Path = ENVS_DIR) -> list[str]:

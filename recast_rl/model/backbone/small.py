@@ -24,6 +24,7 @@ from torch import Tensor, nn
 
 from recast_rl.model.backbone.base import VectorToken, VisionLanguageEncoder
 from recast_rl.model.backbone.tokenizer import PAD_ID, WordHashTokenizer
+from recast_rl.validation import is_positive_int, require
 
 
 @dataclass
@@ -90,8 +91,7 @@ class SmallEncoderConfig:
 
 
 def _positive(name: str, value: object) -> None:
-    if not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{name}: expected a positive int, got {value!r}")
+    require(is_positive_int(value), name, value, "a positive int")
 
 
 class ImageStem(nn.Module):
