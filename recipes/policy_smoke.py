@@ -19,7 +19,7 @@ import torch
 
 from recast_rl import keys
 from recast_rl.envs.config import load_env_config
-from recast_rl.envs.factory import make_env
+from recast_rl.envs.factory import attach_policy, make_env
 from recast_rl.policy import RecastPolicy
 
 
@@ -36,10 +36,9 @@ def main() -> None:
 
     started = time.perf_counter()
     cfg = load_env_config(args.env, {"obs_mode": "state"})
-    probe = make_env(cfg)
-    policy = RecastPolicy.from_env(probe, args.preset, args.memory, chunk_size=cfg.chunk_size).eval()
-    probe.close()
-    env = make_env(cfg, policy)
+    env = make_env(cfg)
+    policy = RecastPolicy.from_env(env, args.preset, args.memory, chunk_size=cfg.chunk_size).eval()
+    attach_policy(env, cfg, policy)
     env.set_seed(args.seed)
     logging.info("env %s (%s), policy %s/%s with %d fast-state values per env, built in %.1f s", cfg.task_id,
                  cfg.obs_mode, args.preset, args.memory, policy.memory.num_state_values,

@@ -98,20 +98,28 @@ def make_env(cfg: EnvConfig, policy: Any | None = None, *, num_workers: int = 0)
         outer = TransformedEnv(env)
     outer.append_transform(InitTracker())
     if policy is not None:
-        if not hasattr(policy, "make_tensordict_primer"):
-            raise TypeError(
-                f"policy {type(policy).__name__} has no make_tensordict_primer(); expected a stateful policy"
-            )
-        policy_chunk = getattr(getattr(getattr(policy, "config", None), "expert", None), "chunk_size", None)
-        if policy_chunk is not None and policy_chunk != cfg.chunk_size:
-            raise ValueError(
-                f"policy chunk_size={policy_chunk} differs from the env config's chunk_size={cfg.chunk_size}: "
-                "MultiAction runs as many steps as the policy emits, so the env's per-call timing "
-                "(episode limits, the button tasks' hold) would silently change; build the policy with "
-                f"chunk_size={cfg.chunk_size}"
-            )
-        outer.append_transform(policy.make_tensordict_primer())
+        attach_policy(outer, cfg, policy)
     return outer
+
+
+def attach_policy(env: TransformedEnv, cfg: EnvConfig, policy: Any) -> TransformedEnv:
+    """Append ``policy``'s primer to an env built by ``make_env(cfg)`` (in place; returns ``env``).
+
+    Lets a policy be sized from the env's specs (``RecastPolicy.from_env``) without building a
+    second env. Refuses a policy whose chunk size differs from ``cfg.chunk_size``.
+    """
+    if not hasattr(policy, "make_tensordict_primer"):
+        raise TypeError(f"policy {type(policy).__name__} has no make_tensordict_primer(); expected a stateful policy")
+    policy_chunk = getattr(getattr(getattr(policy, "config", None), "expert", None), "chunk_size", None)
+    if policy_chunk is not None and policy_chunk != cfg.chunk_size:
+        raise ValueError(
+            f"policy chunk_size={policy_chunk} differs from the env config's chunk_size={cfg.chunk_size}: "
+            "MultiAction runs as many steps as the policy emits, so the env's per-call timing "
+            "(episode limits, the button tasks' hold) would silently change; build the policy with "
+            f"chunk_size={cfg.chunk_size}"
+        )
+    env.append_transform(policy.make_tensordict_primer())
+    return env
 
 
 def env_batch_size(env: EnvBase) -> tuple[int, ...]:
