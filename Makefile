@@ -11,8 +11,12 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
+# LeRobot (SO-101 hardware + datasets) pins torch<2.11: installed without its resolver, next to the
+# `so101` extra that lists what its robot and dataset modules import (docs/so101.md).
+LEROBOT_VERSION := 0.4.4
 $(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install -e '.[dev,vlm]'
+	$(PY) -m pip install -e '.[dev,vlm,so101]'
+	$(PY) -m pip install --no-deps lerobot==$(LEROBOT_VERSION)
 	touch $@
 
 # SAPIEN needs Vulkan even for state obs: lavapipe (Mesa 25) unpacked into third_party/vulkan/.
