@@ -180,6 +180,18 @@ def sample_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, no
                  num_steps: int) -> tuple[Tensor, TensorDict]:
     """One deployment call: K Euler evaluations that all read W_t, then one update from their
     write features (C = K). noise [B, H, d_a] (τ = 0) -> chunk [B, H, d_a] (normalised), W_{t+1}."""
+    actions, features, taus = euler_chunk(expert, memory, context, noise, state, num_steps)
+    return actions, memory.update(state, features, taus)
+
+
+def euler_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, noise: Tensor, state: TensorDict,
+                num_steps: int) -> tuple[Tensor, Tensor, Tensor]:
+    """K Euler evaluations on τ_c = c/K, all reading W_t, without the update.
+
+    noise [B, H, d_a] (τ = 0) -> chunk [B, H, d_a] (normalised), write features [K, J, B, N, D],
+    flow times [K, B]. ``sample_chunk`` adds the update; the training objective's
+    ``write_source="generated"`` runs this under ``torch.no_grad()`` and updates with the graph kept.
+    """
     batch = noise.shape[0]
     actions = noise.unsqueeze(0)  # [1, B, H, d_a]
     features, taus = [], []
@@ -189,8 +201,7 @@ def sample_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, no
         actions = actions + v / num_steps
         features.append(z)
         taus.append(tau)
-    next_state = memory.update(state, torch.cat(features), torch.cat(taus))  # features [K, J, B, N, D]
-    return actions[0], next_state
+    return actions[0], torch.cat(features), torch.cat(taus)  # features [K, J, B, N, D], taus [K, B]
 
 
 def _repeat_evals(x: Tensor, num_evals: int) -> Tensor:

@@ -1,0 +1,212 @@
+"""Sequential flow matching through the execution memory (paper Sec. 3.4, Eq. 6-7, Algorithm 1).
+
+A batch is ``[B, T]`` windows of raw demo frames (``DemoStore.window_sampler(T, B).sample()``).
+Each window starts at W_0 and is unrolled frame by frame::
+
+    W ← W_0
+    for t in 0 .. T-1:
+        draw R pairs (ε_{t,r}, τ_{t,r});  A^τ = (1-τ)ε + τA*_t,  u* = A*_t - ε      # Eq. 6
+        v_{t,r}, z_{t,r} = v_θ,ψ(o_t, l, A^τ_{t,r}, τ_{t,r}; W)                    # all R read W
+        ℓ_{t,r} = ‖v_{t,r} - u*_{t,r}‖² / (valid entries of A*_t)                   # Eq. 7
+        if t < T-1:  W ← memory.update(W, write features, their τ)                 # graph kept
+
+The write features are either the R replicas' own (``write_source="noised"``, the paper's
+training recipe: C = R) or those of the policy's K-step Euler generation from fresh noise on the
+deployment grid τ_c = c/K (``write_source="generated"``: C = K, as at deployment). The DiT
+forward of the generation runs without a graph (the write step's stop-gradient would cut it
+anyway); the update itself keeps its graph, so later frames' losses train the key/value
+projections, the flow gate, the site weights, the step size, W_0 and the earlier states.
+
+Normalisation: ℓ_{t,r} divides the squared error summed over the chunk's valid entries
+(``action_chunk_mask``) by their number (H·d_a when nothing is padded); ``loss_flow`` averages
+ℓ over the R replicas and the valid frames (``("collector", "mask")``) of all windows, which is
+Eq. 7's 1/(TR) Σ_t Σ_r averaged over the batch when nothing is padded. The first ``burn_in``
+positions advance the state without a graph and add no loss.
+
+Matched Base (``NoMemory``) and the layer-local control use the same objective: only the
+policy's memory differs (NoMemory's update is the identity, so its loss is T independent
+single-frame flow-matching losses).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
+from torchrl.objectives import LossModule
+
+from recast_rl import keys
+from recast_rl.model import flow
+from recast_rl.model.action_expert import ContextCache, euler_chunk
+from recast_rl.policy import RecastPolicy
+from recast_rl.validation import is_positive_int, require
+
+WRITE_SOURCES: tuple[str, ...] = ("noised", "generated")
+
+
+@dataclass
+class FrameStep:
+    """What the unroll computed at one window position t (all tensors on the policy's device)."""
+
+    state: TensorDict
+    """W_t, the state every replica (and the generation) read [B]."""
+    noise: Tensor
+    """ε [R, B, H, d_a]."""
+    tau: Tensor
+    """τ [R, B]."""
+    actions_tau: Tensor
+    """A^τ [R, B, H, d_a] (normalised action space)."""
+    target: Tensor
+    """u* = A* - ε [R, B, H, d_a]."""
+    velocity: Tensor
+    """v [R, B, H, d_a] (no graph at burn-in positions)."""
+    generation_noise: Tensor | None
+    """The generation's start noise [B, H, d_a] (``write_source="generated"`` and t < T-1), else None."""
+
+
+def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, write_source: str = "noised",
+           burn_in: int = 0, generator: torch.Generator | None = None) -> list[FrameStep]:
+    """Run Algorithm 1's forward pass over ``windows`` [B, T]; one ``FrameStep`` per position.
+
+    Draw order per position (so a seeded ``generator`` reproduces a call): τ [R, B], ε [R, B, H, d_a],
+    then the generation noise [B, H, d_a] (generated write source, all positions but the last).
+    """
+    _check_windows(policy, windows, burn_in)
+    batch, window = windows.batch_size
+    cfg = policy.config.expert
+    device = policy.expert.slots.device
+    contexts = _frame_contexts(policy.encode(windows.reshape(-1)), window)  # encoded once per frame
+    targets = policy.normalizer.normalize("action", windows.get(keys.ACTION_CHUNK).to(device))  # [B, T, H, d_a]
+    memory = policy.memory
+    state = memory.initial_state(batch, device=device)
+    steps = []
+    for t in range(window):
+        with torch.set_grad_enabled(torch.is_grad_enabled() and t >= burn_in):
+            tau = flow.sample_flow_time((replicas, batch), device=device, generator=generator)  # [R, B]
+            noise = torch.randn(replicas, batch, cfg.chunk_size, cfg.action_dim, device=device,
+                                generator=generator)  # [R, B, H, d_a]
+            clean = targets[:, t]  # [B, H, d_a]
+            actions_tau = flow.interpolate(clean, noise, tau)  # [R, B, H, d_a]
+            v, write_features = policy.velocity(None, actions_tau, tau, state, context=contexts[t])
+            generation_noise = None
+            next_state = state
+            if t < window - 1 and memory.has_state:
+                if write_source == "generated":
+                    generation_noise = torch.randn(batch, cfg.chunk_size, cfg.action_dim, device=device,
+                                                   generator=generator)  # [B, H, d_a], τ = 0
+                    with torch.no_grad():  # the write's stop-gradient cuts the DiT graph anyway
+                        _, write_features, write_tau = euler_chunk(
+                            policy.expert, memory, contexts[t], generation_noise, state, policy.config.num_flow_steps)
+                else:
+                    write_tau = tau
+                next_state = memory.update(state, write_features, write_tau)  # C = R or K
+        steps.append(FrameStep(state=state, noise=noise, tau=tau, actions_tau=actions_tau,
+                               target=flow.velocity_target(clean, noise), velocity=v,
+                               generation_noise=generation_noise))
+        state = next_state
+    return steps
+
+
+class SequentialFlowMatchingLoss(LossModule):
+    """Algorithm 1 as a TorchRL loss: ``loss(windows [B, T]) -> TensorDict`` (see the module docstring).
+
+    Output (batch size []): ``loss_flow`` (the scalar to backpropagate), ``loss_per_frame`` [T]
+    (detached; mean ℓ over the batch's valid frames at each window position, NaN where none is
+    valid) and ``loss_last_frame`` (detached; ``loss_per_frame[-1]``).
+
+    Args:
+        policy: the RecastPolicy to train (any memory kind).
+        replicas: R, (ε, τ) draws per frame.
+        write_source: ``"noised"`` (the replicas' features, C = R) or ``"generated"`` (the policy's
+            own K-step Euler generation, C = K).
+        burn_in: leading window positions that only advance the state (no graph, no loss).
+        generator: draws ε, τ and the generation noise; None uses the global RNG.
+    """
+
+    def __init__(self, policy: RecastPolicy, *, replicas: int = 4, write_source: str = "noised",
+                 burn_in: int = 0, generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        require(is_positive_int(replicas), "replicas", replicas, "a positive integer")
+        require(write_source in WRITE_SOURCES, "write_source", write_source, f"one of {WRITE_SOURCES}")
+        require(isinstance(burn_in, int) and not isinstance(burn_in, bool) and burn_in >= 0, "burn_in", burn_in,
+                "an integer >= 0")
+        self.policy = policy
+        self.replicas = replicas
+        self.write_source = write_source
+        self.burn_in = burn_in
+        self.generator = generator
+        observation_keys = [k for k in policy.in_keys if k not in policy.state_keys and k != keys.IS_INIT]
+        self.in_keys = [*observation_keys, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK, keys.WINDOW_MASK]
+        self.out_keys = ["loss_flow", "loss_per_frame", "loss_last_frame"]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:  # no value estimator
+        pass
+
+    def unroll(self, windows: TensorDictBase) -> list[FrameStep]:
+        """The per-frame predictions ``forward`` reduces (for inspection and tests)."""
+        return unroll(self.policy, windows, replicas=self.replicas, write_source=self.write_source,
+                      burn_in=self.burn_in, generator=self.generator)
+
+    def forward(self, windows: TensorDictBase) -> TensorDict:
+        return reduce_frame_losses(self.unroll(windows), windows, burn_in=self.burn_in)
+
+
+def reduce_frame_losses(steps: list[FrameStep], windows: TensorDictBase, *, burn_in: int = 0) -> TensorDict:
+    """ℓ_{t,r} per frame (Eq. 7 with padded entries left out) -> the loss TensorDict of ``forward``."""
+    device = steps[0].velocity.device
+    chunk_mask = windows.get(keys.ACTION_CHUNK_MASK).to(device)  # [B, T, H]
+    frame_mask = windows.get(keys.WINDOW_MASK).to(device)  # [B, T]
+    replicas = steps[0].velocity.shape[0]
+    sums, counts = [], []
+    for t, step in enumerate(steps):
+        entries = chunk_mask[:, t] & frame_mask[:, t, None]  # [B, H]
+        error = (step.velocity - step.target).pow(2)  # [R, B, H, d_a]
+        error = torch.where(entries[None, :, :, None], error, torch.zeros((), dtype=error.dtype, device=device))
+        num_entries = entries.sum(-1) * error.shape[-1]  # [B]
+        valid = num_entries > 0  # [B]
+        per_frame = error.sum((-1, -2)) / num_entries.clamp(min=1)  # [R, B]
+        sums.append((per_frame * valid).sum())
+        counts.append(valid.sum() * replicas)
+    sums_t, counts_t = torch.stack(sums), torch.stack(counts)  # [T] each
+    trained = slice(burn_in, None)
+    num_trained = counts_t[trained].sum()
+    if int(num_trained) == 0:
+        raise ValueError(f"windows have no valid frame after burn_in={burn_in}: every position is padded "
+                         f"({keys.WINDOW_MASK!r} / {keys.ACTION_CHUNK_MASK!r} all False)")
+    loss_per_frame = (sums_t / counts_t).detach()  # NaN where no window is valid at t
+    return TensorDict({
+        "loss_flow": sums_t[trained].sum() / num_trained,
+        "loss_per_frame": loss_per_frame,
+        "loss_last_frame": loss_per_frame[-1],
+    }, batch_size=[])
+
+
+def _frame_contexts(context: ContextCache, window: int) -> list[ContextCache]:
+    """Cross-attention keys/values of windows flattened [B·T] (b-major) -> one cache [B] per position."""
+    return [ContextCache(keys=[k[t::window] for k in context.keys], values=[v[t::window] for v in context.values],
+                         mask=context.mask[t::window]) for t in range(window)]
+
+
+def _check_windows(policy: RecastPolicy, windows: TensorDictBase, burn_in: int) -> None:
+    if windows.batch_dims != 2:
+        raise ValueError(f"windows have batch size {tuple(windows.batch_size)}: expected [B, T] "
+                         "(DemoStore.window_sampler(T, B).sample())")
+    batch, window = windows.batch_size
+    if burn_in >= window:
+        raise ValueError(f"burn_in={burn_in} leaves no trained position in windows of T={window}: "
+                         "expected burn_in < T")
+    present = set(windows.keys(True))
+    h, d_a = policy.config.expert.chunk_size, policy.config.expert.action_dim
+    expected = {keys.ACTION_CHUNK: ((batch, window, h, d_a), None),
+                keys.ACTION_CHUNK_MASK: ((batch, window, h), torch.bool),
+                keys.WINDOW_MASK: ((batch, window), torch.bool)}
+    for key, (shape, dtype) in expected.items():
+        if key not in present:
+            raise KeyError(f"windows have no {key!r}: expected {'bool ' if dtype else ''}{list(shape)} "
+                           "(windows from DemoStore.window_sampler carry it)")
+        value = windows.get(key)
+        if tuple(value.shape) != shape or (dtype is not None and value.dtype != dtype):
+            raise ValueError(f"windows[{key!r}] is {value.dtype} {list(value.shape)}: expected "
+                             f"{dtype or 'float'} {list(shape)} (policy chunk_size H={h}, action_dim d_a={d_a})")

@@ -1,0 +1,61 @@
+"""Synthetic [B, T] windows shaped like ``DemoStore.window_sampler`` output (no env, no store).
+
+Frames carry ``task_state`` [S] (a ±1 cue at frame 0 in the recall data), one instruction per
+window, ``action_chunk`` [H, d_a] with its mask, the window mask and ``task_id``; no cameras and
+no proprio (the policies built here are state-only).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import NonTensorStack, TensorDict
+
+from recast_rl import keys
+
+ACTION_DIM = 2
+TASK_STATE_DIM = 1
+
+
+def make_windows(task_state: torch.Tensor, action_chunk: torch.Tensor, *, instructions: list[str] | None = None,
+                 chunk_mask: torch.Tensor | None = None, window_mask: torch.Tensor | None = None) -> TensorDict:
+    """Windows [B, T] from task_state [B, T, S] and action_chunk [B, T, H, d_a] (masks default to all valid)."""
+    batch, window = task_state.shape[:2]
+    horizon = action_chunk.shape[2]
+    texts = instructions or ["press the button"] * batch
+    td = TensorDict({
+        keys.TASK_STATE: task_state,
+        keys.ACTION_CHUNK: action_chunk,
+        keys.ACTION_CHUNK_MASK: (torch.ones(batch, window, horizon, dtype=torch.bool)
+                                 if chunk_mask is None else chunk_mask),
+        keys.WINDOW_MASK: torch.ones(batch, window, dtype=torch.bool) if window_mask is None else window_mask,
+        keys.TASK_ID: torch.zeros(batch, window, dtype=torch.int64),
+        keys.IS_INIT: torch.zeros(batch, window, 1, dtype=torch.bool),
+    }, batch_size=[batch, window])
+    td.set(keys.INSTRUCTION, NonTensorStack.from_list([[text] * window for text in texts]))
+    return td
+
+
+def random_windows(batch: int, window: int, horizon: int, generator: torch.Generator) -> TensorDict:
+    """Windows whose task states and chunks are standard normal (for parity and gradient tests)."""
+    task_state = torch.randn(batch, window, TASK_STATE_DIM, generator=generator)
+    chunk = torch.randn(batch, window, horizon, ACTION_DIM, generator=generator)
+    return make_windows(task_state, chunk)
+
+
+def cue_windows(batch: int, window: int, horizon: int, generator: torch.Generator, *, scale: float = 1.0,
+                every_frame: bool = False) -> tuple[TensorDict, torch.Tensor]:
+    """Recall data: task_state = ±1 cue at frame 0 and 0 afterwards.
+
+    ``every_frame=False``: the last frame's chunk is ``scale * cue`` everywhere, earlier chunks are 0.
+    ``every_frame=True``: every frame after frame 0 has chunk ``scale * cue`` (frame 0's is 0).
+    Returns the windows and the cue [B].
+    """
+    cue = torch.randint(0, 2, (batch,), generator=generator).float() * 2 - 1  # [B] ±1
+    task_state = torch.zeros(batch, window, TASK_STATE_DIM)
+    task_state[:, 0, 0] = cue
+    chunk = torch.zeros(batch, window, horizon, ACTION_DIM)
+    later = slice(1, None) if every_frame else slice(window - 1, None)
+    chunk[:, later] = scale * cue[:, None, None, None]
+    if window == 1 and every_frame:
+        chunk.zero_()
+    return make_windows(task_state, chunk), cue

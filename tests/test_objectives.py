@@ -1,0 +1,237 @@
+"""SequentialFlowMatchingLoss (Algorithm 1): parity with step-by-step calls, normalisation, gradients."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from recast_rl import keys
+from recast_rl.model.action_expert import sample_chunk
+from recast_rl.model.memory import SharedMemory
+from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.policy import RecastPolicy
+from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, make_windows, random_windows
+
+H = 4  # the tiny preset's chunk size
+
+
+def _policy(memory="shared", seed=0):
+    torch.manual_seed(seed)
+    policy = RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM)
+    with torch.no_grad():  # move every parameter off its init (zero adaLN, zero biases) so every path is active
+        for p in policy.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+        policy.normalizer.set_statistics("action", torch.tensor([0.3, -0.2]), torch.tensor([2.0, 0.5]))
+    return policy
+
+
+def _windows(batch=2, window=3, seed=1, instructions=None):
+    windows = random_windows(batch, window, H, torch.Generator().manual_seed(seed))
+    if instructions:
+        windows = make_windows(windows[keys.TASK_STATE], windows[keys.ACTION_CHUNK], instructions=instructions)
+    return windows
+
+
+def _loss(policy, **kwargs):
+    return SequentialFlowMatchingLoss(policy, generator=torch.Generator().manual_seed(7), **kwargs)
+
+
+def _single_frame_loss(policy, frame, noise, tau, state):
+    """Plain flow matching on one frame [B], written out: mean over R, B of ‖v - u*‖² / (H·d_a)."""
+    clean = policy.normalizer.normalize("action", frame[keys.ACTION_CHUNK])  # [B, H, d_a]
+    actions_tau = (1 - tau[..., None, None]) * noise + tau[..., None, None] * clean
+    v, _ = policy.velocity(frame, actions_tau, tau, state)
+    return (v - (clean - noise)).pow(2).mean()
+
+
+def test_matched_base_window_loss_is_the_mean_of_single_frame_losses():
+    policy = _policy("none")
+    windows = _windows(batch=3, window=4)
+    loss = _loss(policy, replicas=3)
+    steps = loss.unroll(windows)
+    loss.generator.manual_seed(7)  # the same draws again
+    out = loss(windows)
+    singles = [_single_frame_loss(policy, windows[:, t], s.noise, s.tau, TensorDict({}, [3]))
+               for t, s in enumerate(steps)]
+    torch.testing.assert_close(out["loss_flow"], torch.stack(singles).mean(), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out["loss_per_frame"], torch.stack(singles).detach(), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out["loss_last_frame"], singles[-1].detach(), rtol=1e-5, atol=1e-6)
+    assert not out["loss_per_frame"].requires_grad and out["loss_flow"].requires_grad
+
+
+@pytest.mark.parametrize("memory", ["shared", "layer_local"])
+@pytest.mark.parametrize("write_source", ["noised", "generated"])
+def test_per_frame_predictions_equal_step_by_step_velocity_calls(memory, write_source):
+    """Teacher-forced parity, one window at a time (two windows with different instructions)."""
+    policy = _policy(memory)
+    windows = _windows(batch=2, window=3, instructions=["press the red button", "stack the cube"])
+    steps = _loss(policy, replicas=2, write_source=write_source).unroll(windows)
+    for b in range(2):
+        window = windows[b:b + 1]
+        state = policy.memory.initial_state(1)
+        for t, step in enumerate(steps):
+            frame = window[:, t]
+            v, z = policy.velocity(frame, step.actions_tau[:, b:b + 1], step.tau[:, b:b + 1], state)
+            torch.testing.assert_close(step.velocity[:, b:b + 1], v, rtol=1e-5, atol=1e-5)
+            for name in keys.FAST_STATE_FIELDS:
+                torch.testing.assert_close(step.state[name][b:b + 1], state[name], rtol=1e-5, atol=1e-6)
+            if write_source == "generated" and t < len(steps) - 1:
+                _, state = sample_chunk(policy.expert, policy.memory, policy.encode(frame),
+                                        step.generation_noise[b:b + 1], state, policy.config.num_flow_steps)
+            else:
+                state = policy.memory.update(state, z, step.tau[:, b:b + 1])
+    # the states really move, so the parity above is not the trivial W_t = W_0
+    assert not torch.allclose(steps[-1].state["w1"], steps[0].state["w1"], atol=1e-4)
+    assert (steps[-1].generation_noise is None) and ((steps[0].generation_noise is None) == (write_source == "noised"))
+
+
+def _memory_parameters(policy):
+    return {name: p for name, p in policy.memory.named_parameters()}
+
+
+@pytest.mark.parametrize("memory", ["shared", "layer_local"])
+@pytest.mark.parametrize("write_source", ["noised", "generated"])
+def test_every_memory_parameter_gets_a_gradient(memory, write_source):
+    policy = _policy(memory)
+    out = _loss(policy, replicas=2, write_source=write_source)(_windows(batch=2, window=3))
+    out["loss_flow"].backward()
+    params = _memory_parameters(policy)
+    assert {"init_state.w1", "read_gate", "log_lr", "key_proj.0.weight", "value_proj.1.weight"} <= set(params)
+    assert memory == "layer_local" or "site_logits" in params
+    for name, p in params.items():
+        assert p.grad is not None and p.grad.abs().sum() > 0, f"no gradient reaches memory.{name}"
+    for name, p in policy.expert.named_parameters():  # the action objective trains the DiT too
+        assert p.grad is not None, f"no gradient reaches expert.{name}"
+
+
+def test_without_a_previous_update_the_write_path_gets_no_gradient():
+    """T=1: no update happens, so the key/value projections, gate, site weights and step size get no gradient."""
+    policy = _policy("shared")
+    _loss(policy, replicas=2)(_windows(batch=2, window=1))["loss_flow"].backward()
+    params = _memory_parameters(policy)
+    for name in ("key_proj.0.weight", "value_proj.0.weight", "log_lr", "site_logits", "flow_gate.net.0.weight"):
+        assert params[name].grad is None, name
+    assert params["init_state.w1"].grad.abs().sum() > 0 and params["read_gate"].grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("memory", ["shared", "layer_local", "none"])
+def test_single_frame_window_is_plain_flow_matching(memory):
+    policy = _policy(memory)
+    windows = _windows(batch=3, window=1)
+    loss = _loss(policy, replicas=4)
+    (step,) = loss.unroll(windows)
+    loss.generator.manual_seed(7)
+    expected = _single_frame_loss(policy, windows[:, 0], step.noise, step.tau, policy.memory.initial_state(3))
+    torch.testing.assert_close(loss(windows)["loss_flow"], expected, rtol=1e-5, atol=1e-6)
+    # the draws follow the paper's schedule: τ = (s - min(b, s)) / s in [0, 1], ε standard normal
+    assert step.tau.shape == (4, 3) and step.tau.min() >= 0 and step.tau.max() <= 1
+    assert step.noise.shape == (4, 3, H, ACTION_DIM)
+
+
+def test_padded_entries_are_left_out_and_each_frame_is_normalised_by_its_valid_entries():
+    policy = _policy("shared")
+    windows = _windows(batch=2, window=4)
+    chunk_mask = windows[keys.ACTION_CHUNK_MASK].clone()
+    chunk_mask[0, 1, 2:] = False  # window 0, frame 1: 2 of 4 actions valid
+    window_mask = torch.tensor([[True, True, True, True], [True, True, False, False]])  # window 1 ends early
+    masked = make_windows(windows[keys.TASK_STATE], windows[keys.ACTION_CHUNK], chunk_mask=chunk_mask,
+                          window_mask=window_mask)
+    loss = _loss(policy, replicas=2)
+    out = loss(masked)
+    loss.generator.manual_seed(7)
+    steps = loss.unroll(masked)
+    # padded window positions form the window's tail: whatever they hold changes nothing (same draws)
+    junk = masked[keys.ACTION_CHUNK].clone()
+    junk[1, 2:] = 1e3
+    garbled = make_windows(windows[keys.TASK_STATE] + 50 * ~window_mask[..., None], junk, chunk_mask=chunk_mask,
+                           window_mask=window_mask)
+    loss.generator.manual_seed(7)
+    torch.testing.assert_close(loss(garbled)["loss_flow"], out["loss_flow"])
+    # the expected value, written out entry by entry
+    per_frame = {}
+    for t, s in enumerate(steps):
+        for b in range(2):
+            if not window_mask[b, t]:
+                continue
+            valid = chunk_mask[b, t]  # [H]
+            err = (s.velocity[:, b] - s.target[:, b]).pow(2)[:, valid]  # [R, h_valid, d_a]
+            per_frame[(t, b)] = err.sum((-1, -2)) / (int(valid.sum()) * ACTION_DIM)  # [R]
+    expected = torch.stack([v.mean() for v in per_frame.values()]).mean()
+    torch.testing.assert_close(out["loss_flow"], expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out["loss_per_frame"][1], (per_frame[(1, 0)].mean() + per_frame[(1, 1)].mean()).detach()
+                               / 2, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out["loss_last_frame"], per_frame[(3, 0)].mean().detach(), rtol=1e-5, atol=1e-6)
+    # a position where no window is valid reports NaN, never a made-up number
+    tail = make_windows(windows[keys.TASK_STATE], windows[keys.ACTION_CHUNK],
+                        window_mask=torch.tensor([[True, True, False, False]] * 2))
+    assert torch.isnan(loss(tail)["loss_last_frame"])
+
+
+def test_burn_in_positions_advance_the_state_without_loss_or_graph():
+    policy = _policy("shared")
+    windows = _windows(batch=2, window=3)
+    out = _loss(policy, replicas=2, burn_in=1)(windows)
+    torch.testing.assert_close(out["loss_flow"], out["loss_per_frame"][1:].mean(), rtol=1e-5, atol=1e-6)
+    out["loss_flow"].backward()
+    params = _memory_parameters(policy)
+    assert params["init_state.w1"].grad is None  # W_0 only reaches later frames through the burn-in update
+    assert params["key_proj.0.weight"].grad.abs().sum() > 0  # the update after frame 1 keeps its graph
+    reference = _loss(policy, replicas=2)(windows)  # without burn-in the first frame's loss differs nowhere
+    torch.testing.assert_close(out["loss_per_frame"], reference["loss_per_frame"], rtol=1e-5, atol=1e-6)
+
+
+def test_bad_windows_and_options_are_refused_with_the_field_named():
+    policy = _policy("shared")
+    windows = _windows(batch=2, window=3)
+    with pytest.raises(ValueError, match="burn_in=3"):
+        _loss(policy, burn_in=3)(windows)
+    with pytest.raises(ValueError, match="replicas"):
+        SequentialFlowMatchingLoss(policy, replicas=0)
+    with pytest.raises(ValueError, match="write_source"):
+        SequentialFlowMatchingLoss(policy, write_source="teacher")
+    with pytest.raises(ValueError, match=r"\[B, T\]"):
+        _loss(policy)(windows[:, 0])
+    with pytest.raises(KeyError, match="collector"):
+        _loss(policy)(windows.exclude(keys.WINDOW_MASK))
+    wrong = make_windows(windows[keys.TASK_STATE], windows[keys.ACTION_CHUNK][..., :1])
+    with pytest.raises(ValueError, match=r"action_chunk.*action_dim d_a=2"):
+        _loss(policy)(wrong)
+    padded = make_windows(windows[keys.TASK_STATE], windows[keys.ACTION_CHUNK],
+                          window_mask=torch.zeros(2, 3, dtype=torch.bool))
+    with pytest.raises(ValueError, match="no valid frame"):
+        _loss(policy)(padded)
+
+
+class _TwoUpdates(nn.Module):
+    """Two consecutive updates from W_0, as the unroll chains them (for gradcheck)."""
+
+    def __init__(self, memory: SharedMemory) -> None:
+        super().__init__()
+        self.memory = memory
+
+    def forward(self, features: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        state = self.memory.initial_state(features.shape[3])
+        for t in range(features.shape[0]):
+            state = self.memory.update(state, features[t], tau[t])
+        return torch.cat([state[name].flatten() for name in keys.FAST_STATE_FIELDS])
+
+
+def test_gradcheck_of_two_unrolled_updates_in_float64():
+    torch.manual_seed(0)
+    policy = RecastPolicy.from_preset("tiny", "shared", action_dim=ACTION_DIM, memory_dim=3, memory_hidden=4)
+    memory = policy.memory.double()
+    module = _TwoUpdates(memory)
+    features = torch.randn(2, 2, 2, 1, 2, policy.config.expert.width, dtype=torch.float64)  # [T, C, J, B, N, D]
+    tau = torch.rand(2, 2, 1, dtype=torch.float64)  # [T, C, B]
+    names = ["init_state.w1", "init_state.b1", "init_state.w2", "init_state.b2", "log_lr", "site_logits",
+             "key_proj.0.weight", "value_proj.1.bias", "flow_gate.net.2.bias"]
+    with torch.no_grad():  # a larger step, so the second update depends visibly on the first
+        memory.log_lr.fill_(1.0)
+    params = dict(module.memory.named_parameters())
+    inputs = tuple(params[n].detach().clone().requires_grad_(True) for n in names)
+
+    def unrolled(*values):
+        overrides = {f"memory.{n}": v for n, v in zip(names, values, strict=True)}
+        return torch.func.functional_call(module, overrides, (features, tau))
+
+    assert torch.autograd.gradcheck(unrolled, inputs, eps=1e-6, atol=1e-5)
