@@ -1,0 +1,305 @@
+"""Import LeRobot datasets (``LeRobotDataset`` v3.0 on disk) into a demo store.
+
+A LeRobot dataset directory holds ``meta/info.json`` (features, fps, codebase version),
+``meta/tasks.parquet`` (task texts), ``meta/episodes/*/*.parquet`` (per-episode rows and video
+spans), ``data/*/*.parquet`` (one row per frame: ``observation.state``, ``action``,
+``episode_index``, ``frame_index``, ``timestamp``, ``task_index``, ...) and
+``videos/<feature>/*/*.mp4`` (the camera frames; several episodes back to back in one file).
+
+The dataset is opened with LeRobot's own ``LeRobotDataset(repo_id, root=...)``, which reads a
+local root offline. Its frame access (``dataset[i]``) cannot decode videos here (its ``pyav``
+backend calls ``torchvision.io.VideoReader``, gone from torchvision 0.29, and torchcodec is not
+installed), so the frames are decoded with PyAV directly, at the timestamps LeRobot itself would
+query (the episode's ``from_timestamp`` + the frame's ``timestamp``, within the dataset's
+``tolerance_s``). TorchRL's ``LeRobotExperienceReplay`` is not used: it reads datasets only from a
+Hub snapshot (``snapshot_download``), not from a local root, and decodes videos only with
+torchcodec (``docs/data.md``).
+
+Features are mapped onto the store's keys by an explicit ``feature_map`` ``{store key: LeRobot
+feature}``; :func:`so101_feature_map` is the SO-101 one (``observation.state`` -> ``proprio``,
+``action`` -> ``action``, ``observation.images.<cam>`` -> ``images/<cam>``). Values keep LeRobot's
+units (SO-101: joints in degrees, the gripper in 0-100). Each episode's task text becomes its
+instruction; chunks are computed by the store.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.utils import NestedKey, unravel_key
+
+from recast_rl import keys
+from recast_rl.data.demo_store import METADATA, DemoStore
+from recast_rl.data.schema import key_str, schema_from_episode
+
+logger = logging.getLogger(__name__)
+
+#: The on-disk format version this importer reads (LeRobot 0.4.x writes it).
+SUPPORTED_VERSION = "v3.0"
+STATE_FEATURE = "observation.state"
+ACTION_FEATURE = "action"
+IMAGE_PREFIX = "observation.images."
+_VISUAL_DTYPES = ("video", "image")
+
+
+class LeRobotFormatError(ValueError):
+    """The directory is not a LeRobot dataset this code can read, or does not match the mapping."""
+
+
+@dataclass(frozen=True)
+class LeRobotImportReport:
+    imported: int
+    frames: int
+    instructions: tuple[str, ...]
+
+
+def read_info(root: str | os.PathLike) -> dict:
+    """``meta/info.json`` of a LeRobot dataset, with its version checked."""
+    root = Path(root)
+    file = root / "meta" / "info.json"
+    if not file.is_file():
+        raise LeRobotFormatError(f"{file} does not exist: {root} is not a LeRobot dataset root")
+    info = json.loads(file.read_text())
+    version = info.get("codebase_version")
+    if version != SUPPORTED_VERSION:
+        hint = (
+            "convert it with LeRobot's lerobot/datasets/v30/convert_dataset_v21_to_v30.py "
+            "(--root=<parent dir> --push-to-hub=false; needs the jsonlines package)"
+            if str(version).startswith("v2")
+            else "re-record or convert it with a LeRobot release that writes v3.0"
+        )
+        raise LeRobotFormatError(
+            f"{file}: codebase_version is {version!r}, this importer reads {SUPPORTED_VERSION!r}; {hint}"
+        )
+    return info
+
+
+def so101_feature_map(info: Mapping) -> dict[NestedKey, str]:
+    """The SO-101 mapping: state -> proprio, action -> action, every camera -> ``images/<cam>``."""
+    features = info["features"]
+    mapping: dict[NestedKey, str] = {keys.PROPRIO: STATE_FEATURE, keys.ACTION: ACTION_FEATURE}
+    for name, feature in features.items():
+        if name.startswith(IMAGE_PREFIX) and feature.get("dtype") in _VISUAL_DTYPES:
+            mapping[keys.camera_key(name[len(IMAGE_PREFIX) :])] = name
+    return mapping
+
+
+def _check_feature_map(feature_map: Mapping[NestedKey, str], features: Mapping, root: Path) -> dict:
+    mapping = {unravel_key(k): v for k, v in feature_map.items()}
+    if keys.ACTION not in mapping:
+        raise LeRobotFormatError(f"feature_map needs an {keys.ACTION!r} entry; got keys {list(map(key_str, mapping))}")
+    for key, name in mapping.items():
+        if name not in features:
+            raise LeRobotFormatError(
+                f"feature_map[{key_str(key)!r}] = {name!r}: no such feature in {root}; features: {sorted(features)}"
+            )
+        visual = features[name].get("dtype") in _VISUAL_DTYPES
+        is_image_key = isinstance(key, tuple) and key[0] == keys.IMAGES
+        if visual != is_image_key:
+            raise LeRobotFormatError(
+                f"feature_map[{key_str(key)!r}] = {name!r}: a {features[name].get('dtype')} feature must map to "
+                f"{'an image key' if visual else 'a key outside'} {keys.IMAGES}/<camera>"
+            )
+    return mapping
+
+
+def _column(hf_dataset, name: str) -> np.ndarray:
+    """One numeric column of the frame table ``[N, *shape]`` (no per-row Python conversion)."""
+    return np.asarray(hf_dataset.with_format("numpy")[name])
+
+
+def _decode_span(path: Path, timestamps: np.ndarray, tolerance_s: float, where: str) -> np.ndarray:
+    """The frames of ``path`` at ``timestamps`` (seconds) as uint8 ``[T, H, W, 3]``.
+
+    Seeks to the key frame before the first timestamp and decodes up to the last one; each query
+    takes the decoded frame nearest in time, which must lie within ``tolerance_s``.
+    """
+    import av  # PyAV: LeRobot's video dependency
+
+    if not path.is_file():
+        raise FileNotFoundError(f"{where}: video file {path} is missing")
+    first, last = float(timestamps.min()), float(timestamps.max())
+    times: list[float] = []
+    frames: list[np.ndarray] = []
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        time_base = Fraction(stream.time_base)
+        container.seek(int(first / time_base), stream=stream, backward=True, any_frame=False)
+        for frame in container.decode(stream):
+            t = float(frame.pts * time_base)
+            if t < first - tolerance_s:
+                continue
+            times.append(t)
+            frames.append(frame.to_ndarray(format="rgb24"))  # [H, W, 3]
+            if t >= last - tolerance_s:
+                break
+    if not frames:
+        raise LeRobotFormatError(f"{where}: {path} holds no frame at or after t={first:.4f}s")
+    decoded = np.asarray(times)  # [F]
+    nearest = np.abs(decoded[None, :] - timestamps[:, None]).argmin(1)  # [T]
+    error = np.abs(decoded[nearest] - timestamps)
+    if (error > tolerance_s).any():
+        bad = int(error.argmax())
+        raise LeRobotFormatError(
+            f"{where}: no video frame within tolerance_s={tolerance_s} of t={timestamps[bad]:.4f}s in {path} "
+            f"(nearest decoded frame at {decoded[nearest[bad]]:.4f}s); the video and the data table disagree"
+        )
+    return np.stack(frames)[nearest]
+
+
+def _parquet_images(hf_dataset, name: str, rows: np.ndarray) -> np.ndarray:
+    """Frames of an ``image`` feature (PNG bytes in the parquet) as uint8 ``[T, H, W, 3]``."""
+    from PIL import Image
+
+    column = hf_dataset.data.table.column(name).combine_chunks()  # struct<bytes, path>
+    data = column.field("bytes")
+    return np.stack([np.asarray(Image.open(io.BytesIO(data[int(r)].as_py())).convert("RGB")) for r in rows])
+
+
+def _images(frames_hwc: np.ndarray, image_size: tuple[int, int] | None, where: str) -> torch.Tensor:
+    images = torch.from_numpy(np.ascontiguousarray(frames_hwc)).permute(0, 3, 1, 2).contiguous()  # [T, 3, H, W]
+    if image_size is not None and tuple(images.shape[-2:]) != tuple(image_size):
+        from torchvision.transforms.v2 import functional as TF
+
+        images = TF.resize(images, list(image_size), antialias=True)  # uint8 in, uint8 out
+    if images.shape[1] != 3:
+        raise LeRobotFormatError(f"{where}: expected RGB frames [T, 3, H, W], got {list(images.shape)}")
+    return images
+
+
+def import_lerobot_dataset(
+    root: str | os.PathLike,
+    store: DemoStore | str | os.PathLike,
+    *,
+    feature_map: Mapping[NestedKey, str] | None = None,
+    chunk_size: int | None = None,
+    repo_id: str | None = None,
+    task: str | None = None,
+    episodes: Sequence[int] | None = None,
+    image_size: tuple[int, int] | None = None,
+    success: bool = True,
+) -> LeRobotImportReport:
+    """Append the episodes of a local LeRobot dataset to a demo store.
+
+    Args:
+        root: the dataset directory (the one holding ``meta/info.json``); read offline.
+        store: an open writable :class:`DemoStore`, or a path: an existing store is opened (its H
+            and schema must match), a new one is created with ``chunk_size`` and the schema of the
+            first imported episode.
+        feature_map: store key -> LeRobot feature name; default :func:`so101_feature_map`.
+            Video and image features must map to ``images/<camera>`` keys, the rest elsewhere.
+        repo_id: the dataset's name for LeRobot (a label only: nothing is downloaded); defaults to
+            ``local/<root dir name>``.
+        task: the task name in the store; defaults to ``repo_id``.
+        episodes: the ``episode_index`` values to import (default all, in order).
+        image_size: ``(H, W)`` to resize every camera to (antialiased); default as recorded.
+        success: the success flag stored for every imported episode (LeRobot records none).
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(root)
+    info = read_info(root)
+    if not any((root / "data").rglob("*.parquet")):
+        # LeRobotDataset would try to download the missing files from the Hub
+        raise LeRobotFormatError(f"{root / 'data'} holds no parquet files: the dataset's frame table is missing")
+    repo_id = repo_id or f"local/{root.name}"
+    mapping = _check_feature_map(feature_map or so101_feature_map(info), info["features"], root)
+    dataset = LeRobotDataset(repo_id, root=root, download_videos=False, video_backend="pyav")
+    meta = dataset.meta
+    task_texts = {int(i): str(t) for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
+
+    numeric = {key: name for key, name in mapping.items() if meta.features[name]["dtype"] not in _VISUAL_DTYPES}
+    columns = {name: _column(dataset.hf_dataset, name) for name in {*numeric.values(), "timestamp", "task_index"}}
+    absolute = _column(dataset.hf_dataset, "index")  # [N] global frame index of each table row
+    row_of = np.full(int(absolute.max()) + 1, -1, dtype=np.int64)
+    row_of[absolute] = np.arange(absolute.shape[0])
+
+    wanted = list(range(meta.total_episodes)) if episodes is None else [int(e) for e in episodes]
+    for e in wanted:
+        if not 0 <= e < meta.total_episodes:
+            raise IndexError(f"episodes: {e} out of range; {root} holds episodes 0..{meta.total_episodes - 1}")
+    task = task or repo_id
+    task_info = {
+        "source": "lerobot",
+        "repo_id": repo_id,
+        "robot_type": meta.robot_type,
+        "fps": meta.fps,
+        "codebase_version": info["codebase_version"],
+        "feature_map": {key_str(k): v for k, v in mapping.items()},
+        "image_size": list(image_size) if image_size is not None else None,
+    }
+    if isinstance(store, DemoStore) and chunk_size is not None and chunk_size != store.chunk_size:
+        raise ValueError(f"chunk_size={chunk_size} but the given store holds H={store.chunk_size}")
+    own_store = not isinstance(store, DemoStore)
+    opened: DemoStore | None = store if isinstance(store, DemoStore) else None
+    imported = frames = 0
+    instructions: list[str] = []
+    try:
+        for e in wanted:
+            where = f"{root} episode {e}"
+            ep = meta.episodes[e]
+            if int(ep["episode_index"]) != e:
+                raise LeRobotFormatError(f"{where}: row {e} of meta/episodes holds episode {ep['episode_index']}")
+            rows = row_of[np.arange(int(ep["dataset_from_index"]), int(ep["dataset_to_index"]))]  # [T]
+            if (rows < 0).any():
+                raise LeRobotFormatError(f"{where}: frame rows missing from the data table")
+            instruction = _episode_instruction(columns["task_index"][rows], task_texts, where)
+            td = TensorDict(
+                {key: torch.from_numpy(np.ascontiguousarray(columns[name][rows])) for key, name in numeric.items()},
+                batch_size=[rows.shape[0]],
+            )
+            for key, name in mapping.items():
+                dtype = meta.features[name]["dtype"]
+                if dtype == "video":
+                    ts = float(ep[f"videos/{name}/from_timestamp"]) + columns["timestamp"][rows].astype(np.float64)
+                    hwc = _decode_span(root / meta.get_video_file_path(e, name), ts, dataset.tolerance_s, where)
+                elif dtype == "image":
+                    hwc = _parquet_images(dataset.hf_dataset, name, rows)
+                else:
+                    continue
+                td.set(key, _images(hwc, image_size, f"{where} {name}"))
+            if opened is None:
+                if (Path(store) / METADATA).exists():
+                    opened = DemoStore.open(store, chunk_size, schema_from_episode(td), writable=True)
+                elif chunk_size is None:
+                    raise ValueError(f"chunk_size (H) is needed to create a new store at {store}")
+                else:
+                    opened = DemoStore.create(store, chunk_size, schema_from_episode(td))
+            opened.add_episode(td, task=task, instruction=instruction, success=success, task_info=task_info)
+            imported += 1
+            frames += td.batch_size[0]
+            instructions.append(instruction)
+    finally:
+        if own_store and opened is not None:
+            opened.close()
+    logger.info(
+        "imported %d episodes (%d frames) of %s into %s; keys %s",
+        imported,
+        frames,
+        root,
+        getattr(opened, "path", store),
+        {key_str(k): v for k, v in mapping.items()},
+    )
+    return LeRobotImportReport(imported, frames, tuple(instructions))
+
+
+def _episode_instruction(task_index: np.ndarray, task_texts: Mapping[int, str], where: str) -> str:
+    ids = np.unique(task_index)
+    if ids.shape[0] != 1:
+        texts = [task_texts.get(int(i), f"<task_index {int(i)}>") for i in ids]
+        raise LeRobotFormatError(
+            f"{where}: frames carry {ids.shape[0]} tasks {texts}; a demo-store episode has one instruction"
+        )
+    if int(ids[0]) not in task_texts:
+        raise LeRobotFormatError(f"{where}: task_index {int(ids[0])} is not in meta/tasks.parquet")
+    return task_texts[int(ids[0])]

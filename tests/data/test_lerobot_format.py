@@ -1,0 +1,217 @@
+"""LeRobot datasets <-> demo store: import, export, round trip, and refusals.
+
+The source dataset is written by LeRobot itself (``LeRobotDataset.create`` + ``add_frame`` /
+``save_episode``, a real AV1-encoded video of one 32x32 camera, 6-dim SO-101 state/action).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from recast_rl import keys
+from recast_rl.data import DemoStore, action_chunks
+from recast_rl.data.lerobot_export import export_lerobot_dataset, joint_feature_names
+from recast_rl.data.lerobot_import import LeRobotFormatError, import_lerobot_dataset, so101_feature_map
+
+pytest.importorskip("lerobot")
+
+CAMERA = "wrist"
+SIZE = 32
+LENGTHS = (5, 9, 4)
+TASKS = ("press the red button", "press the blue button", "press the red button")
+FPS = 30
+H = 4
+IMAGE_TOL = 6.0  # mean |decoded - source| per frame, uint8 levels (AV1/yuv420p at 32x32)
+
+
+def _state(e: int, t: int) -> np.ndarray:
+    """Degrees for the body joints, 0-100 for the gripper (LeRobot's SO-101 units)."""
+    return np.array([10.0 * e + t, -45.0 + t, 90.0 - t, 5.0 * e, -t, 20.0 + 5 * t], dtype=np.float32)
+
+
+def _action(e: int, t: int) -> np.ndarray:
+    return _state(e, t) + np.float32(0.5)
+
+
+def _image(e: int, t: int) -> np.ndarray:
+    """uint8 [H, W, 3]: a colour per (episode, frame) plus a horizontal ramp."""
+    ramp = np.linspace(0, 60, SIZE, dtype=np.float32)[None, :, None]  # [1, W, 1]
+    base = np.array([20 + 25 * t, 200 - 15 * t, 40 + 60 * e], dtype=np.float32)[None, None, :]
+    return np.clip(base + ramp, 0, 255).astype(np.uint8).repeat(SIZE, 0)
+
+
+@pytest.fixture(scope="module")
+def lerobot_root(tmp_path_factory):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("lerobot") / "so101_buttons"
+    names = joint_feature_names(6)
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (6,), "names": names},
+        "action": {"dtype": "float32", "shape": (6,), "names": names},
+        f"observation.images.{CAMERA}": {
+            "dtype": "video",
+            "shape": (SIZE, SIZE, 3),
+            "names": ["height", "width", "channels"],
+        },
+    }
+    dataset = LeRobotDataset.create("local/so101_buttons", FPS, features, root=root, robot_type="so101_follower")
+    for e, length in enumerate(LENGTHS):
+        for t in range(length):
+            dataset.add_frame(
+                {
+                    "observation.state": _state(e, t),
+                    "action": _action(e, t),
+                    f"observation.images.{CAMERA}": _image(e, t),
+                    "task": TASKS[e],
+                }
+            )
+        dataset.save_episode()
+    dataset.finalize()
+    return root
+
+
+@pytest.fixture(scope="module")
+def imported(lerobot_root, tmp_path_factory):
+    path = tmp_path_factory.mktemp("store") / "store"
+    report = import_lerobot_dataset(lerobot_root, path, chunk_size=H)
+    return DemoStore.open(path), report
+
+
+def test_default_map_is_the_so101_one(lerobot_root):
+    info = json.loads((lerobot_root / "meta" / "info.json").read_text())
+    assert so101_feature_map(info) == {
+        keys.PROPRIO: "observation.state",
+        keys.ACTION: "action",
+        keys.camera_key(CAMERA): f"observation.images.{CAMERA}",
+    }
+    assert info["features"]["action"]["names"][0] == "shoulder_pan.pos"
+
+
+def test_import_values_boundaries_chunks_instructions(imported):
+    store, report = imported
+    assert (report.imported, report.frames) == (len(LENGTHS), sum(LENGTHS))
+    assert store.chunk_size == H
+    assert [e.length for e in store.episodes()] == list(LENGTHS)
+    for e, length in enumerate(LENGTHS):
+        ep = store.episode(e)
+        assert ep.get_non_tensor(keys.INSTRUCTION) == TASKS[e]
+        expected_state = torch.from_numpy(np.stack([_state(e, t) for t in range(length)]))  # [T, 6]
+        expected_action = torch.from_numpy(np.stack([_action(e, t) for t in range(length)]))
+        assert torch.equal(ep.get(keys.PROPRIO), expected_state)  # LeRobot units, unchanged
+        assert torch.equal(ep.get(keys.ACTION), expected_action)
+        chunk, mask = action_chunks(expected_action, H)
+        assert torch.equal(ep.get(keys.ACTION_CHUNK), chunk)
+        assert torch.equal(ep.get(keys.ACTION_CHUNK_MASK), mask)
+        assert ep.get(keys.IS_INIT)[:, 0].tolist() == [True] + [False] * (length - 1)
+        images = ep.get(keys.camera_key(CAMERA))  # [T, 3, H, W]
+        assert images.dtype == torch.uint8 and images.shape == (length, 3, SIZE, SIZE)
+        source = torch.from_numpy(np.stack([_image(e, t) for t in range(length)])).permute(0, 3, 1, 2).float()
+        err = (images.float()[:, None] - source[None]).abs().mean((2, 3, 4))  # [T decoded, T source]
+        assert err.diagonal().max() < IMAGE_TOL
+        assert torch.equal(err.argmin(1), torch.arange(length))  # every frame lines up with its own step
+    assert store.instructions == sorted(set(TASKS), key=TASKS.index)
+    (task,) = store.tasks
+    assert task.name == "local/so101_buttons" and task.info["fps"] == FPS and task.info["source"] == "lerobot"
+
+
+def test_import_subset_and_resize(lerobot_root, tmp_path):
+    path = tmp_path / "store"
+    report = import_lerobot_dataset(lerobot_root, path, chunk_size=2, episodes=[2, 0], image_size=(16, 24))
+    store = DemoStore.open(path)
+    assert report.instructions == (TASKS[2], TASKS[0])
+    assert [e.length for e in store.episodes()] == [LENGTHS[2], LENGTHS[0]]
+    first = store.episode(0)
+    assert first.get(keys.camera_key(CAMERA)).shape == (LENGTHS[2], 3, 16, 24)
+    assert first.get(keys.PROPRIO)[0, 0].item() == pytest.approx(_state(2, 0)[0])
+
+
+def test_export_then_reimport_round_trip(imported, tmp_path):
+    store, _ = imported
+    out = tmp_path / "exported"
+    report = export_lerobot_dataset(store, out, fps=FPS)
+    assert (report.episodes, report.frames) == (len(LENGTHS), sum(LENGTHS))
+    assert not list(tmp_path.glob(".exported.tmp-*"))
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["robot_type"] == "so101_follower" and info["fps"] == FPS
+    assert info["features"]["observation.state"]["names"] == joint_feature_names(6)
+    again = tmp_path / "again"
+    import_lerobot_dataset(out, again, chunk_size=H)
+    back = DemoStore.open(again)
+    assert [e.length for e in back.episodes()] == list(LENGTHS)
+    for e in range(len(LENGTHS)):
+        a, b = store.episode(e), back.episode(e)
+        assert b.get_non_tensor(keys.INSTRUCTION) == a.get_non_tensor(keys.INSTRUCTION)
+        for key in (keys.PROPRIO, keys.ACTION, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK, keys.IS_INIT):
+            assert torch.equal(a.get(key), b.get(key)), key
+        err = (a.get(keys.camera_key(CAMERA)).float() - b.get(keys.camera_key(CAMERA)).float()).abs()
+        assert err.mean((1, 2, 3)).max() < IMAGE_TOL  # a second encode, within codec tolerance
+
+
+def test_export_of_rollout_episodes(tmp_path):
+    """Episodes given as (TensorDict [T], instruction) pairs, e.g. recorded rollouts, two arms."""
+    from tensordict import TensorDict
+
+    length = 3
+    ep = TensorDict(
+        {
+            keys.PROPRIO: torch.arange(length * 12, dtype=torch.float32).view(length, 12),
+            keys.ACTION: -torch.arange(length * 12, dtype=torch.float32).view(length, 12),
+            keys.camera_key("left_wrist"): torch.full((length, 3, SIZE, SIZE), 128, dtype=torch.uint8),
+        },
+        batch_size=[length],
+    )
+    out = tmp_path / "rollouts"
+    export_lerobot_dataset([(ep, "stack the cubes")], out, fps=10, robot_type="bi_so_follower", vcodec="h264")
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["features"]["action"]["names"][:2] == ["left_shoulder_pan.pos", "left_shoulder_lift.pos"]
+    assert info["features"]["action"]["names"][6] == "right_shoulder_pan.pos"
+    store_path = tmp_path / "store"
+    import_lerobot_dataset(out, store_path, chunk_size=2)
+    back = DemoStore.open(store_path).episode(0)
+    assert torch.equal(back.get(keys.ACTION), ep.get(keys.ACTION))
+    assert back.get_non_tensor(keys.INSTRUCTION) == "stack the cubes"
+
+
+def test_refusals(lerobot_root, tmp_path):
+    with pytest.raises(LeRobotFormatError, match="is not a LeRobot dataset root"):
+        import_lerobot_dataset(tmp_path, tmp_path / "s", chunk_size=H)
+    with pytest.raises(LeRobotFormatError, match=r"'observation\.effort': no such feature"):
+        import_lerobot_dataset(
+            lerobot_root,
+            tmp_path / "s",
+            chunk_size=H,
+            feature_map={keys.ACTION: "action", keys.PROPRIO: "observation.effort"},
+        )
+    with pytest.raises(LeRobotFormatError, match="must map to an image key"):
+        import_lerobot_dataset(
+            lerobot_root,
+            tmp_path / "s",
+            chunk_size=H,
+            feature_map={keys.ACTION: "action", keys.PROPRIO: f"observation.images.{CAMERA}"},
+        )
+    with pytest.raises(IndexError, match="episodes: 7 out of range"):
+        import_lerobot_dataset(lerobot_root, tmp_path / "s", chunk_size=H, episodes=[7])
+    with pytest.raises(FileExistsError):
+        export_lerobot_dataset([], lerobot_root, fps=FPS)
+    old = tmp_path / "old"
+    (old / "meta").mkdir(parents=True)
+    (old / "meta" / "info.json").write_text(json.dumps({"codebase_version": "v2.1", "features": {}}))
+    with pytest.raises(LeRobotFormatError, match=r"codebase_version is 'v2\.1'.*convert_dataset_v21_to_v30"):
+        import_lerobot_dataset(old, tmp_path / "s", chunk_size=H)
+    bad = _episode_with_nan()
+    with pytest.raises(ValueError, match="non-finite"):
+        export_lerobot_dataset([(bad, "x")], tmp_path / "nan", fps=FPS, vcodec="h264")
+    assert not (tmp_path / "nan").exists()
+
+
+def _episode_with_nan():
+    from tensordict import TensorDict
+
+    action = torch.zeros(2, 6)
+    action[1, 3] = float("nan")
+    return TensorDict({keys.PROPRIO: torch.zeros(2, 6), keys.ACTION: action}, batch_size=[2])
