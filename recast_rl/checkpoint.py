@@ -1,0 +1,342 @@
+"""Checkpoints: safetensors weights + a JSON record, written atomically, read without pickle.
+
+A checkpoint is a directory::
+
+    <path>/
+        checkpoint.json        format, version, step, policy + encoder config, train config, tasks,
+                               store fingerprint, optimizer/scheduler structure, EMA count, extra
+        policy.safetensors     the trained policy's state dict (normaliser statistics included: buffers)
+        ema.safetensors        the EMA policy's state dict (when saved)
+        training.safetensors   optimizer state tensors (``optimizer.<param>.<name>``) and RNG states
+                               (``rng.<name>``), when saved
+
+Nothing is unpickled: tensors come from safetensors (a header of shapes/dtypes + raw bytes) and
+everything else from JSON. A checkpoint is written into a sibling temp directory, every file and
+the directory are fsync'ed, then the directory is moved into place with ``os.replace``; a crash
+mid-write leaves the previous checkpoint at ``path`` untouched (and a ``.tmp-*`` sibling that the
+next save removes). Replacing an existing checkpoint moves the old one aside first (two renames).
+
+Public API: :func:`save_checkpoint`, :func:`load_policy`, :func:`load_training_state`,
+:func:`read_checkpoint_metadata`, :class:`CheckpointError`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import uuid
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from recast_rl.config import PolicyConfig
+from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder
+from recast_rl.policy import RecastPolicy
+
+logger = logging.getLogger(__name__)
+
+FORMAT = "recast-rl-checkpoint"
+VERSION = 1
+METADATA = "checkpoint.json"
+POLICY_WEIGHTS = "policy.safetensors"
+EMA_WEIGHTS = "ema.safetensors"
+TRAINING_STATE = "training.safetensors"
+_OPTIM_PREFIX = "optimizer."
+_RNG_PREFIX = "rng."
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, damaged, or does not fit the model it is loaded into."""
+
+
+# --- saving -----------------------------------------------------------------------------------------
+def save_checkpoint(
+    path: str | os.PathLike,
+    *,
+    policy: RecastPolicy,
+    ema_policy: nn.Module | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
+    step: int,
+    train_config: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+    rng_state: Mapping[str, torch.Tensor] | None = None,
+) -> Path:
+    """Write a checkpoint directory at ``path`` atomically; returns the path.
+
+    Args:
+        policy: the trained policy (its config and encoder config are recorded to rebuild it).
+        ema_policy: the EMA copy: a :class:`~torch.optim.swa_utils.AveragedModel` (its
+            ``n_averaged`` is kept) or a plain policy of the same architecture.
+        optimizer, scheduler: saved for resuming (tensors to safetensors, the rest to JSON).
+        step: optimiser steps taken.
+        train_config: JSON-serialisable training config (recorded, compared on resume).
+        extra: JSON-serialisable record, e.g. ``{"tasks": ..., "store": ...}``.
+        rng_state: named RNG state tensors (``torch.Generator.get_state()`` values).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for stale in path.parent.glob(f".{path.name}.tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)  # left by a save that crashed
+    meta: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "step": int(step),
+        "policy_config": policy.config.to_dict(),
+        "encoder": _encoder_record(policy),
+        "train_config": _jsonable("train_config", train_config or {}),
+        "extra": _jsonable("extra", extra or {}),
+        "has_ema": ema_policy is not None,
+        "ema_n_averaged": None,
+        "optimizer": None,
+        "scheduler": None,
+    }
+    training: dict[str, torch.Tensor] = {}
+    if ema_policy is not None:
+        ema_module = getattr(ema_policy, "module", ema_policy)
+        if hasattr(ema_policy, "n_averaged"):
+            meta["ema_n_averaged"] = int(ema_policy.n_averaged)
+    if optimizer is not None:
+        tensors, meta["optimizer"] = _split_optimizer_state(optimizer.state_dict())
+        training.update(tensors)
+    if scheduler is not None:
+        meta["scheduler"] = _jsonable("scheduler state", scheduler.state_dict())
+    for name, value in (rng_state or {}).items():
+        training[_RNG_PREFIX + name] = value.detach().cpu().contiguous()
+
+    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        _save_tensors(tmp / POLICY_WEIGHTS, policy.state_dict())
+        if ema_policy is not None:
+            _save_tensors(tmp / EMA_WEIGHTS, ema_module.state_dict())
+        if training:
+            _save_tensors(tmp / TRAINING_STATE, training)
+        with open(tmp / METADATA, "w") as f:
+            json.dump(meta, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        _fsync_dir(tmp)
+        if path.exists():
+            aside = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
+            os.replace(path, aside)
+            os.replace(tmp, path)
+            shutil.rmtree(aside)
+        else:
+            os.replace(tmp, path)
+        _fsync_dir(path.parent)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    logger.info("saved checkpoint %s (step %d)", path, step)
+    return path
+
+
+def _encoder_record(policy: RecastPolicy) -> dict[str, Any]:
+    encoder = policy.encoder
+    if isinstance(encoder, SmallVisionLanguageEncoder):
+        return {"type": "small", "config": encoder.config.to_dict()}
+    return {"type": type(encoder).__name__, "config": None}
+
+
+def _save_tensors(file: Path, tensors: Mapping[str, torch.Tensor]) -> None:
+    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(file))
+    fd = os.open(file, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _jsonable(what: str, value: Any) -> Any:
+    try:
+        return json.loads(json.dumps(value))
+    except TypeError as e:
+        raise TypeError(f"{what} must be JSON-serialisable to go into a checkpoint: {e}") from e
+
+
+def _split_optimizer_state(state: dict) -> tuple[dict[str, torch.Tensor], dict]:
+    """An optimizer state dict -> (tensors by ``optimizer.<param>.<name>``, JSON structure)."""
+    tensors: dict[str, torch.Tensor] = {}
+    scalars: dict[str, dict[str, Any]] = {}
+    for param_id, entries in state["state"].items():
+        for name, value in entries.items():
+            if torch.is_tensor(value):
+                tensors[f"{_OPTIM_PREFIX}{param_id}.{name}"] = value
+            else:
+                scalars.setdefault(str(param_id), {})[name] = value
+    groups = []
+    for group in state["param_groups"]:
+        for name, value in group.items():
+            if torch.is_tensor(value):
+                raise TypeError(f"optimizer param_group entry {name!r} is a tensor; only plain values can be saved")
+        groups.append({k: list(v) if isinstance(v, tuple) else v for k, v in group.items()})
+    structure = {"state_ids": sorted({str(k) for k in state["state"]}), "scalars": scalars, "param_groups": groups}
+    return tensors, _jsonable("optimizer state", structure)
+
+
+def _join_optimizer_state(structure: dict, tensors: Mapping[str, torch.Tensor]) -> dict:
+    state: dict[int, dict[str, Any]] = {int(k): dict(structure["scalars"].get(k, {})) for k in structure["state_ids"]}
+    for key, value in tensors.items():
+        if key.startswith(_OPTIM_PREFIX):
+            param_id, name = key[len(_OPTIM_PREFIX):].split(".", 1)
+            state[int(param_id)][name] = value
+    groups = [{k: tuple(v) if k == "betas" else v for k, v in g.items()} for g in structure["param_groups"]]
+    return {"state": state, "param_groups": groups}
+
+
+# --- reading ----------------------------------------------------------------------------------------
+def read_checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
+    """The checkpoint's JSON record (checked: format, version, required entries)."""
+    path = Path(path)
+    file = path / METADATA
+    if not path.is_dir():
+        raise CheckpointError(f"{path} is not a checkpoint directory (it does not exist or is a file)")
+    if not file.is_file():
+        raise CheckpointError(f"{file} is missing: {path} is not a complete checkpoint")
+    try:
+        meta = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{file} is not valid JSON ({e}): the checkpoint record is damaged") from e
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise CheckpointError(f"{file}: format is {got!r}, expected {FORMAT!r}")
+    if meta.get("version") != VERSION:
+        raise CheckpointError(f"{file}: version {meta.get('version')!r}, this code reads version {VERSION}")
+    for name in ("step", "policy_config", "encoder", "train_config", "extra", "has_ema"):
+        if name not in meta:
+            raise CheckpointError(f"{file}: entry {name!r} is missing")
+    return meta
+
+
+def _read_tensors(file: Path) -> dict[str, torch.Tensor]:
+    if not file.is_file():
+        raise CheckpointError(f"{file} is missing from the checkpoint")
+    try:
+        return load_file(str(file))
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"{file} cannot be read as safetensors (truncated or corrupted?): {e}") from e
+
+
+def build_policy(meta: Mapping[str, Any], source: Path | str = "<checkpoint>") -> RecastPolicy:
+    """An untrained policy of the checkpoint's architecture (from its JSON record)."""
+    encoder = meta["encoder"]
+    if encoder.get("type") != "small":
+        raise CheckpointError(
+            f"{source}: the policy's encoder is {encoder.get('type')!r}; load_policy rebuilds only the "
+            "small encoder from JSON: build the policy yourself and load the weights with load_training_state"
+        )
+    try:
+        config = PolicyConfig.from_dict(meta["policy_config"])
+        encoder_config = SmallEncoderConfig(**encoder["config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{source}: the recorded policy/encoder config is invalid: {e}") from e
+    return RecastPolicy(config, SmallVisionLanguageEncoder(encoder_config))
+
+
+def _load_weights(module: nn.Module, file: Path) -> None:
+    state = _read_tensors(file)
+    own = module.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    wrong = [f"{k}: checkpoint {list(state[k].shape)}, model {list(own[k].shape)}"
+             for k in sorted(set(own) & set(state)) if state[k].shape != own[k].shape]
+    if missing or unexpected or wrong:
+        parts = []
+        if wrong:
+            parts.append("shape mismatch " + "; ".join(wrong[:5]) + (" ..." if len(wrong) > 5 else ""))
+        if missing:
+            parts.append(f"missing {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+        if unexpected:
+            parts.append(f"unexpected {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}")
+        raise CheckpointError(f"{file} does not fit this model ({type(module).__name__}): " + ", ".join(parts))
+    try:
+        module.load_state_dict(state, strict=True)
+    except (RuntimeError, ValueError) as e:
+        raise CheckpointError(f"{file} does not fit this model: {e}") from e
+
+
+def load_policy(path: str | os.PathLike, *, use_ema: bool = True, device: str | torch.device = "cpu") -> RecastPolicy:
+    """Rebuild the policy from the checkpoint's JSON and load its (EMA) weights; returns it in eval mode.
+
+    ``use_ema=True`` loads the EMA weights, which must be present.
+    """
+    path = Path(path)
+    meta = read_checkpoint_metadata(path)
+    if use_ema and not meta["has_ema"]:
+        raise CheckpointError(f"{path}: the checkpoint holds no EMA weights; call load_policy(..., use_ema=False)")
+    policy = build_policy(meta, path)
+    _load_weights(policy, path / (EMA_WEIGHTS if use_ema else POLICY_WEIGHTS))
+    return policy.to(device).eval()
+
+
+def load_training_state(
+    path: str | os.PathLike,
+    *,
+    policy: RecastPolicy,
+    ema_policy: nn.Module | None,
+    optimizer: torch.optim.Optimizer | None,
+    scheduler: torch.optim.lr_scheduler.LRScheduler | None,
+) -> dict[str, Any]:
+    """Load everything a resumed run needs into the given objects (in place).
+
+    Refuses a checkpoint of another architecture (comparing the recorded configs first).
+    Returns ``{"step", "train_config", "extra", "rng_state"}``.
+    """
+    path = Path(path)
+    meta = read_checkpoint_metadata(path)
+    _check_architecture(meta, policy, path)
+    _load_weights(policy, path / POLICY_WEIGHTS)
+    if ema_policy is not None:
+        if not meta["has_ema"]:
+            raise CheckpointError(f"{path}: an EMA policy was given but the checkpoint holds no EMA weights")
+        _load_weights(getattr(ema_policy, "module", ema_policy), path / EMA_WEIGHTS)
+        if hasattr(ema_policy, "n_averaged") and meta.get("ema_n_averaged") is not None:
+            ema_policy.n_averaged.fill_(meta["ema_n_averaged"])
+    training = _read_tensors(path / TRAINING_STATE) if (path / TRAINING_STATE).exists() else {}
+    if optimizer is not None:
+        if meta.get("optimizer") is None:
+            raise CheckpointError(f"{path}: an optimizer was given but the checkpoint holds no optimizer state")
+        try:
+            optimizer.load_state_dict(_join_optimizer_state(meta["optimizer"], training))
+        except (KeyError, ValueError, RuntimeError) as e:
+            raise CheckpointError(f"{path}: the optimizer state does not fit this optimizer: {e}") from e
+    if scheduler is not None:
+        if meta.get("scheduler") is None:
+            raise CheckpointError(f"{path}: a scheduler was given but the checkpoint holds no scheduler state")
+        scheduler.load_state_dict(meta["scheduler"])
+    rng = {k[len(_RNG_PREFIX):]: v for k, v in training.items() if k.startswith(_RNG_PREFIX)}
+    return {"step": meta["step"], "train_config": meta["train_config"], "extra": meta["extra"], "rng_state": rng}
+
+
+def _check_architecture(meta: Mapping[str, Any], policy: RecastPolicy, path: Path) -> None:
+    diffs = _diff("policy_config", meta["policy_config"], policy.config.to_dict())
+    if meta["encoder"].get("type") == "small" and isinstance(policy.encoder, SmallVisionLanguageEncoder):
+        diffs += _diff("encoder", meta["encoder"]["config"], policy.encoder.config.to_dict())
+    if diffs:
+        raise CheckpointError(f"{path} holds another architecture than the given policy: " + "; ".join(diffs[:8]))
+
+
+def _diff(prefix: str, saved: Any, current: Any) -> list[str]:
+    if isinstance(saved, dict) and isinstance(current, dict):
+        out = []
+        for k in sorted(set(saved) | set(current)):
+            out += _diff(f"{prefix}.{k}", saved.get(k), current.get(k))
+        return out
+    current = json.loads(json.dumps(current))  # tuples -> lists, as saved
+    return [] if saved == current else [f"{prefix}: checkpoint {saved!r}, policy {current!r}"]

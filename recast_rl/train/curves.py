@@ -1,0 +1,82 @@
+"""Loss history of a run (``curves.json``) and loss-curve PNGs (one run or several overlaid)."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+CURVES_FILE = "curves.json"
+
+
+@dataclass
+class LossHistory:
+    """(step, value) pairs of the train loss and of the validation loss (EMA weights)."""
+
+    train: list[tuple[int, float]] = field(default_factory=list)
+    val: list[tuple[int, float]] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"train": [list(p) for p in self.train], "val": [list(p) for p in self.val]}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> LossHistory:
+        return cls([(int(s), float(v)) for s, v in data["train"]], [(int(s), float(v)) for s, v in data["val"]])
+
+    def truncate(self, step: int) -> LossHistory:
+        """Entries up to ``step`` (a resumed run drops what the killed run logged past its checkpoint)."""
+        return LossHistory([p for p in self.train if p[0] <= step], [p for p in self.val if p[0] <= step])
+
+    def save(self, run_dir: str | Path) -> Path:
+        path = Path(run_dir) / CURVES_FILE
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(self.to_dict()))
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, run_dir: str | Path) -> LossHistory:
+        path = Path(run_dir) / CURVES_FILE
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist: {run_dir} is not a training run directory")
+        return cls.from_dict(json.loads(path.read_text()))
+
+
+def plot_curves(runs: Sequence[tuple[str, LossHistory]], out: str | Path, *, title: str = "",
+                smooth: int = 1) -> Path:
+    """Train (thin) and validation (thick, markers) loss of each ``(label, history)`` on one log-scale PNG.
+
+    ``smooth`` > 1 averages the train loss over that many consecutive entries.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for i, (label, history) in enumerate(runs):
+        color = f"C{i % 10}"
+        if history.train:
+            steps, values = zip(*history.train, strict=True)
+            if smooth > 1:
+                values = [sum(values[max(0, j - smooth + 1): j + 1]) / len(values[max(0, j - smooth + 1): j + 1])
+                          for j in range(len(values))]
+            ax.plot(steps, values, color=color, alpha=0.45, lw=1, label=f"{label} train")
+        if history.val:
+            steps, values = zip(*history.val, strict=True)
+            ax.plot(steps, values, color=color, lw=2, marker="o", ms=3, label=f"{label} val (EMA)")
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("flow-matching loss")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

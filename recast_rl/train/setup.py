@@ -1,0 +1,124 @@
+"""From a demo store to a policy ready to train: sizes, tasks, normalisation, data windows."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torchrl.data import TensorDictReplayBuffer
+
+from recast_rl import keys
+from recast_rl.data import DemoStore, normalization_stats
+from recast_rl.data.demo_store import METADATA
+from recast_rl.policy import RecastPolicy
+
+
+@dataclass(frozen=True)
+class StoreSizes:
+    """Observation and action sizes a policy must have to train on a store."""
+
+    action_dim: int
+    chunk_size: int
+    cameras: tuple[str, ...]
+    image_size: tuple[int, int]
+    proprio_dim: int
+    task_state_dim: int
+
+
+def store_sizes(store: DemoStore) -> StoreSizes:
+    """Read the sizes from the store's schema (cameras in sorted order, as ``RecastPolicy.from_env``)."""
+    fields = {s.key: s for s in store.schema}
+    cameras = tuple(sorted(k[1] for k in fields if isinstance(k, tuple) and k[0] == keys.IMAGES))
+    image_size = tuple(fields[keys.camera_key(cameras[0])].shape[-2:]) if cameras else (64, 64)
+    for c in cameras:
+        if tuple(fields[keys.camera_key(c)].shape[-2:]) != image_size:
+            raise ValueError(f"camera {c!r} has size {fields[keys.camera_key(c)].shape[-2:]}, camera "
+                             f"{cameras[0]!r} {image_size}: the encoder expects one image size")
+    return StoreSizes(
+        action_dim=fields[keys.ACTION].shape[0],
+        chunk_size=store.chunk_size,
+        cameras=cameras,
+        image_size=image_size,
+        proprio_dim=fields[keys.PROPRIO].shape[0] if keys.PROPRIO in fields else 0,
+        task_state_dim=fields[keys.TASK_STATE].shape[0] if keys.TASK_STATE in fields else 0,
+    )
+
+
+def policy_for_store(store: DemoStore, preset: str, memory: str, *, chunk_size: int | None = None,
+                     **overrides: Any) -> RecastPolicy:
+    """A fresh policy sized from the store's schema; ``chunk_size`` (H) must equal the store's.
+
+    ``chunk_size=None`` takes the store's H (the preset's own is not used: a store holds one H).
+    """
+    sizes = store_sizes(store)
+    if chunk_size is not None and chunk_size != sizes.chunk_size:
+        raise ValueError(
+            f"chunk_size={chunk_size} differs from the demo store's H={sizes.chunk_size} ({store.path}): the "
+            f"store's action chunks hold {sizes.chunk_size} actions; pass chunk_size={sizes.chunk_size} (or null), "
+            "or collect a store with the H you want")
+    if "chunk_size" in overrides:
+        raise ValueError("pass chunk_size as its own argument, not in overrides")
+    return RecastPolicy.from_preset(preset, memory, action_dim=sizes.action_dim, cameras=sizes.cameras,
+                                    image_size=sizes.image_size, proprio_dim=sizes.proprio_dim,
+                                    task_state_dim=sizes.task_state_dim, chunk_size=sizes.chunk_size, **overrides)
+
+
+def resolve_tasks(store: DemoStore, tasks: Mapping[str, str] | None) -> dict[str, dict[str, Any]]:
+    """``{task name: {"task_id": store id, "group": group}}`` of the configured tasks (all if None).
+
+    Raises ``ValueError`` naming tasks the store does not hold.
+    """
+    stored = {t.name: t for t in store.tasks}
+    if not stored:
+        raise ValueError(f"the demo store {store.path} holds no episodes")
+    if tasks is None:
+        tasks = {name: name for name in stored}
+    if not tasks:
+        raise ValueError("tasks={} selects nothing: name at least one task (or null for all)")
+    missing = sorted(set(tasks) - set(stored))
+    if missing:
+        raise ValueError(f"tasks {missing} are not in the demo store {store.path}; it holds {sorted(stored)}")
+    return {name: {"task_id": stored[name].task_id, "group": str(group)} for name, group in tasks.items()}
+
+
+def task_episodes(store: DemoStore, task_map: Mapping[str, Mapping[str, Any]], ids: torch.Tensor) -> torch.Tensor:
+    """The episodes among ``ids`` whose task is in ``task_map`` (int64 [E])."""
+    wanted = {int(t["task_id"]) for t in task_map.values()}
+    task_of = torch.tensor([e.task_id for e in store.episodes()], dtype=torch.int64)  # [num_episodes]
+    keep = torch.isin(task_of[ids], torch.tensor(sorted(wanted), dtype=torch.int64))
+    return ids[keep]
+
+
+def install_normalization(policy: RecastPolicy, store: DemoStore, episodes: torch.Tensor) -> dict[str, Any]:
+    """Compute statistics on ``episodes`` (the train split) and store them in the policy's normaliser."""
+    fields = list(policy.normalizer.dims)
+    stats = normalization_stats(store, fields, episodes=episodes)
+    for name in fields:
+        policy.normalizer.set_statistics(name, stats[name, "mean"], stats[name, "std"])
+    return {name: {"frames": int(stats[name, "count"])} for name in fields}
+
+
+def store_fingerprint(store: DemoStore) -> dict[str, Any]:
+    """Identifies the data a run trained on: path, counts and the sha256 of the commit record."""
+    digest = hashlib.sha256((store.path / METADATA).read_bytes()).hexdigest()
+    return {"path": str(store.path), "num_episodes": store.num_episodes, "num_rows": store.num_rows,
+            "chunk_size": store.chunk_size, "metadata_sha256": digest}
+
+
+def observation_fields(policy: RecastPolicy) -> list:
+    """Store fields a training window needs (images only of the policy's cameras)."""
+    fields = [keys.camera_key(c) for c in policy.encoder.cameras]
+    fields += [keys.PROPRIO] if policy.encoder.proprio_dim else []
+    fields += [keys.TASK_STATE] if policy.encoder.task_state_dim else []
+    return [*fields, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK, keys.IS_INIT, keys.TASK_ID]
+
+
+def window_data(store: DemoStore, policy: RecastPolicy, *, window: int, batch_size: int, stride: int,
+                anchor: str, strict_length: bool, episodes: torch.Tensor,
+                generator: torch.Generator) -> TensorDictReplayBuffer:
+    """The store's [B, T] window buffer over ``episodes``, drawing with ``generator``."""
+    return store.window_sampler(window, batch_size, stride=stride, anchor=anchor, strict_length=strict_length,
+                                episodes=episodes, fields=observation_fields(policy), generator=generator)

@@ -1,0 +1,9 @@
+# The paper's recipe (Sec. 4.1, App. A): T=4 adjacent frames, R=4 replicas, writes from the noised replicas.
+name: paper
+window: 4
+stride: 1
+anchor: random
+strict_length: true
+replicas: 4
+write_source: noised
+burn_in: 0

@@ -1,0 +1,58 @@
+# recipes/train.py: train a RecastVLA policy (or Matched Base, memory=none) on a demo store (docs/training.md).
+#   python recipes/train.py data=demos/buttons env=ButtonSequence policy=small memory=shared recipe=paper out_dir=runs/x
+#   torchrun --nproc_per_node=2 recipes/train.py data=... device=cuda        # DistributedDataParallel
+defaults:
+  - recipe: paper      # paper: T=4, stride 1, R=4, noised writes | memory: T=16 from the episode start, stride H, R=2, generated writes
+  - _self_
+  - override hydra/job_logging: stdout
+
+data: ???              # demo store directory (recipes/collect_demos.py)
+env: null              # env config name (envs/NAME.yaml): names the task (tasks: null -> {env: env}) and is the closed-loop eval env
+tasks: null            # {task name in the store: group}; null: {env: env} if env is set, else every task of the store
+val_fraction: 0.1      # held-out episodes per task (DemoStore.split_episodes); 0 disables validation and the best checkpoint
+split_seed: 0
+
+policy: small          # preset: tiny | small | paper
+memory: shared         # shared (RecastVLA) | layer_local (App. A.2 control) | none (Matched Base)
+chunk_size: null       # H; null: the store's H (another value than the store's is refused)
+policy_overrides: {}   # extra preset fields, e.g. {num_blocks: 2, num_flow_steps: 4}
+
+# window, stride, anchor, strict_length, replicas, write_source, burn_in: set by the recipe group
+batch_size: 8          # windows per optimiser step (per rank under torchrun)
+steps: 1000            # optimiser steps
+optim:
+  lr: 3.0e-4
+  weight_decay: 0.01
+  betas: [0.9, 0.95]
+  grad_clip: 1.0       # max global grad norm; null: no clipping
+schedule:
+  warmup_steps: 50
+  min_lr_ratio: 0.1    # cosine decays to lr x this at the last step
+ema:
+  decay: 0.999
+precision: fp32        # fp32 | bf16 (autocast; the memory update stays fp32)
+seed: 0
+device: cpu            # cpu | cuda (cuda:LOCAL_RANK under torchrun)
+find_unused_parameters: false  # DDP option
+
+out_dir: ???           # run directory: config.yaml, logs/, checkpoints/{last,best}, curves.json, curves.png
+resume: false          # continue the run in out_dir from checkpoints/last (same config required)
+log_every: 10          # train-loss log interval (steps)
+val_every: 100         # validation interval (steps); EMA weights, fixed held-out windows and noise
+val_batches: 4         # validation batches of batch_size windows
+checkpoint_every: 200  # last-checkpoint interval (steps); also written at the end
+logger: csv            # csv | tensorboard | wandb | null
+progress: true         # tqdm bar
+eval:                  # optional closed-loop evaluation of the EMA policy in `env` (slow: real sim)
+  every: 0             # steps; 0: off
+  episodes: 4
+  seed: 10000
+  env_overrides: {}    # EnvConfig fields, e.g. {obs_mode: state}
+log_level: INFO
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

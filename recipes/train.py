@@ -1,0 +1,284 @@
+"""Train a RecastVLA policy (or Matched Base) on a demo store with sequential flow matching.
+
+    python recipes/train.py data=demos/buttons env=ButtonSequence policy=small memory=shared out_dir=runs/shared
+    python recipes/train.py data=demos/buttons env=ButtonSequence memory=none recipe=memory out_dir=runs/base
+    python recipes/train.py ... out_dir=runs/shared resume=true           # continue a killed run
+    torchrun --nproc_per_node=2 recipes/train.py data=... device=cuda     # DistributedDataParallel
+
+Reads top-down: logger, seed, data, policy, loss, optimiser, loop. Validation uses the EMA
+weights on held-out episodes with fixed windows and noise; ``checkpoints/last`` is written every
+``checkpoint_every`` steps and at the end, ``checkpoints/best`` at each validation improvement.
+See docs/training.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Any
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
+
+from recast_rl.checkpoint import load_training_state, save_checkpoint
+from recast_rl.data import DemoStore
+from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.train.curves import LossHistory, plot_curves
+from recast_rl.train.distributed import DistInfo, close_distributed, gather_objects, init_distributed
+from recast_rl.train.optim import make_ema, make_optimizer, make_scheduler
+from recast_rl.train.rng import capture_rng, restore_rng
+from recast_rl.train.run_dir import RunDir
+from recast_rl.train.setup import (
+    install_normalization,
+    policy_for_store,
+    resolve_tasks,
+    store_fingerprint,
+    task_episodes,
+    window_data,
+)
+
+logger = logging.getLogger("train")
+
+#: config entries a resumed run may change (everything else must equal the saved config)
+RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval")
+VAL_SEED_OFFSET = 7_777
+
+
+# --- small factories ------------------------------------------------------------------------------
+def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo):
+    if not info.is_main or cfg.logger in (None, "", "none"):
+        return None
+    from torchrl.record.loggers import get_logger
+
+    kwargs: dict[str, Any] = {}
+    if cfg.logger == "wandb":
+        kwargs["wandb_kwargs"] = {"project": "recast-rl", "config": OmegaConf.to_container(cfg, resolve=True)}
+    return get_logger(cfg.logger, logger_name=str(run.root / "logs"), experiment_name="train", **kwargs)
+
+
+def configured_tasks(cfg: DictConfig) -> dict[str, str] | None:
+    if cfg.tasks is not None:
+        return {str(k): str(v) for k, v in OmegaConf.to_container(cfg.tasks, resolve=True).items()}
+    return {str(cfg.env): str(cfg.env)} if cfg.env is not None else None
+
+
+def check_run_dir(cfg: DictConfig, run: RunDir, config: dict) -> None:
+    """A new run needs an empty run dir; a resumed one its checkpoint and the same config."""
+    if not cfg.resume:
+        if run.has_checkpoint():
+            raise FileExistsError(f"out_dir={run.root} already holds a run (checkpoints/last); pass resume=true "
+                                  "to continue it or choose another out_dir")
+        return
+    if not run.has_checkpoint():
+        raise FileNotFoundError(f"resume=true but {run.last} does not exist: nothing to resume in out_dir={run.root}")
+    saved = run.read_config()
+    changed = sorted(k for k in set(saved) | set(config)
+                     if k not in RESUME_MAY_CHANGE and saved.get(k) != config.get(k))
+    if changed:
+        details = "; ".join(f"{k}: saved {saved.get(k)!r}, now {config.get(k)!r}" for k in changed)
+        raise ValueError(f"resume=true with another config than the run in {run.root} ({details}); "
+                         "resume with the saved config (config.yaml) or start a new out_dir")
+
+
+class Validator:
+    """Mean ``loss_flow`` of the EMA policy on fixed held-out windows and noise (reseeded per call)."""
+
+    def __init__(self, cfg: DictConfig, store: DemoStore, ema_policy, episodes: torch.Tensor,
+                 stride: int, device: torch.device) -> None:
+        self.seed = cfg.seed + VAL_SEED_OFFSET
+        self.batches = cfg.val_batches
+        self.data_gen = torch.Generator()
+        self.noise_gen = torch.Generator(device=device)
+        self.data = window_data(store, ema_policy, window=cfg.recipe.window, batch_size=cfg.batch_size,
+                                stride=stride, anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
+                                episodes=episodes, generator=self.data_gen)
+        self.loss = SequentialFlowMatchingLoss(ema_policy, replicas=cfg.recipe.replicas,
+                                               write_source=cfg.recipe.write_source, burn_in=cfg.recipe.burn_in,
+                                               generator=self.noise_gen)
+        self.device = device
+
+    @torch.no_grad()
+    def __call__(self, autocast) -> float:
+        self.data_gen.manual_seed(self.seed)
+        self.noise_gen.manual_seed(self.seed + 1)
+        total = 0.0
+        for _ in range(self.batches):
+            with autocast():
+                total += float(self.loss(self.data.sample().to(self.device))["loss_flow"])
+        return total / self.batches
+
+
+# --- the run ----------------------------------------------------------------------------------------
+@hydra.main(config_path="configs", config_name="train", version_base=None)
+def main(cfg: DictConfig) -> None:
+    logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    info = init_distributed(cfg.device)
+    device = info.device
+    config = OmegaConf.to_container(cfg, resolve=True)
+    run = RunDir(cfg.out_dir)
+    check_run_dir(cfg, run, config)
+    if info.is_main:
+        run.write_config(config)
+    log = make_logger(cfg, run, info)
+    torch.manual_seed(cfg.seed)  # the same initial weights on every rank
+
+    # data: tasks, train/val split, normalisation statistics from the train split
+    store = DemoStore.open(cfg.data)
+    task_map = resolve_tasks(store, configured_tasks(cfg))
+    split = store.split_episodes(cfg.val_fraction, cfg.split_seed)
+    train_episodes = task_episodes(store, task_map, split.train)
+    val_episodes = task_episodes(store, task_map, split.val)
+    if cfg.val_fraction > 0 and val_episodes.numel() == 0:
+        raise ValueError(f"val_fraction={cfg.val_fraction} holds out no episode (each task needs >= 2 episodes); "
+                         "collect more demos or pass val_fraction=0")
+
+    # policy sized from the store, EMA copy
+    overrides = OmegaConf.to_container(cfg.policy_overrides, resolve=True)
+    policy = policy_for_store(store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size, **overrides)
+    norm = install_normalization(policy, store, train_episodes)
+    policy.to(device)
+    ema = make_ema(policy, cfg.ema.decay)
+    stride = cfg.recipe.stride if cfg.recipe.stride is not None else policy.config.expert.chunk_size
+    logger.info("store %s: tasks %s, %d train / %d val episodes; policy %s/%s (%.2fM params), H=%d, "
+                "windows T=%d stride %d anchor %s; normaliser from %s", store.path, task_map,
+                train_episodes.numel(), val_episodes.numel(), cfg.policy, cfg.memory,
+                sum(p.numel() for p in policy.parameters()) / 1e6, policy.config.expert.chunk_size,
+                cfg.recipe.window, stride, cfg.recipe.anchor, norm)
+
+    # data and noise RNGs: rank-offset seeds (each rank samples its own windows)
+    generators = {"data": torch.Generator().manual_seed(info.seed(cfg.seed)),
+                  "noise": torch.Generator(device=device).manual_seed(info.seed(cfg.seed) + 1)}
+    train_data = window_data(store, policy, window=cfg.recipe.window, batch_size=cfg.batch_size, stride=stride,
+                             anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
+                             episodes=train_episodes, generator=generators["data"])
+
+    # loss, optimiser, schedule
+    loss_module = SequentialFlowMatchingLoss(policy, replicas=cfg.recipe.replicas,
+                                             write_source=cfg.recipe.write_source, burn_in=cfg.recipe.burn_in,
+                                             generator=generators["noise"])
+    optimizer = make_optimizer(policy, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay,
+                               betas=tuple(cfg.optim.betas))
+    scheduler = make_scheduler(optimizer, warmup_steps=cfg.schedule.warmup_steps, total_steps=cfg.steps,
+                               min_lr_ratio=cfg.schedule.min_lr_ratio)
+    validate = Validator(cfg, store, ema.module, val_episodes, stride, device) if val_episodes.numel() else None
+
+    start_step, history, best_val = 0, LossHistory(), math.inf
+    if cfg.resume:
+        state = load_training_state(run.last, policy=policy, ema_policy=ema, optimizer=optimizer,
+                                    scheduler=scheduler)
+        start_step = state["step"]
+        history = LossHistory.from_dict(state["extra"]["history"])
+        best_val = state["extra"]["best_val"] if state["extra"]["best_val"] is not None else math.inf
+        rank_states = state["extra"]["rng_ranks"]
+        if rank_states != info.world_size:
+            raise ValueError(f"the checkpoint was written by {rank_states} ranks, this run has {info.world_size}: "
+                             "resume with the same number of processes")
+        prefix = f"rank{info.rank}."
+        restore_rng({k[len(prefix):]: v for k, v in state["rng_state"].items() if k.startswith(prefix)}, generators)
+        logger.info("resumed %s at step %d", run.last.resolve().name, start_step)
+    train_loss = loss_module
+    if info.enabled:
+        train_loss = DistributedDataParallel(loss_module, device_ids=[device] if device.type == "cuda" else None,
+                                             find_unused_parameters=cfg.find_unused_parameters)
+
+    def autocast():
+        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
+
+    if cfg.precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
+
+    def checkpoint(step: int, *, last: bool, best: bool) -> None:
+        rng = gather_objects(info, capture_rng(generators))  # every rank's RNGs (collective)
+        if not info.is_main:
+            return
+        target = run.step_path(step)
+        save_checkpoint(target, policy=policy, ema_policy=ema, optimizer=optimizer, scheduler=scheduler,
+                        step=step, train_config=config,
+                        extra={"tasks": task_map, "store": store_fingerprint(store), "history": history.to_dict(),
+                               "best_val": None if math.isinf(best_val) else best_val,
+                               "rng_ranks": info.world_size, "normalization": norm},
+                        rng_state={f"rank{r}.{k}": v for r, states in enumerate(rng) for k, v in states.items()})
+        if best:
+            run.point("best", target)
+        if last:
+            run.point("last", target)
+        run.prune()
+        history.save(run.root)
+        plot_curves([(run_label(cfg), history)], run.root / "curves.png", title=str(run.root))
+
+    bar = tqdm(total=cfg.steps, initial=start_step, desc="train", unit="step",
+               disable=not (cfg.progress and info.is_main))
+    frames_per_step = cfg.batch_size * cfg.recipe.window * info.world_size  # all ranks
+    tick, tick_step = time.perf_counter(), start_step
+    for step in range(start_step + 1, cfg.steps + 1):
+        windows = train_data.sample().to(device)  # [B, T]
+        with autocast():
+            loss = train_loss(windows)["loss_flow"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.optim.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.optim.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        ema.update_parameters(policy)
+
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            value = float(loss.detach())
+            if info.is_main:
+                history.train.append((step, value))
+                rate = frames_per_step * (step - tick_step) / max(time.perf_counter() - tick, 1e-9)
+                if log is not None:
+                    log.log_scalar("train/loss", value, step=step)
+                    log.log_scalar("train/lr", scheduler.get_last_lr()[0], step=step)
+                    log.log_scalar("train/frames_per_s", rate, step=step)
+                bar.set_postfix(loss=f"{value:.4f}", frames_s=f"{rate:.0f}")
+            tick, tick_step = time.perf_counter(), step
+        is_best = False
+        if validate is not None and info.is_main and (step % cfg.val_every == 0 or step == cfg.steps):
+            val = validate(autocast)
+            history.val.append((step, val))
+            is_best = val < best_val
+            best_val = min(best_val, val)
+            if log is not None:
+                log.log_scalar("val/loss", val, step=step)
+            logger.info("step %d: val loss %.4f (EMA)%s", step, val, " best" if is_best else "")
+        if cfg.eval.every and info.is_main and step % cfg.eval.every == 0:
+            closed_loop(cfg, ema.module, log, step)
+        # every rank enters checkpoint() at the same steps (it gathers RNG states); only rank 0 writes
+        is_best = bool(gather_objects(info, is_best)[0])
+        last = step % cfg.checkpoint_every == 0 or step == cfg.steps
+        if last or is_best:
+            checkpoint(step, last=last, best=is_best)
+        bar.update(1)
+    bar.close()
+    if info.is_main:
+        logger.info("done: %d steps, last %s, best val %s, curves %s", cfg.steps, run.last.resolve().name,
+                    f"{best_val:.4f}" if not math.isinf(best_val) else "-", run.root / "curves.png")
+    store.close()
+    close_distributed(info)
+
+
+def closed_loop(cfg: DictConfig, policy, log, step: int) -> None:
+    from recast_rl.envs.config import load_env_config
+    from recast_rl.train.closed_loop import closed_loop_success
+
+    if cfg.env is None:
+        raise ValueError("eval.every > 0 needs env= (the env config to roll the policy out in)")
+    env_cfg = load_env_config(cfg.env, OmegaConf.to_container(cfg.eval.env_overrides, resolve=True))
+    result = closed_loop_success(env_cfg, policy, episodes=cfg.eval.episodes, seed=cfg.eval.seed)
+    logger.info("step %d: closed-loop success %.2f over %d episodes of %s", step, result["success_rate"],
+                cfg.eval.episodes, cfg.env)
+    if log is not None:
+        log.log_scalar("eval/success_rate", result["success_rate"], step=step)
+
+
+def run_label(cfg: DictConfig) -> str:
+    return f"{cfg.memory} / {cfg.recipe.name}"
+
+
+if __name__ == "__main__":
+    main()
