@@ -28,11 +28,19 @@ from recast_rl.checkpoint import load_training_state, save_checkpoint
 from recast_rl.data import DemoStore
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.train.curves import LossHistory, plot_curves
-from recast_rl.train.distributed import DistInfo, close_distributed, gather_objects, init_distributed
+from recast_rl.train.distributed import (
+    DistInfo,
+    close_distributed,
+    gather_objects,
+    init_distributed,
+    mean_over_ranks,
+    parameter_digest,
+)
 from recast_rl.train.optim import make_ema, make_optimizer, make_scheduler
 from recast_rl.train.rng import capture_rng, restore_rng
 from recast_rl.train.run_dir import RunDir
 from recast_rl.train.setup import (
+    freeze_unused_parameters,
     install_normalization,
     policy_for_store,
     resolve_tasks,
@@ -115,8 +123,9 @@ class Validator:
 # --- the run ----------------------------------------------------------------------------------------
 @hydra.main(config_path="configs", config_name="train", version_base=None)
 def main(cfg: DictConfig) -> None:
-    logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
     info = init_distributed(cfg.device)
+    logging.basicConfig(level=cfg.log_level if info.is_main else logging.WARNING, force=True,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     device = info.device
     config = OmegaConf.to_container(cfg, resolve=True)
     run = RunDir(cfg.out_dir)
@@ -156,10 +165,19 @@ def main(cfg: DictConfig) -> None:
                              anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
                              episodes=train_episodes, generator=generators["data"])
 
-    # loss, optimiser, schedule
-    loss_module = SequentialFlowMatchingLoss(policy, replicas=cfg.recipe.replicas,
-                                             write_source=cfg.recipe.write_source, burn_in=cfg.recipe.burn_in,
-                                             generator=generators["noise"])
+    # loss; parameters the loss never reaches are frozen (a probe batch with its own RNGs), then optimiser
+    def make_loss(generator: torch.Generator) -> SequentialFlowMatchingLoss:
+        return SequentialFlowMatchingLoss(policy, replicas=cfg.recipe.replicas, write_source=cfg.recipe.write_source,
+                                          burn_in=cfg.recipe.burn_in, generator=generator)
+
+    probe_data = window_data(store, policy, window=cfg.recipe.window, batch_size=cfg.batch_size, stride=stride,
+                             anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
+                             episodes=train_episodes, generator=torch.Generator().manual_seed(cfg.seed))
+    frozen = freeze_unused_parameters(policy, make_loss(torch.Generator(device=device).manual_seed(cfg.seed)),
+                                      probe_data.sample().to(device))
+    if frozen:
+        logger.info("frozen %d parameters the loss does not use: %s", len(frozen), frozen)
+    loss_module = make_loss(generators["noise"])
     optimizer = make_optimizer(policy, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay,
                                betas=tuple(cfg.optim.betas))
     scheduler = make_scheduler(optimizer, warmup_steps=cfg.schedule.warmup_steps, total_steps=cfg.steps,
@@ -192,15 +210,18 @@ def main(cfg: DictConfig) -> None:
         raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
 
     def checkpoint(step: int, *, last: bool, best: bool) -> None:
-        rng = gather_objects(info, capture_rng(generators))  # every rank's RNGs (collective)
+        gathered = gather_objects(info, (capture_rng(generators), parameter_digest(policy)))  # collective
         if not info.is_main:
             return
+        rng, digests = [g[0] for g in gathered], [g[1] for g in gathered]
+        if len(set(digests)) != 1:
+            raise RuntimeError(f"step {step}: the ranks' parameters differ (sha256 {digests}); DDP lost sync")
         target = run.step_path(step)
         save_checkpoint(target, policy=policy, ema_policy=ema, optimizer=optimizer, scheduler=scheduler,
                         step=step, train_config=config,
                         extra={"tasks": task_map, "store": store_fingerprint(store), "history": history.to_dict(),
                                "best_val": None if math.isinf(best_val) else best_val,
-                               "rng_ranks": info.world_size, "normalization": norm},
+                               "rng_ranks": info.world_size, "rank_param_sha256": digests, "normalization": norm},
                         rng_state={f"rank{r}.{k}": v for r, states in enumerate(rng) for k, v in states.items()})
         if best:
             run.point("best", target)
@@ -227,7 +248,7 @@ def main(cfg: DictConfig) -> None:
         ema.update_parameters(policy)
 
         if step % cfg.log_every == 0 or step == cfg.steps:
-            value = float(loss.detach())
+            value = float(mean_over_ranks(info, loss.detach()))
             if info.is_main:
                 history.train.append((step, value))
                 rate = frames_per_step * (step - tick_step) / max(time.perf_counter() - tick, 1e-9)

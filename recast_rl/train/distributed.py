@@ -68,3 +68,22 @@ def gather_objects(info: DistInfo, obj: Any) -> list[Any]:
 def close_distributed(info: DistInfo) -> None:
     if info.enabled and dist.is_initialized():
         dist.destroy_process_group()
+
+
+def parameter_digest(module: torch.nn.Module) -> str:
+    """sha256 of every parameter's bytes, in order: equal on all ranks iff their weights are identical."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for p in module.parameters():
+        digest.update(p.detach().cpu().reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def mean_over_ranks(info: DistInfo, value: torch.Tensor) -> torch.Tensor:
+    """The mean of a scalar over all ranks (collective; the value itself without a group)."""
+    if not info.enabled:
+        return value
+    value = value.detach().clone()
+    dist.all_reduce(value, op=dist.ReduceOp.SUM)
+    return value / info.world_size

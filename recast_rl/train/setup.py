@@ -122,3 +122,19 @@ def window_data(store: DemoStore, policy: RecastPolicy, *, window: int, batch_si
     """The store's [B, T] window buffer over ``episodes``, drawing with ``generator``."""
     return store.window_sampler(window, batch_size, stride=stride, anchor=anchor, strict_length=strict_length,
                                 episodes=episodes, fields=observation_fields(policy), generator=generator)
+
+
+def freeze_unused_parameters(policy: RecastPolicy, loss_module: torch.nn.Module, windows) -> list[str]:
+    """Freeze (``requires_grad=False``) the parameters one loss backward leaves without a gradient.
+
+    They are unused by construction (e.g. the image stem of a state-only policy); DDP refuses
+    parameters that never receive a gradient, and AdamW would skip them anyway. Returns their names.
+    """
+    policy.zero_grad(set_to_none=True)
+    loss_module(windows)["loss_flow"].backward()
+    unused = [name for name, p in policy.named_parameters() if p.requires_grad and p.grad is None]
+    for name, p in policy.named_parameters():
+        if name in unused:
+            p.requires_grad_(False)
+    policy.zero_grad(set_to_none=True)
+    return unused
