@@ -6,6 +6,9 @@
     while not done:
         action = expert.act(env)           # float32 [num_envs, 4], pd_ee_delta_pos (xyz in [-1, 1], gripper)
         obs, reward, terminated, truncated, info = env.step(action)
+
+SO-101 tasks (:data:`SO101_EXPERTS`) take ``pd_joint_pos`` actions instead: float32 ``[num_envs, 6]``
+joint targets in radians.
 """
 
 from __future__ import annotations
@@ -19,13 +22,16 @@ from recast_rl.envs.experts.markov_experts import (
     StackCubeExpert,
     WaypointExpert,
 )
+from recast_rl.envs.experts.so101_button_expert import SO101ButtonExpert
 
 MEMORY_TASK_IDS: tuple[str, ...] = ("ButtonSequence-v1", "ButtonCount-v1", "RememberColor-v1")
+#: SO-101 tasks -> their expert (``pd_joint_pos`` actions)
+SO101_EXPERTS: dict[str, type[SO101ButtonExpert]] = {"SO101ButtonSequence-v1": SO101ButtonExpert}
 
 
 def expert_task_ids() -> list[str]:
     """Every task id with a scripted expert."""
-    return sorted([*MEMORY_TASK_IDS, *MARKOV_EXPERTS])
+    return sorted([*MEMORY_TASK_IDS, *MARKOV_EXPERTS, *SO101_EXPERTS])
 
 
 def make_expert(task_id: str) -> Expert:
@@ -34,15 +40,19 @@ def make_expert(task_id: str) -> Expert:
         return ButtonExpert()
     if task_id in MARKOV_EXPERTS:
         return MARKOV_EXPERTS[task_id]()
+    if task_id in SO101_EXPERTS:
+        return SO101_EXPERTS[task_id]()
     raise KeyError(f"no scripted expert for task {task_id!r}; experts exist for {expert_task_ids()}")
 
 
 __all__ = [
     "MEMORY_TASK_IDS",
+    "SO101_EXPERTS",
     "ButtonExpert",
     "Expert",
     "PickCubeExpert",
     "PushCubeExpert",
+    "SO101ButtonExpert",
     "StackCubeExpert",
     "WaypointExpert",
     "expert_task_ids",

@@ -22,9 +22,7 @@ import torch
 from recast_rl.envs.experts.base import GRIPPER_CLOSED, move_toward, unwrap
 from recast_rl.envs.tasks.button_base import (
     CAP_REST_TOP,
-    HOME_POS,
     PRESS_THRESHOLD,
-    TCP_TIP_OFFSET,
     ButtonTaskEnv,
 )
 
@@ -66,7 +64,7 @@ class ButtonExpert:
         self._rng = np.random.default_rng(seed)
         e = base.num_envs
         self._phase = [Phase.PRE_HOME] * e
-        self._home = [self._draw_home() for _ in range(e)]
+        self._home = [self._draw_home(base) for _ in range(e)]
         self._dwell_left = [0] * e
         self._target_button = [-1] * e
         self._presses_at_start = [0] * e
@@ -78,15 +76,28 @@ class ButtonExpert:
             raise TypeError(f"ButtonExpert drives ButtonTaskEnv tasks, got {type(base).__name__}")
         return base
 
-    def _draw_home(self) -> np.ndarray:
+    def _draw_home(self, base: ButtonTaskEnv) -> np.ndarray:
         jitter = self._rng.uniform(-1, 1, size=3) * np.array([HOME_JITTER_XY, HOME_JITTER_XY, HOME_JITTER_Z])
-        return np.asarray(HOME_POS) + jitter
+        return np.asarray(base.home_tcp_pos) + jitter
 
     def act(self, env: Any) -> torch.Tensor:
         base = self._check(env)
+        targets = self.tcp_targets(base)  # [E, 3]
+        tcp_t = base.agent.tcp.pose.p.cpu().float()  # [E, 3]
+        xyz = move_toward(tcp_t, torch.from_numpy(targets).float(), MOVE_GAIN)  # [E, 3]
+        gripper = torch.full((base.num_envs, 1), GRIPPER_CLOSED)
+        return torch.cat([xyz, gripper], dim=-1).to(base.device)
+
+    def tcp_targets(self, base: ButtonTaskEnv) -> np.ndarray:
+        """Advance each env's phase and return where its TCP should go next ``[E, 3]`` (world frame).
+
+        The phase machine is robot-agnostic; :meth:`act` turns the targets into the Panda's
+        ``pd_ee_delta_pos`` actions, robot-specific experts into their own commands.
+        """
         if len(self._phase) != base.num_envs:
             raise RuntimeError("call expert.reset(env, seed) after env.reset before act()")
         tcp = base.agent.tcp.pose.p.cpu().numpy()  # [E, 3]
+        tip_offset = base.TCP_TIP_OFFSET
         ready = base.ready_for_presses().cpu().numpy()  # [E]
         progress = base.progress.cpu().numpy()
         length = base.program_length.cpu().numpy()
@@ -100,7 +111,7 @@ class ButtonExpert:
             b = self._target_button[i]
             if b >= 0:
                 approach = buttons[i, b].copy()
-                approach[2] = CAP_REST_TOP + APPROACH_CLEARANCE + TCP_TIP_OFFSET
+                approach[2] = CAP_REST_TOP + APPROACH_CLEARANCE + tip_offset
             phase = self._phase[i]
             pre_home = self._home[i] + np.array([0.0, 0.0, PRE_HOME_LIFT])
             if phase == Phase.PRE_HOME and np.linalg.norm(tcp[i] - pre_home) < APPROACH_TOLERANCE:
@@ -121,7 +132,7 @@ class ButtonExpert:
                         self._target_button[i] = b
                         self._presses_at_start[i] = int(presses[i])
                         approach = buttons[i, b].copy()
-                        approach[2] = CAP_REST_TOP + APPROACH_CLEARANCE + TCP_TIP_OFFSET
+                        approach[2] = CAP_REST_TOP + APPROACH_CLEARANCE + tip_offset
                         phase = Phase.APPROACH
             if phase == Phase.APPROACH and np.linalg.norm(tcp[i] - approach) < APPROACH_TOLERANCE:
                 phase = Phase.PRESS
@@ -129,7 +140,7 @@ class ButtonExpert:
                 phase = Phase.RISE
             if phase == Phase.RISE and tcp[i, 2] > approach[2] - APPROACH_TOLERANCE:
                 phase = Phase.PRE_HOME
-                self._home[i] = self._draw_home()
+                self._home[i] = self._draw_home(base)
                 self._target_button[i] = -1
             self._phase[i] = phase
             if phase == Phase.PRE_HOME:
@@ -138,11 +149,8 @@ class ButtonExpert:
                 targets[i] = self._home[i]
             elif phase == Phase.PRESS:
                 targets[i] = approach
-                targets[i, 2] = CAP_REST_TOP - PRESS_THRESHOLD - PRESS_OVERSHOOT + TCP_TIP_OFFSET
+                targets[i, 2] = CAP_REST_TOP - PRESS_THRESHOLD - PRESS_OVERSHOOT + tip_offset
             else:  # APPROACH, RISE
                 targets[i] = approach
         self.decision_frame = torch.from_numpy(decision)
-        tcp_t = torch.from_numpy(tcp).float()
-        xyz = move_toward(tcp_t, torch.from_numpy(targets).float(), MOVE_GAIN)  # [E, 3]
-        gripper = torch.full((base.num_envs, 1), GRIPPER_CLOSED)
-        return torch.cat([xyz, gripper], dim=-1).to(base.device)
+        return targets

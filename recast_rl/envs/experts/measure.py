@@ -30,6 +30,7 @@ DEFAULT_CONFIGS: dict[str, str] = {
     "PushCube-v1": "PushCube",
     "PickCube-v1": "PickCube",
     "StackCube-v1": "StackCube",
+    "SO101ButtonSequence-v1": "SO101ButtonSequence",
 }
 
 
@@ -55,14 +56,17 @@ def measure_expert(
     """Run ``make_expert(task_id)`` for seeds ``first_seed .. first_seed + episodes - 1`` (state obs, CPU sim)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    cfg = load_env_config(DEFAULT_CONFIGS[task_id]) if task_id in DEFAULT_CONFIGS else None
     if max_episode_steps is None:
-        if task_id not in DEFAULT_CONFIGS:
+        if cfg is None:
             raise KeyError(
                 f"no default env config for {task_id!r}; pass max_episode_steps (known: {sorted(DEFAULT_CONFIGS)})"
             )
-        max_episode_steps = load_env_config(DEFAULT_CONFIGS[task_id]).max_episode_steps
+        max_episode_steps = cfg.max_episode_steps
+    # the experts' controller: pd_ee_delta_pos, or the config's (SO-101 tasks: pd_joint_pos)
+    control_mode = cfg.control_mode if cfg is not None else "pd_ee_delta_pos"
     env = gym.make(
-        task_id, obs_mode="state", control_mode="pd_ee_delta_pos", max_episode_steps=max_episode_steps, **task_kwargs
+        task_id, obs_mode="state", control_mode=control_mode, max_episode_steps=max_episode_steps, **task_kwargs
     )
     expert = make_expert(task_id)
     lengths, failed = [], []

@@ -100,6 +100,10 @@ class ButtonTaskEnv(BaseEnv):
 
     SUPPORTED_ROBOTS: ClassVar[list[str]] = ["panda"]
     agent: Panda
+    #: where the robot's base stands (world frame); robot subclasses move it so the row is within reach
+    ROBOT_BASE_POSE: ClassVar[tuple[float, ...]] = ROBOT_BASE_POS
+    #: fingertip bottom below the robot's TCP when pressing (m); robot subclasses measure their own
+    TCP_TIP_OFFSET: ClassVar[float] = TCP_TIP_OFFSET
 
     #: fields of :meth:`proprio_state`, in order: qpos [9] (7 arm joints + 2 fingers), tcp_pos [3]
     PROPRIO_FIELDS: ClassVar[tuple[str, ...]] = ("qpos", "tcp_pos")
@@ -140,7 +144,7 @@ class ButtonTaskEnv(BaseEnv):
         return CameraConfig("render_camera", pose=pose, width=512, height=512, fov=1, near=0.01, far=100)
 
     def _load_agent(self, options: dict) -> None:
-        super()._load_agent(options, sapien.Pose(p=list(ROBOT_BASE_POS)))
+        super()._load_agent(options, sapien.Pose(p=list(self.ROBOT_BASE_POSE)))
 
     def _load_scene(self, options: dict) -> None:
         self.table_scene = TableSceneBuilder(env=self, robot_init_qpos_noise=self.robot_init_qpos_noise)
@@ -240,7 +244,7 @@ class ButtonTaskEnv(BaseEnv):
         tcp = self.agent.tcp.pose.p  # [E, 3]
         d = tcp[:, None, :2] - self._button_pos[..., :2]  # [E, N, 2]
         over = (d.abs() <= CAP_HALF_SIZE[0] + FOOTPRINT_MARGIN).all(-1)  # [E, N]
-        tip_z = tcp[:, 2:3] - TCP_TIP_OFFSET  # [E, 1]
+        tip_z = tcp[:, 2:3] - self.TCP_TIP_OFFSET  # [E, 1]
         depth = (CAP_REST_TOP - tip_z).clamp(0.0, CAP_TRAVEL)  # [E, 1]
         return torch.where(over, depth, torch.zeros_like(depth))
 
@@ -371,6 +375,11 @@ class ButtonTaskEnv(BaseEnv):
     def proprio_state(self) -> torch.Tensor:
         """Whitelisted proprioception ``[E, 12]``: qpos (7 arm joints, 2 fingers) then TCP position."""
         return torch.cat([self.agent.robot.get_qpos(), self.agent.tcp.pose.p], dim=-1)
+
+    @property
+    def home_tcp_pos(self) -> tuple[float, float, float]:
+        """Nominal home TCP position: the fingertip ``HOME_CLEARANCE`` above the cap tops at the row's centre."""
+        return (HOME_POS[0], HOME_POS[1], CAP_REST_TOP + HOME_CLEARANCE + self.TCP_TIP_OFFSET)
 
     def get_instructions(self) -> list[str]:
         """Instruction text of each env's current episode ``[E]``."""
