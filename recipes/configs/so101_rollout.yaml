@@ -1,0 +1,30 @@
+# recipes/so101_rollout.py: trials of a checkpoint on SO101Env (docs/so101.md, "Rollouts").
+#   python recipes/so101_rollout.py checkpoint=ckpt/buttons                  # simulator, 20 trials
+#   python recipes/so101_rollout.py checkpoint=ckpt/buttons backend=lerobot '+backend_kwargs={port: /dev/ttyACM0}'
+checkpoint: ???            # checkpoint directory (recast_rl.checkpoint.save_checkpoint)
+use_ema: true              # load the EMA weights (false: the raw trained weights)
+device: cpu
+backend: sim               # sim | lerobot
+backend_kwargs: {}         # passed to the backend's constructor (sim: task options; lerobot: port, id, cameras, ...)
+instruction: ""            # the instruction when the backend gives none (hardware: the task text)
+trials: 20                 # the paper's protocol: 20 trials per task
+seed: 0                    # trial k resets the simulator from seed + k (hardware ignores it)
+max_episode_steps: 200     # env steps per trial before truncation
+max_relative_target: null  # largest joint change per step (LeRobot units), scalar or {joint: value}; null: off
+joint_limits: null         # {joint: [lower, upper]} narrowing the URDF limits (LeRobot units)
+watchdog_s: null           # hold the arm when no command arrives within this many seconds (hardware: e.g. 0.5)
+out: ???                   # directory for trials.jsonl / trials.csv / videos (must not hold a trial log yet)
+video: false               # write the frames the policy saw per trial to <out>/videos/trial_<k>.mp4
+video_camera: null         # camera to record; null: the backend's first camera
+log_level: INFO
+
+defaults:
+  - _self_
+  - override hydra/job_logging: stdout
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

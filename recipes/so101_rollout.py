@@ -1,0 +1,294 @@
+"""Roll out a checkpoint on the SO-101 (simulated or real) as in the paper's 20-trial protocol.
+
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons                     # sim, 20 trials
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons backend=lerobot \\
+        '+backend_kwargs={port: /dev/ttyACM0, id: follower_arm, cameras: {wrist: {index_or_path: 0}}}' \\
+        instruction="press the red button" max_relative_target=10 watchdog_s=0.5
+
+Each trial: (hardware) the operator resets the scene and confirms; the env is reset (sim: from the
+trial's seed); a TorchRL ``Collector`` runs the policy on ``SO101Env`` until the episode ends
+(success in sim, the step limit, or a done from the env), one policy call per action chunk
+(``ChunkedActions``), the fast state carried between calls by the policy's primer and reset to
+W_0 at the trial's first call (``InitTracker``); success comes from the sim's flag or from the
+operator. Every trial is appended to ``<out>/trials.jsonl`` and ``<out>/trials.csv`` (trial, seed,
+success, env steps, policy calls, wall time, policy-call latency); ``video=true`` writes the camera
+frames the policy saw to ``<out>/videos/trial_<k>.mp4``. See docs/so101.md ("Rollouts").
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, InitTracker, TransformedEnv
+
+from recast_rl import keys
+from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
+
+logger = logging.getLogger("so101_rollout")
+
+#: ``success_fn(trial, rollout) -> bool``: the outcome of one trial (rollout ``[calls]``).
+SuccessFn = Callable[[int, TensorDictBase], bool]
+#: ``ready_fn(trial)``: returns once the scene is set up for the trial (hardware: the operator).
+ReadyFn = Callable[[int], None]
+
+
+@dataclass
+class TrialRecord:
+    """One row of the trial log."""
+
+    trial: int
+    seed: int
+    instruction: str
+    success: bool
+    sim_success: bool | None  # the simulator's flag (None on hardware)
+    env_steps: int
+    policy_calls: int
+    wall_s: float  # first policy call to the episode's end (the operator's time excluded)
+    latency_ms_mean: float  # policy call (one chunk + the fast-state update), wall-clock
+    latency_ms_p50: float
+    latency_ms_max: float
+    video: str | None
+
+
+class TimedPolicy(TensorDictModuleBase):
+    """The policy as the collector calls it, timing every call (``latencies_s``)."""
+
+    def __init__(self, policy: TensorDictModuleBase) -> None:
+        super().__init__()
+        self.policy = policy
+        self.in_keys = list(policy.in_keys)
+        self.out_keys = list(policy.out_keys)
+        self.latencies_s: list[float] = []
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        started = time.perf_counter()
+        out = self.policy(tensordict)
+        self.latencies_s.append(time.perf_counter() - started)
+        return out
+
+
+def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
+    """``SO101Env`` + the deployment stack: env-step limit, chunks, InitTracker, the policy's primer."""
+    from recast_rl.envs.so101.env import SO101Env
+
+    backend_kwargs = OmegaConf.to_container(cfg.backend_kwargs, resolve=True) if cfg.backend_kwargs else {}
+    limits = OmegaConf.to_container(cfg.joint_limits, resolve=True) if cfg.joint_limits else None
+    relative = cfg.max_relative_target
+    if isinstance(relative, DictConfig):
+        relative = OmegaConf.to_container(relative, resolve=True)
+    base = SO101Env(
+        cfg.backend,
+        max_relative_target=relative,
+        joint_limits={k: tuple(v) for k, v in limits.items()} if limits else None,
+        watchdog_s=cfg.watchdog_s,
+        instruction=cfg.instruction,
+        **backend_kwargs,
+    )
+    return TransformedEnv(
+        base,
+        Compose(
+            ChunkStepCounter(max_steps=cfg.max_episode_steps),
+            ChunkedActions(max_episode_steps=cfg.max_episode_steps),
+            InitTracker(),
+            policy.make_tensordict_primer(),
+        ),
+    )
+
+
+def sim_success(trial: int, rollout: TensorDictBase) -> bool:
+    """The simulator's verdict: the success flag at any env step of the trial."""
+    return bool(rollout.get(("next", keys.SUCCESS)).any())
+
+
+def operator_success(trial: int, rollout: TensorDictBase) -> bool:
+    """Ask the operator at the terminal (hardware); only ``main`` uses it, never the tests."""
+    while True:
+        answer = input(f"trial {trial}: success? [y/n] ").strip().lower()
+        if answer in ("y", "n"):
+            return answer == "y"
+
+
+def operator_ready(trial: int) -> None:
+    input(f"trial {trial}: set up the scene, then press Enter to start ")
+
+
+def run_trial(
+    env: TransformedEnv,
+    policy: TimedPolicy,
+    trial: int,
+    seed: int,
+    *,
+    success_fn: SuccessFn,
+    ready_fn: ReadyFn | None = None,
+    sim: bool = True,
+) -> tuple[TrialRecord, TensorDictBase]:
+    """One trial: reset (from ``seed``), collect one whole episode, judge it. Returns the record and
+    the rollout ``[calls]`` (one row per policy call)."""
+    if ready_fn is not None:
+        ready_fn(trial)
+    env.set_seed(seed)  # SO101Env: the next reset starts from this seed (sim scenes)
+    policy.latencies_s.clear()
+    collector = Collector(env, policy, frames_per_batch=1, trajs_per_batch=1, traj_format="cat", total_frames=-1)
+    started = time.perf_counter()
+    try:
+        rollout = next(iter(collector))  # [calls]: one complete episode, reset at its start
+    finally:
+        collector.shutdown(close_env=False)
+    wall_s = time.perf_counter() - started
+    rollout = rollout.reshape(-1)
+    flags = rollout.get(("next", keys.SUCCESS))  # [calls, 1]
+    latencies_ms = [1000.0 * s for s in policy.latencies_s[: rollout.shape[0]]]
+    record = TrialRecord(
+        trial=trial,
+        seed=seed,
+        instruction=str(rollout[0].get_non_tensor(keys.INSTRUCTION)),
+        success=bool(success_fn(trial, rollout)),
+        sim_success=bool(flags.any()) if sim else None,
+        env_steps=int(rollout.get(("next", keys.STEP_COUNT))[-1]),
+        policy_calls=rollout.shape[0],
+        wall_s=wall_s,
+        latency_ms_mean=statistics.fmean(latencies_ms),
+        latency_ms_p50=statistics.median(latencies_ms),
+        latency_ms_max=max(latencies_ms),
+        video=None,
+    )
+    return record, rollout
+
+
+class TrialLog:
+    """Appends trial records to ``trials.jsonl`` and ``trials.csv`` (flushed and fsync'ed per trial)."""
+
+    def __init__(self, out: str | os.PathLike) -> None:
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.jsonl = self.out / "trials.jsonl"
+        self.csv = self.out / "trials.csv"
+        for file in (self.jsonl, self.csv):
+            if file.exists():
+                raise FileExistsError(f"{file} exists: write each rollout run to a new out= directory")
+        self._columns = [f.name for f in fields(TrialRecord)]
+        self._write(self.csv, ",".join(self._columns) + "\n")
+
+    def append(self, record: TrialRecord) -> None:
+        row = asdict(record)
+        self._write(self.jsonl, json.dumps(row) + "\n")
+        with open(self.csv, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self._columns).writerow(row)
+            f.flush()
+            os.fsync(f.fileno())
+
+    @staticmethod
+    def _write(file: Path, text: str) -> None:
+        with open(file, "a") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def write_video(rollout: TensorDictBase, camera: str, path: Path, fps: int) -> Path:
+    from recast_rl.envs.video import write_rollout_mp4
+
+    return write_rollout_mp4(rollout, camera, path, fps=fps)
+
+
+def run_trials(
+    cfg: DictConfig,
+    policy: TensorDictModuleBase,
+    *,
+    success_fn: SuccessFn | None = None,
+    ready_fn: ReadyFn | None = None,
+    progress: Callable[[TrialRecord], None] | None = None,
+) -> list[TrialRecord]:
+    """Every trial of ``cfg`` on a fresh env stack; the env is closed (torque released) at the end.
+
+    ``success_fn`` defaults to the simulator's flag (``sim_success``) and must be given on
+    hardware, where the env has no success signal.
+    """
+    if cfg.trials < 1:
+        raise ValueError(f"trials={cfg.trials}; expected >= 1")
+    if success_fn is None:
+        if cfg.backend != "sim":
+            raise ValueError(
+                f"backend={cfg.backend!r} reports no task success; pass success_fn (the recipe asks the operator)"
+            )
+        success_fn = sim_success
+    log = TrialLog(cfg.out)
+    timed = TimedPolicy(policy)
+    records: list[TrialRecord] = []
+    env = make_env(cfg, policy)
+    try:
+        cameras = env.base_env.backend.cameras
+        camera = cfg.video_camera or (cameras[0] if cameras else None)
+        if cfg.video and camera not in cameras:
+            raise ValueError(f"video_camera={camera!r}; the backend's cameras are {list(cameras)}")
+        fps = max(1, round(env.base_env.backend.control_hz / policy.config.expert.chunk_size))
+        for trial in range(cfg.trials):
+            record, rollout = run_trial(
+                env, timed, trial, cfg.seed + trial, success_fn=success_fn, ready_fn=ready_fn, sim=cfg.backend == "sim"
+            )
+            if cfg.video:
+                path = write_video(rollout, camera, log.out / "videos" / f"trial_{trial:03d}.mp4", fps)
+                record.video = str(path.relative_to(log.out))
+            log.append(record)
+            records.append(record)
+            if progress is not None:
+                progress(record)
+    finally:
+        env.close()  # SO101Env.close: watchdog stopped, torque released, disconnected
+    return records
+
+
+@hydra.main(config_path="configs", config_name="so101_rollout", version_base=None)
+def main(cfg: DictConfig) -> None:
+    logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    from tqdm import tqdm
+
+    from recast_rl.checkpoint import load_policy
+
+    torch.manual_seed(cfg.seed)
+    policy = load_policy(cfg.checkpoint, use_ema=cfg.use_ema, device=cfg.device)
+    hardware = cfg.backend != "sim"
+    bar = tqdm(total=cfg.trials, unit="trial")
+    successes = 0
+
+    def progress(record: TrialRecord) -> None:
+        nonlocal successes
+        successes += record.success
+        bar.update(1)
+        bar.set_postfix(success=f"{successes}/{record.trial + 1}", latency_ms=f"{record.latency_ms_mean:.0f}")
+
+    with torch.no_grad():
+        records = run_trials(
+            cfg,
+            policy,
+            success_fn=operator_success if hardware else None,
+            ready_fn=operator_ready if hardware else None,
+            progress=progress,
+        )
+    bar.close()
+    latency = statistics.fmean(r.latency_ms_mean for r in records)
+    logger.info(
+        "%d/%d trials succeeded; mean policy-call latency %.1f ms; log: %s",
+        sum(r.success for r in records),
+        len(records),
+        latency,
+        Path(cfg.out) / "trials.jsonl",
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,152 @@
+"""so101_rollout: trials of a saved checkpoint on the simulated SO-101 through a TorchRL Collector."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from recast_rl import keys
+
+ROOT = Path(__file__).resolve().parents[2]
+RECIPE = ROOT / "recipes" / "so101_rollout.py"
+CONFIG = ROOT / "recipes" / "configs" / "so101_rollout.yaml"
+MAX_STEPS = 12  # env steps per trial: 3 policy calls of H=4 (tiny preset)
+STATE_ONLY = {"task": "ButtonSequence-v1", "cameras": [], "image_size": [32, 32]}
+WRIST = {**STATE_ONLY, "cameras": ["wrist"]}  # the first camera frame costs ~17 s (renderer start, lavapipe)
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location("so101_rollout", RECIPE)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve their module through sys.modules
+    spec.loader.exec_module(module)
+    return module
+
+
+def _config(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, **overrides):
+    cfg = OmegaConf.load(CONFIG)
+    cfg.merge_with(
+        {
+            "checkpoint": str(checkpoint),
+            "out": str(tmp_path / "out"),
+            "trials": 2,
+            "max_episode_steps": MAX_STEPS,
+            "backend_kwargs": backend_kwargs,
+            **overrides,
+        }
+    )
+    return cfg
+
+
+def _save_tiny_checkpoint(path: Path, backend_kwargs: dict) -> Path:
+    """A tiny policy sized from the sim env's specs, saved through recast_rl.checkpoint."""
+    from recast_rl.checkpoint import save_checkpoint
+    from recast_rl.envs.so101.env import SO101Env
+    from recast_rl.policy import RecastPolicy
+
+    torch.manual_seed(0)
+    with SO101Env("sim", **backend_kwargs) as env:
+        policy = RecastPolicy.from_env(env, "tiny")
+    return save_checkpoint(path, policy=policy, ema_policy=policy, step=0)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    return _save_tiny_checkpoint(tmp_path_factory.mktemp("so101") / "ckpt", STATE_ONLY)
+
+
+def test_two_trials_logged_with_fast_state_carried_and_reset(checkpoint, tmp_path):
+    _check_trials(tmp_path, checkpoint, STATE_ONLY, video=False)
+
+
+@pytest.mark.slow
+def test_wrist_camera_trials_with_video(tmp_path):
+    checkpoint = _save_tiny_checkpoint(tmp_path / "ckpt", WRIST)
+    _check_trials(tmp_path, checkpoint, WRIST, video=True)
+
+
+def _check_trials(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, *, video: bool) -> None:
+    from recast_rl.checkpoint import load_policy
+
+    recipe = _recipe()
+    cfg = _config(tmp_path, checkpoint, backend_kwargs, video=video)
+    policy = load_policy(cfg.checkpoint, use_ema=True)
+    rollouts = []
+    run_trial = recipe.run_trial
+
+    def keep(*args, **kwargs):
+        record, rollout = run_trial(*args, **kwargs)
+        rollouts.append(rollout)
+        return record, rollout
+
+    recipe.run_trial = keep
+    with torch.no_grad():
+        records = recipe.run_trials(cfg, policy)
+
+    out = Path(cfg.out)
+    rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    with open(out / "trials.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert [r["trial"] for r in rows] == [0, 1] and [int(r["trial"]) for r in table] == [0, 1]
+    assert [r["seed"] for r in rows] == [cfg.seed, cfg.seed + 1]
+    expected_fields = {
+        "trial", "seed", "instruction", "success", "sim_success", "env_steps", "policy_calls", "wall_s",
+        "latency_ms_mean", "latency_ms_p50", "latency_ms_max", "video",
+    }  # fmt: skip
+    assert set(rows[0]) == expected_fields and set(table[0]) == expected_fields
+    H = policy.config.expert.chunk_size
+    for row, rollout, record in zip(rows, rollouts, records, strict=True):
+        sim_ok = bool(rollout.get(("next", keys.SUCCESS)).any())
+        assert row["success"] is sim_ok and row["sim_success"] is sim_ok  # scripted from the sim's flag
+        assert row["policy_calls"] == rollout.shape[0] and row["env_steps"] <= MAX_STEPS
+        assert row["env_steps"] == (MAX_STEPS if not sim_ok else row["env_steps"])
+        assert row["policy_calls"] == -(-row["env_steps"] // H)  # one call per chunk of H env steps
+        assert 0 < row["latency_ms_p50"] <= row["latency_ms_max"] and row["wall_s"] > 0
+        assert row["instruction"]
+        if video:
+            assert (out / row["video"]).stat().st_size > 0
+        else:
+            assert row["video"] is None
+        assert record.trial == row["trial"]
+
+        is_init = rollout.get(keys.IS_INIT).reshape(-1)
+        assert is_init.tolist() == [True] + [False] * (rollout.shape[0] - 1)  # one episode per trial
+        read = rollout.get(keys.FAST_STATE)  # W_t each call read, [calls]
+        written = rollout.get(keys.NEXT_FAST_STATE)  # W_{t+1}
+        w0 = policy.initial_state(1)[0]
+        assert all(torch.equal(read[0].get(k), w0.get(k)) for k in keys.FAST_STATE_FIELDS)  # reset at the start
+        for t in range(1, rollout.shape[0]):  # carried: call t reads what call t-1 wrote
+            assert all(torch.equal(read[t].get(k), written[t - 1].get(k)) for k in keys.FAST_STATE_FIELDS)
+        assert not torch.equal(written[0].get("w1"), w0.get("w1"))  # and it moves
+        assert not torch.equal(written[-1].get("w1"), written[0].get("w1"))
+    # the second trial started from W_0 again although the first ended with a moved state
+    assert policy.memory.drift(rollouts[1].get(keys.FAST_STATE)[:1]).max() == 0
+
+
+def test_hardware_needs_a_success_prompt_and_prompts_are_injected(checkpoint, tmp_path):
+    from recast_rl.checkpoint import load_policy
+
+    recipe = _recipe()
+    policy = load_policy(checkpoint)
+    with pytest.raises(ValueError, match="reports no task success; pass success_fn"):
+        recipe.run_trials(_config(tmp_path, checkpoint, STATE_ONLY, backend="lerobot"), policy)
+    asked, ready = [], []
+    cfg = _config(tmp_path, checkpoint, STATE_ONLY, max_episode_steps=4)
+    with torch.no_grad():
+        records = recipe.run_trials(
+            cfg,
+            policy,
+            success_fn=lambda trial, rollout: asked.append((trial, rollout.shape[0])) or trial == 1,
+            ready_fn=ready.append,
+        )
+    assert ready == [0, 1] and [a[0] for a in asked] == [0, 1]
+    assert [r.success for r in records] == [False, True]  # the operator's answer, not the sim's flag
+    with pytest.raises(FileExistsError, match=r"trials\.jsonl exists"):
+        recipe.run_trials(cfg, policy, success_fn=lambda trial, rollout: True)
