@@ -133,3 +133,29 @@ def test_expert_solves_the_task_through_the_backend():
         assert obs.success is True, (seed, obs.instruction)
         assert int(sim.progress[0]) == int(sim.program_length[0]) == int(sim.num_presses[0])
     button_arm.disconnect()
+
+
+def test_env_config_route_builds_the_so101_task():
+    """envs/SO101ButtonSequence.yaml runs through the project's ManiSkill wrapper (make_base_env)."""
+    from torchrl.envs.utils import check_env_specs
+
+    from recast_rl import keys
+    from recast_rl.envs.config import load_env_config
+    from recast_rl.envs.factory import make_base_env
+
+    env = make_base_env(load_env_config("SO101ButtonSequence", {"obs_mode": "state"}))
+    try:
+        assert env._sim.agent.uid == "so101" and env._sim.control_mode == "pd_joint_pos"
+        assert env.action_spec.shape[-1] == 6
+        assert env.observation_spec[keys.PROPRIO].shape[-1] == 9  # qpos [6] + TCP [3]
+        check_env_specs(env)
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_expert_success_rate_over_20_seeds():
+    from recast_rl.envs.experts.measure import measure_expert
+
+    report = measure_expert("SO101ButtonSequence-v1", 20)
+    assert report.success_rate >= 0.9, report.failed_seeds
