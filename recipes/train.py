@@ -123,6 +123,8 @@ class Validator:
 # --- the run ----------------------------------------------------------------------------------------
 @hydra.main(config_path="configs", config_name="train", version_base=None)
 def main(cfg: DictConfig) -> None:
+    if cfg.precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
     info = init_distributed(cfg.device)
     logging.basicConfig(level=cfg.log_level if info.is_main else logging.WARNING, force=True,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -205,9 +207,6 @@ def main(cfg: DictConfig) -> None:
 
     def autocast():
         return torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
-
-    if cfg.precision not in ("fp32", "bf16"):
-        raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
 
     def checkpoint(step: int, *, last: bool, best: bool) -> None:
         gathered = gather_objects(info, (capture_rng(generators), parameter_digest(policy)))  # collective
