@@ -26,11 +26,13 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import hydra
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -81,22 +83,88 @@ class TimedPolicy(TensorDictModuleBase):
         return out
 
 
+class StepRecorder:
+    """An :class:`~recast_rl.envs.so101.backend.SO101Backend` that passes every call through to
+    ``backend`` and records one frame per command, as LeRobot records: the observation the command
+    was sent from (``proprio``, ``images/<cam>``) and the joint targets really sent (``action``,
+    after the env's safety filter). Watchdog holds are commands too and are recorded.
+
+    The collector resets the env right after an episode ends, so a reset moves the frames recorded
+    so far to :meth:`pop_episode` (an empty episode, such as the one after that reset, keeps nothing).
+    """
+
+    def __init__(self, backend: Any) -> None:
+        self.backend = backend
+        self._last: Any = None  # BackendObservation the next command is sent from
+        self._frames: list[tuple[Any, np.ndarray]] = []
+        self._finished: list[tuple[Any, np.ndarray]] = []
+
+    arms = property(lambda self: self.backend.arms)
+    cameras = property(lambda self: self.backend.cameras)
+    image_size = property(lambda self: self.backend.image_size)
+    task_state_dim = property(lambda self: self.backend.task_state_dim)
+    control_hz = property(lambda self: self.backend.control_hz)
+    is_connected = property(lambda self: self.backend.is_connected)
+
+    def connect(self) -> None:
+        self.backend.connect()
+
+    def disconnect(self) -> None:
+        self.backend.disconnect()
+
+    def reset(self, seed: int | None = None) -> Any:
+        obs = self.backend.reset(seed=seed)
+        if self._frames:
+            self._finished, self._frames = self._frames, []
+        self._last = obs
+        return obs
+
+    def send_action(self, joints: np.ndarray) -> np.ndarray:
+        sent = self.backend.send_action(joints)
+        if self._last is not None:
+            self._frames.append((self._last, np.asarray(sent, dtype=np.float32).copy()))
+        return sent
+
+    def observe(self) -> Any:
+        self._last = self.backend.observe()
+        return self._last
+
+    def pop_episode(self) -> TensorDict:
+        """The last finished episode's frames ``[T]`` (proprio, images, action); clears it."""
+        frames, self._finished = self._finished, []
+        if not frames:
+            raise RuntimeError("no finished episode recorded (did the trial send any command?)")
+        td = TensorDict(
+            {
+                keys.PROPRIO: torch.as_tensor(np.stack([o.joints for o, _ in frames]), dtype=torch.float32),  # [T, D]
+                keys.ACTION: torch.from_numpy(np.stack([a for _, a in frames])),  # [T, D]
+            },
+            batch_size=[len(frames)],
+        )
+        for cam in self.cameras:
+            td.set(keys.camera_key(cam), torch.from_numpy(np.stack([o.images[cam] for o, _ in frames])))  # [T, 3, H, W]
+        return td
+
+
 def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
-    """``SO101Env`` + the deployment stack: env-step limit, chunks, InitTracker, the policy's primer."""
-    from recast_rl.envs.so101.env import SO101Env
+    """``SO101Env`` + the deployment stack: env-step limit, chunks, InitTracker, the policy's primer.
+
+    With ``cfg.record_lerobot`` the backend is wrapped in a :class:`StepRecorder`
+    (``env.base_env.backend``)."""
+    from recast_rl.envs.so101.env import SO101Env, make_backend
 
     backend_kwargs = OmegaConf.to_container(cfg.backend_kwargs, resolve=True) if cfg.backend_kwargs else {}
     limits = OmegaConf.to_container(cfg.joint_limits, resolve=True) if cfg.joint_limits else None
     relative = cfg.max_relative_target
     if isinstance(relative, DictConfig):
         relative = OmegaConf.to_container(relative, resolve=True)
+    backend = make_backend(cfg.backend, **backend_kwargs)
     base = SO101Env(
-        cfg.backend,
+        StepRecorder(backend) if cfg.record_lerobot else backend,
         max_relative_target=relative,
         joint_limits={k: tuple(v) for k, v in limits.items()} if limits else None,
         watchdog_s=cfg.watchdog_s,
         instruction=cfg.instruction,
-        **backend_kwargs,
     )
     return TransformedEnv(
         base,
@@ -227,8 +295,12 @@ def run_trials(
             )
         success_fn = sim_success
     log = TrialLog(cfg.out)
+    lerobot_root = log.out / "lerobot"
+    if cfg.record_lerobot and lerobot_root.exists():
+        raise FileExistsError(f"{lerobot_root} exists: write each rollout run to a new out= directory")
     timed = TimedPolicy(policy)
     records: list[TrialRecord] = []
+    recorded: list[tuple[TensorDict, str]] = []
     env = make_env(cfg, policy)
     try:
         cameras = env.base_env.backend.cameras
@@ -245,10 +317,23 @@ def run_trials(
                 record.video = str(path.relative_to(log.out))
             log.append(record)
             records.append(record)
+            if cfg.record_lerobot:
+                recorded.append((env.base_env.backend.pop_episode(), record.instruction))
             if progress is not None:
                 progress(record)
+        control_hz = env.base_env.backend.control_hz
+        two_arms = len(env.base_env.backend.arms) == 2
     finally:
         env.close()  # SO101Env.close: watchdog stopped, torque released, disconnected
+    if cfg.record_lerobot:
+        from recast_rl.data.lerobot_export import export_lerobot_dataset
+
+        export_lerobot_dataset(
+            recorded,
+            lerobot_root,
+            fps=round(control_hz),
+            robot_type="bi_so_follower" if two_arms else "so101_follower",
+        )
     return records
 
 

@@ -16,6 +16,7 @@ watchdog_s: null           # hold the arm when no command arrives within this ma
 out: ???                   # directory for trials.jsonl / trials.csv / videos (must not hold a trial log yet)
 video: false               # write the frames the policy saw per trial to <out>/videos/trial_<k>.mp4
 video_camera: null         # camera to record; null: the backend's first camera
+record_lerobot: false      # also record every env step (observation, command sent) and export <out>/lerobot (LeRobotDataset v3.0)
 log_level: INFO
 
 defaults:

@@ -76,7 +76,7 @@ def _check_trials(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, *, vid
     from recast_rl.checkpoint import load_policy
 
     recipe = _recipe()
-    cfg = _config(tmp_path, checkpoint, backend_kwargs, video=video)
+    cfg = _config(tmp_path, checkpoint, backend_kwargs, video=video, record_lerobot=True)
     policy = load_policy(cfg.checkpoint, use_ema=True)
     rollouts = []
     run_trial = recipe.run_trial
@@ -128,6 +128,28 @@ def _check_trials(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, *, vid
         assert not torch.equal(written[-1].get("w1"), written[0].get("w1"))
     # the second trial started from W_0 again although the first ended with a moved state
     assert policy.memory.drift(rollouts[1].get(keys.FAST_STATE)[:1]).max() == 0
+    _check_recorded_lerobot(out, rows, rollouts, H, tmp_path)
+
+
+def _check_recorded_lerobot(out: Path, rows: list[dict], rollouts: list, H: int, tmp_path: Path) -> None:
+    """record_lerobot: one LeRobot frame per env step, read back through the importer."""
+    from recast_rl.data import DemoStore
+    from recast_rl.data.lerobot_import import import_lerobot_dataset
+    from recast_rl.envs.so101.joints import JointTable
+
+    import_lerobot_dataset(out / "lerobot", tmp_path / "store", chunk_size=H)
+    store = DemoStore.open(tmp_path / "store")
+    table = JointTable.for_arms(("",))
+    lower, upper = torch.as_tensor(table.lower).float(), torch.as_tensor(table.upper).float()
+    assert [e.length for e in store.episodes()] == [r["env_steps"] for r in rows]
+    for e, (row, rollout) in enumerate(zip(rows, rollouts, strict=True)):
+        frames = store.episode(e)
+        assert frames.get_non_tensor(keys.INSTRUCTION) == row["instruction"]
+        # the observation a chunk starts from is the one the policy saw
+        assert torch.equal(frames.get(keys.PROPRIO)[::H], rollout.get(keys.PROPRIO))
+        commanded = rollout.get(keys.ACTION).reshape(-1, lower.shape[0])[: row["env_steps"]]  # [T, 6]
+        sent = torch.maximum(torch.minimum(commanded, upper), lower)  # the env's joint-limit clipping
+        assert torch.allclose(frames.get(keys.ACTION), sent, atol=1e-5)
 
 
 def test_hardware_needs_a_success_prompt_and_prompts_are_injected(checkpoint, tmp_path):
