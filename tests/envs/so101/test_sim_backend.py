@@ -79,6 +79,10 @@ def test_bad_configuration_is_refused():
         SO101SimBackend(cameras=("top",))
     with pytest.raises(ValueError, match="task"):
         SO101SimBackend(task="PickCube-v1")
+    with pytest.raises(ValueError, match="control_hz"):
+        SO101SimBackend(control_hz=12.5)
+    with pytest.raises(ValueError, match="image_size"):
+        SO101SimBackend(image_size=(64,))
     with pytest.raises(RuntimeError, match="not connected"):
         SO101SimBackend(cameras=()).reset(seed=0)
 
