@@ -104,29 +104,34 @@ class SO101Env(EnvBase):
         self._held = False
         self._pending_seed: int | None = None
         self._instruction_now = instruction
-        self._make_specs()
         try:
             robot.connect()
+            first = robot.reset(seed=0)  # sizes (task state, images) from a real observation
         except BaseException:
             robot.disconnect()
             raise
+        self._make_specs(first)
         self._watchdog = Watchdog(watchdog_s, self._hold) if watchdog_s is not None else None
         self._atexit = _release_at_exit(self)
         atexit.register(self._atexit)
 
     # --- specs -----------------------------------------------------------------------------------
-    def _make_specs(self) -> None:
+    def _make_specs(self, first: BackendObservation) -> None:
         D, backend = self.joints.dim, self.backend
         flag = Categorical(2, shape=(1,), dtype=torch.bool)
         obs = Composite()
         if backend.cameras:
             H, W = backend.image_size
+            shapes = {cam: tuple(np.shape(first.images.get(cam))) for cam in backend.cameras}
+            if any(shape != (3, H, W) for shape in shapes.values()):
+                raise RuntimeError(f"backend images of shapes {shapes}; it declared (3, {H}, {W}) per camera")
             obs[keys.IMAGES] = Composite(
                 {cam: Bounded(0, 255, shape=(3, H, W), dtype=torch.uint8) for cam in backend.cameras}
             )
         obs[keys.PROPRIO] = Unbounded(shape=(D,), dtype=torch.float32)
-        if backend.task_state_dim:
-            obs[keys.TASK_STATE] = Unbounded(shape=(backend.task_state_dim,), dtype=torch.float32)
+        self.task_state_dim = 0 if first.task_state is None else int(np.shape(first.task_state)[-1])
+        if self.task_state_dim:
+            obs[keys.TASK_STATE] = Unbounded(shape=(self.task_state_dim,), dtype=torch.float32)
         obs[keys.INSTRUCTION] = NonTensor(shape=(), example_data="press the buttons")
         obs[keys.SUCCESS] = flag.clone()
         obs[SAFETY] = Composite(
@@ -187,7 +192,7 @@ class SO101Env(EnvBase):
             if missing:
                 raise RuntimeError(f"backend observation lacks cameras {missing}; it declared {self.backend.cameras}")
             source[keys.IMAGES] = {c: torch.as_tensor(obs.images[c]) for c in self.backend.cameras}
-        if self.backend.task_state_dim:
+        if self.task_state_dim:
             source[keys.TASK_STATE] = torch.as_tensor(obs.task_state, dtype=torch.float32)
         success = bool(obs.success) if obs.success is not None else False
         source[keys.SUCCESS] = torch.tensor([success])
