@@ -134,6 +134,9 @@ class SO101SimBackend:
         self._sim = self._gym_env.unwrapped
         if self.task != NO_TASK:
             self._hooks = task_hooks(self.task_id)
+            # ManiSkill resets once while building the env: the task state exists, its size is known now
+            info = self._sim.get_info()
+            self.task_state_dim = int(self._hooks.task_state(self._sim, self._sim.get_obs(info), info).shape[-1])
         logger.info("SO-101 sim connected: %s, cameras %s, %s Hz", self.task_id, self.cameras, self.control_hz)
 
     def disconnect(self) -> None:
@@ -153,9 +156,7 @@ class SO101SimBackend:
             sim.agent.controller.reset()
         self._success = self._flag(info)
         self._last = (obs, info)
-        observation = self._observation(obs, info)
-        self.task_state_dim = 0 if observation.task_state is None else int(observation.task_state.shape[0])
-        return observation
+        return self._observation(obs, info)
 
     def send_action(self, joints: np.ndarray) -> np.ndarray:
         """Command absolute targets [6] (LeRobot units) and run one control step; returns them as sent.

@@ -123,8 +123,10 @@ def test_expert_solves_the_task_through_the_backend():
     limit = load_env_config("SO101ButtonSequence").max_episode_steps
     button_arm = SO101SimBackend(task="ButtonSequence-v1", cameras=())  # state only: no renders
     button_arm.connect()
+    dim_at_connect = button_arm.task_state_dim  # the Protocol's sizes hold from connect() on, before a reset
     for seed in (0, 1):
         obs = button_arm.reset(seed=seed)
+        assert obs.task_state.shape == (dim_at_connect,)
         sim = button_arm._sim
         expert = make_expert(button_arm.task_id)
         expert.reset(sim, seed=seed)
