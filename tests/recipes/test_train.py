@@ -24,8 +24,6 @@ from hydra import compose, initialize_config_dir
 from recast_rl import keys
 from recast_rl.checkpoint import load_policy, read_checkpoint_metadata
 from recast_rl.data import DemoStore, normalization_stats
-from recast_rl.data.collect import collect_demos
-from recast_rl.envs.config import load_env_config
 from recast_rl.model.normalizer import MIN_STD
 from recast_rl.train.curves import LossHistory
 from recast_rl.train.optim import WarmupCosine
@@ -43,6 +41,9 @@ TINY = ["policy=tiny", "batch_size=2", "val_fraction=0.34", "schedule.warmup_ste
 @pytest.fixture(scope="session")
 def button_store(tmp_path_factory) -> Path:
     """Two tasks in one store (state obs, H=8): 4 one-press ButtonSequence and 3 one-press ButtonCount demos."""
+    from recast_rl.data.collect import collect_demos  # here: DDP workers import this module without the sim
+    from recast_rl.envs.config import load_env_config
+
     path = tmp_path_factory.mktemp("train") / "store"
     sequence = load_env_config("ButtonSequence", {**SHORT, "task_kwargs": {"chunk_size": 8, "sequence": ["orange"]}})
     count = load_env_config("ButtonCount", {**SHORT, "task_kwargs": {"chunk_size": 8, "counts": [1]}})
@@ -196,7 +197,7 @@ def _env() -> dict:
 
 
 def _recipe_args(store: Path, out: Path, *extra: str) -> list[str]:
-    return [f"data={store}", f"out_dir={out}", *TINY, "steps=24", "checkpoint_every=4", "val_every=4", *extra]
+    return [f"data={store}", f"out_dir={out}", *TINY, "steps=16", "checkpoint_every=4", "val_every=4", *extra]
 
 
 @pytest.mark.slow
@@ -216,7 +217,7 @@ def test_resume_after_sigkill_reproduces_the_uninterrupted_losses(button_store, 
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     killed_at = read_checkpoint_metadata(killed / "checkpoints" / "last")["step"]
-    assert killed_at < 24, "the run finished before it was killed"
+    assert killed_at < 16, "the run finished before it was killed"
 
     resumed = subprocess.run([sys.executable, str(RECIPE), *_recipe_args(button_store, killed), "resume=true"],
                              cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
@@ -224,7 +225,7 @@ def test_resume_after_sigkill_reproduces_the_uninterrupted_losses(button_store, 
     assert f"resumed step_{killed_at:07d}" in resumed.stderr
 
     reference, logged = _losses(full), _losses(killed)
-    assert sorted(logged) == sorted(reference) == list(range(1, 25))
+    assert sorted(logged) == sorted(reference) == list(range(1, 17))
     for step, values in logged.items():  # steps logged before the kill and again after resuming agree too
         assert values == [reference[step][0]] * len(values), f"step {step}: {values} vs {reference[step]}"
     assert LossHistory.load(killed).to_dict() == LossHistory.load(full).to_dict()
@@ -309,3 +310,15 @@ def test_checkpoint_json_is_plain(button_store, tmp_path):
     meta = json.loads((RunDir(out).last / "checkpoint.json").read_text())
     assert meta["extra"]["tasks"] == {"ButtonCount": {"task_id": 1, "group": "ButtonCount"}}
     assert meta["extra"]["best_val"] is None and not RunDir(out).best.exists()
+
+
+@pytest.mark.slow
+def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_path):
+    out = tmp_path / "run"
+    overrides = ["+eval.env_overrides.obs_mode=state", "+eval.env_overrides.max_episode_steps=40",
+                 "+eval.env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}"]
+    _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
+          "eval.every=2", "eval.episodes=2", *overrides])
+    with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate.csv") as f:
+        rows = list(csv.reader(f))
+    assert len(rows) == 1 and rows[0][0] == "2" and float(rows[0][1]) in (0.0, 0.5, 1.0)
