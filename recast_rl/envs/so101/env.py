@@ -106,11 +106,10 @@ class SO101Env(EnvBase):
         self._instruction_now = instruction
         try:
             robot.connect()
-            first = robot.reset(seed=0)  # sizes (task state, images) from a real observation
+            self._make_specs(robot.reset(seed=0))  # sizes (task state, images) from a real observation
         except BaseException:
-            robot.disconnect()
+            robot.disconnect()  # a failed construction leaves no port open and no torque on
             raise
-        self._make_specs(first)
         self._watchdog = Watchdog(watchdog_s, self._hold) if watchdog_s is not None else None
         self._atexit = _release_at_exit(self)
         atexit.register(self._atexit)
