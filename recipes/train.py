@@ -13,6 +13,7 @@ See docs/training.md.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import math
 import time
@@ -57,8 +58,19 @@ VAL_SEED_OFFSET = 7_777
 
 
 # --- small factories ------------------------------------------------------------------------------
+LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}  # name -> package it needs
+
+
 def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo):
-    if not info.is_main or cfg.logger in (None, "", "none"):
+    if cfg.logger in (None, "", "none"):
+        return None
+    if cfg.logger not in LOGGERS:
+        raise ValueError(f"logger={cfg.logger!r} is invalid: expected one of {sorted(LOGGERS)} or null")
+    package = LOGGERS[cfg.logger]
+    if package is not None and importlib.util.find_spec(package) is None:
+        raise ImportError(f"logger={cfg.logger} needs the {package!r} package, which is not installed; "
+                          "install it or use logger=csv")
+    if not info.is_main:
         return None
     from torchrl.record.loggers import get_logger
 
@@ -258,7 +270,8 @@ def main(cfg: DictConfig) -> None:
                 bar.set_postfix(loss=f"{value:.4f}", frames_s=f"{rate:.0f}")
             tick, tick_step = time.perf_counter(), step
         is_best = False
-        if validate is not None and info.is_main and (step % cfg.val_every == 0 or step == cfg.steps):
+        val_step = validate is not None and (step % cfg.val_every == 0 or step == cfg.steps)
+        if val_step and info.is_main:
             val = validate(autocast)
             history.val.append((step, val))
             is_best = val < best_val
@@ -269,7 +282,8 @@ def main(cfg: DictConfig) -> None:
         if cfg.eval.every and info.is_main and step % cfg.eval.every == 0:
             closed_loop(cfg, ema.module, log, step)
         # every rank enters checkpoint() at the same steps (it gathers RNG states); only rank 0 writes
-        is_best = bool(gather_objects(info, is_best)[0])
+        if val_step:
+            is_best = bool(gather_objects(info, is_best)[0])  # rank 0 validated
         last = step % cfg.checkpoint_every == 0 or step == cfg.steps
         if last or is_best:
             checkpoint(step, last=last, best=is_best)

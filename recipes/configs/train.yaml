@@ -15,7 +15,7 @@ split_seed: 0
 policy: small          # preset: tiny | small | paper
 memory: shared         # shared (RecastVLA) | layer_local (App. A.2 control) | none (Matched Base)
 chunk_size: null       # H; null: the store's H (another value than the store's is refused)
-policy_overrides: {}   # extra preset fields, e.g. {num_blocks: 2, num_flow_steps: 4}
+policy_overrides: {}   # extra preset fields, e.g. +policy_overrides.num_blocks=2 on the command line
 
 # window, stride, anchor, strict_length, replicas, write_source, burn_in: set by the recipe group
 batch_size: 8          # windows per optimiser step (per rank under torchrun)
@@ -47,7 +47,7 @@ eval:                  # optional closed-loop evaluation of the EMA policy in `e
   every: 0             # steps; 0: off
   episodes: 4
   seed: 10000
-  env_overrides: {}    # EnvConfig fields, e.g. {obs_mode: state}
+  env_overrides: {}    # EnvConfig fields, e.g. +eval.env_overrides.obs_mode=state
 log_level: INFO
 
 hydra:

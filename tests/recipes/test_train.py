@@ -127,6 +127,7 @@ def test_smoke_run_writes_a_loadable_checkpoint(button_store, tmp_path):
         (["env=PushCube"], ValueError, r"tasks \['PushCube'\] are not in the demo store"),
         (["resume=true"], FileNotFoundError, "nothing to resume"),
         (["precision=fp16"], ValueError, "precision='fp16' is invalid"),
+        (["logger=mlflow"], ValueError, "logger='mlflow' is invalid"),
     ],
 )
 def test_bad_configs_are_refused_before_training(button_store, tmp_path, overrides, error, match):
