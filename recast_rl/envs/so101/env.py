@@ -110,6 +110,7 @@ class SO101Env(EnvBase):
         except BaseException:
             robot.disconnect()  # a failed construction leaves no port open and no torque on
             raise
+        self.is_closed = False  # EnvBase starts "closed"; this env now holds a connection (__del__ closes it)
         self._watchdog = Watchdog(watchdog_s, self._hold) if watchdog_s is not None else None
         self._atexit = _release_at_exit(self)
         atexit.register(self._atexit)

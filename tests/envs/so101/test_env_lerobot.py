@@ -152,3 +152,13 @@ def test_backend_options_with_an_instance_are_refused(one_arm):
     with pytest.raises(ValueError, match="backend='mujoco'"):
         SO101Env("mujoco")
     assert np.isfinite(backend.table.upper).all()
+
+
+def test_an_env_left_open_is_closed_by_its_exit_hook(one_arm):
+    port, line, cal_dir = one_arm
+    env = make_env(port, cal_dir)
+    env.reset()
+    n = len(line.writes)
+    env._atexit()  # what the interpreter runs at exit for an env nobody closed
+    assert released(line, n) == {1, 2, 3, 4, 5, 6} and env.is_closed and env._atexit is None
+    env.close()  # closing again is harmless
