@@ -2,7 +2,7 @@
 
     python recipes/so101_rollout.py checkpoint=ckpt/buttons                     # sim, 20 trials
     python recipes/so101_rollout.py checkpoint=ckpt/buttons backend=lerobot \\
-        '+backend_kwargs={port: /dev/ttyACM0, id: follower_arm, cameras: {wrist: {index_or_path: 0}}}' \\
+        '+backend_kwargs={port: /dev/ttyACM0, robot_id: so101, cameras: {wrist: {index_or_path: 0}}}' \\
         instruction="press the red button" max_relative_target=10 watchdog_s=0.5
 
 Each trial: (hardware) the operator resets the scene and confirms; the env is reset (sim: from the
@@ -35,7 +35,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
-from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.envs import Compose, InitTracker, Resize, TransformedEnv
 
 from recast_rl import keys
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
@@ -158,6 +158,8 @@ def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
     relative = cfg.max_relative_target
     if isinstance(relative, DictConfig):
         relative = OmegaConf.to_container(relative, resolve=True)
+    if cfg.backend == "lerobot" and backend_kwargs.get("cameras"):
+        backend_kwargs["cameras"] = camera_configs(backend_kwargs["cameras"])
     backend = make_backend(cfg.backend, **backend_kwargs)
     base = SO101Env(
         StepRecorder(backend) if cfg.record_lerobot else backend,
@@ -166,15 +168,51 @@ def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
         watchdog_s=cfg.watchdog_s,
         instruction=cfg.instruction,
     )
-    return TransformedEnv(
-        base,
-        Compose(
-            ChunkStepCounter(max_steps=cfg.max_episode_steps),
-            ChunkedActions(max_episode_steps=cfg.max_episode_steps),
-            InitTracker(),
-            policy.make_tensordict_primer(),
-        ),
-    )
+    transforms = [
+        ChunkStepCounter(max_steps=cfg.max_episode_steps),
+        ChunkedActions(max_episode_steps=cfg.max_episode_steps),
+    ]
+    resize = policy_image_resize(policy, base)
+    if resize is not None:
+        transforms.append(resize)
+    transforms += [InitTracker(), policy.make_tensordict_primer()]
+    return TransformedEnv(base, Compose(*transforms))
+
+
+def policy_image_resize(policy: TensorDictModuleBase, env: Any) -> Resize | None:
+    """TorchRL's ``Resize`` (bilinear, antialiased, uint8 kept: the LeRobot importer's resize) from the
+    cameras' size to the policy's, once per policy call; ``None`` when they agree. Cameras the policy
+    reads must exist."""
+    encoder = policy.encoder
+    if not encoder.cameras:
+        return None
+    missing = [c for c in encoder.cameras if c not in env.backend.cameras]
+    if missing:
+        raise ValueError(
+            f"the policy reads cameras {list(encoder.cameras)}; the backend has {list(env.backend.cameras)}"
+        )
+    height, width = encoder.image_size
+    if tuple(env.backend.image_size) == (height, width):
+        return None
+    logger.info("resizing camera images %s -> %s for the policy", tuple(env.backend.image_size), (height, width))
+    # torchrl's Resize(w, h) passes [w, h] to torchvision's resize, whose size is [H, W]
+    return Resize(height, width, in_keys=[keys.camera_key(c) for c in encoder.cameras])
+
+
+def camera_configs(spec: dict) -> dict:
+    """LeRobot camera configs from plain dicts (the command line): ``{name: {index_or_path: 0, ...}}``
+    becomes ``{name: OpenCVCameraConfig(...)}``; per-arm nesting (``{"left": {...}}``) is kept."""
+    from lerobot.cameras.opencv import OpenCVCameraConfig
+
+    out = {}
+    for name, value in spec.items():
+        if not isinstance(value, dict):
+            out[name] = value  # already a CameraConfig
+        elif "index_or_path" in value:
+            out[name] = OpenCVCameraConfig(**value)
+        else:
+            out[name] = camera_configs(value)
+    return out
 
 
 def sim_success(trial: int, rollout: TensorDictBase) -> bool:
@@ -345,6 +383,8 @@ def main(cfg: DictConfig) -> None:
     from recast_rl.checkpoint import load_policy
 
     torch.manual_seed(cfg.seed)
+    if cfg.torch_threads is not None:
+        torch.set_num_threads(cfg.torch_threads)
     policy = load_policy(cfg.checkpoint, use_ema=cfg.use_ema, device=cfg.device)
     hardware = cfg.backend != "sim"
     bar = tqdm(total=cfg.trials, unit="trial")

@@ -134,7 +134,14 @@ def export_lerobot_dataset(
                 mapping = {k: unravel_key(v) for k, v in (feature_map or so101_export_map(episode)).items()}
                 features = _features(episode, mapping)
                 dataset = LeRobotDataset.create(
-                    repo_id, fps, features, root=tmp, robot_type=robot_type, use_videos=True, vcodec=vcodec
+                    repo_id,
+                    fps,
+                    features,
+                    root=tmp,
+                    robot_type=robot_type,
+                    use_videos=True,
+                    vcodec=vcodec,
+                    video_backend="pyav",  # decoding is ours (lerobot_import); silences the torchcodec probe
                 )
             _add_episode(dataset, episode, instruction, mapping, features, count)
             count += 1

@@ -67,12 +67,25 @@ def test_two_trials_logged_with_fast_state_carried_and_reset(checkpoint, tmp_pat
 
 
 @pytest.mark.slow
-def test_wrist_camera_trials_with_video(tmp_path):
-    checkpoint = _save_tiny_checkpoint(tmp_path / "ckpt", WRIST)
-    _check_trials(tmp_path, checkpoint, WRIST, video=True)
+def test_wrist_camera_trials_with_video_resized_for_the_policy(tmp_path):
+    checkpoint = _save_tiny_checkpoint(tmp_path / "ckpt", WRIST)  # the policy reads 32x32
+    rollouts = _check_trials(tmp_path, checkpoint, {**WRIST, "image_size": [40, 48]}, video=True)
+    assert rollouts[0].get(keys.camera_key("wrist")).shape[-2:] == (32, 32)  # torchrl Resize, once per call
+    info = json.loads((tmp_path / "out" / "lerobot" / "meta" / "info.json").read_text())
+    assert info["features"]["observation.images.wrist"]["shape"] == [40, 48, 3]  # recorded as the camera sees
 
 
-def _check_trials(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, *, video: bool) -> None:
+def test_camera_configs_from_the_command_line():
+    from lerobot.cameras.opencv import OpenCVCameraConfig
+
+    recipe = _recipe()
+    one = recipe.camera_configs({"wrist": {"index_or_path": 0, "fps": 30, "width": 640, "height": 480}})
+    assert isinstance(one["wrist"], OpenCVCameraConfig) and (one["wrist"].width, one["wrist"].height) == (640, 480)
+    two = recipe.camera_configs({"left": {"wrist": {"index_or_path": 0}}, "right": {"wrist": {"index_or_path": 2}}})
+    assert two["right"]["wrist"].index_or_path == 2
+
+
+def _check_trials(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, *, video: bool) -> list:
     from recast_rl.checkpoint import load_policy
 
     recipe = _recipe()
@@ -129,6 +142,7 @@ def _check_trials(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, *, vid
     # the second trial started from W_0 again although the first ended with a moved state
     assert policy.memory.drift(rollouts[1].get(keys.FAST_STATE)[:1]).max() == 0
     _check_recorded_lerobot(out, rows, rollouts, H, tmp_path)
+    return rollouts
 
 
 def _check_recorded_lerobot(out: Path, rows: list[dict], rollouts: list, H: int, tmp_path: Path) -> None:
