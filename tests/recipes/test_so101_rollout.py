@@ -186,3 +186,53 @@ def test_hardware_needs_a_success_prompt_and_prompts_are_injected(checkpoint, tm
     assert [r.success for r in records] == [False, True]  # the operator's answer, not the sim's flag
     with pytest.raises(FileExistsError, match=r"trials\.jsonl exists"):
         recipe.run_trials(cfg, policy, success_fn=lambda trial, rollout: True)
+
+
+def test_real_arm_path_on_the_fake_serial_line(monkeypatch, tmp_path):
+    """backend=lerobot: LeRobot's SOFollower on the fake Feetech line (the only fake: the serial
+    boundary). Prompts are injected, the servos receive the clipped targets, torque is released."""
+    from recast_rl.checkpoint import save_checkpoint
+    from recast_rl.policy import RecastPolicy
+    from tests.envs.so101.conftest import calibrated_line, write_calibration
+    from tests.envs.so101.fake_feetech import install
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f"input() was called: {args}")
+
+    monkeypatch.setattr("builtins.input", refuse)
+    line = calibrated_line()
+    install(monkeypatch, {"/dev/ttyFAKE0": line})
+    write_calibration(tmp_path, "so101")
+    torch.manual_seed(0)
+    policy = RecastPolicy.from_preset("tiny", action_dim=6, proprio_dim=6)  # hardware: joints only
+    checkpoint = save_checkpoint(tmp_path / "ckpt", policy=policy, ema_policy=policy, step=0)
+    backend = {"port": "/dev/ttyFAKE0", "calibration_dir": str(tmp_path), "control_hz": 1000}
+    cfg = _config(
+        tmp_path, checkpoint, backend, backend="lerobot", max_episode_steps=8, max_relative_target=2.0,
+        instruction="press the red button", record_lerobot=True,
+    )  # fmt: skip
+    from recast_rl.checkpoint import load_policy
+
+    ready, judged = [], []
+    with torch.no_grad():
+        records = _recipe().run_trials(
+            cfg,
+            load_policy(checkpoint),
+            success_fn=lambda trial, rollout: judged.append(trial) or True,
+            ready_fn=ready.append,
+        )
+    assert ready == [0, 1] and judged == [0, 1]
+    assert [(r.success, r.sim_success, r.env_steps, r.instruction) for r in records] == [
+        (True, None, 8, "press the red button")
+    ] * 2
+    goals = line.written("Goal_Position")
+    assert len(goals) == 6 * 8 * 2  # one target per motor per env step, nothing else
+    released = {w.motor_id for w in line.writes if w.register == "Torque_Enable" and w.value == 0}
+    assert released == set(range(1, 7))  # the env was closed: torque off on every motor
+    from recast_rl.data import DemoStore
+    from recast_rl.data.lerobot_import import import_lerobot_dataset
+
+    import_lerobot_dataset(Path(cfg.out) / "lerobot", tmp_path / "store", chunk_size=4)
+    frames = DemoStore.open(tmp_path / "store").episode(0)
+    step = (frames.get(keys.ACTION) - frames.get(keys.PROPRIO)).abs()  # [T, 6] commanded change per step
+    assert step.max() <= 2.0 + 1e-4  # max_relative_target, as the servos received it
