@@ -257,7 +257,9 @@ def run_trial(
     wall_s = time.perf_counter() - started
     rollout = rollout.reshape(-1)
     flags = rollout.get(("next", keys.SUCCESS))  # [calls, 1]
-    latencies_ms = [1000.0 * s for s in policy.latencies_s[: rollout.shape[0]]]
+    if len(policy.latencies_s) != rollout.shape[0]:
+        raise RuntimeError(f"timed {len(policy.latencies_s)} policy calls for a rollout of {rollout.shape[0]} calls")
+    latencies_ms = [1000.0 * s for s in policy.latencies_s]
     record = TrialRecord(
         trial=trial,
         seed=seed,
