@@ -164,7 +164,7 @@ def main(cfg: DictConfig) -> None:
     policy = policy_for_store(store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size, **overrides)
     norm = install_normalization(policy, store, train_episodes)
     policy.to(device)
-    ema = make_ema(policy, cfg.ema.decay)
+    ema = make_ema(policy, cfg.ema.decay, warmup=cfg.ema.warmup)
     stride = cfg.recipe.stride if cfg.recipe.stride is not None else policy.config.expert.chunk_size
     logger.info("store %s: tasks %s, %d train / %d val episodes; policy %s/%s (%.2fM params), H=%d, "
                 "windows T=%d stride %d anchor %s; normaliser from %s", store.path, task_map,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import torch
-from torch import nn
+from torch import Tensor, nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from recast_rl.validation import require
@@ -50,12 +50,31 @@ def make_scheduler(optimizer: torch.optim.Optimizer, *, warmup_steps: int, total
     return torch.optim.lr_scheduler.LambdaLR(optimizer, WarmupCosine(warmup_steps, total_steps, min_lr_ratio))
 
 
-def make_ema(module: nn.Module, decay: float) -> AveragedModel:
-    """EMA copy of ``module``: ``ema ← decay·ema + (1 - decay)·θ`` after every step.
+class WarmupEMA:
+    """``multi_avg_fn`` of an EMA whose decay ramps up: ``d_n = min(decay, (1 + n) / (10 + n))``.
+
+    n counts the averages taken so far; without the ramp an EMA of decay 0.999 would still be
+    mostly the initial weights after a few hundred steps. A class so the count it reads is
+    AveragedModel's own ``n_averaged`` buffer (saved in checkpoints).
+    """
+
+    def __init__(self, decay: float) -> None:
+        self.decay = decay
+
+    def __call__(self, ema_params: list[Tensor], params: list[Tensor], num_averaged: Tensor) -> None:
+        n = float(num_averaged)  # one scalar per step (a device sync on CUDA; negligible next to a step)
+        decay = min(self.decay, (1.0 + n) / (10.0 + n))
+        torch._foreach_lerp_(ema_params, params, 1.0 - decay)
+
+
+def make_ema(module: nn.Module, decay: float, *, warmup: bool = True) -> AveragedModel:
+    """EMA copy of ``module``: ``ema ← d·ema + (1 - d)·θ`` after every step (``d = decay``, or
+    :class:`WarmupEMA`'s ramp when ``warmup``).
 
     Buffers (normaliser statistics, the tokenizer fingerprint) are copied, not averaged.
     """
     require(0.0 <= decay < 1.0, "ema.decay", decay, "a float in [0, 1)")
-    ema = AveragedModel(module, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=False)
+    average = WarmupEMA(decay) if warmup else get_ema_multi_avg_fn(decay)
+    ema = AveragedModel(module, multi_avg_fn=average, use_buffers=False)
     ema.requires_grad_(False)
     return ema

@@ -30,6 +30,7 @@ schedule:
   min_lr_ratio: 0.1    # cosine decays to lr x this at the last step
 ema:
   decay: 0.999
+  warmup: true         # decay ramps as min(decay, (1 + n) / (10 + n)) over the first averages
 precision: fp32        # fp32 | bf16 (autocast; the memory update stays fp32)
 seed: 0
 device: cpu            # cpu | cuda (cuda:LOCAL_RANK under torchrun)

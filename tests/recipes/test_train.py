@@ -323,3 +323,25 @@ def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_
     with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate.csv") as f:
         rows = list(csv.reader(f))
     assert len(rows) == 1 and rows[0][0] == "2" and float(rows[0][1]) in (0.0, 0.5, 1.0)
+
+
+def test_ema_ramps_its_decay_and_copies_buffers():
+    from recast_rl.train.optim import make_ema
+
+    module = torch.nn.Linear(1, 1, bias=False)
+    module.register_buffer("stat", torch.zeros(1))
+    ema = make_ema(module, 0.9)
+    expected = None
+    for n, value in enumerate([1.0, 2.0, 4.0, 8.0]):
+        with torch.no_grad():
+            module.weight.fill_(value)
+            module.stat.fill_(value)
+        ema.update_parameters(module)
+        decay = min(0.9, (1 + n) / (10 + n)) if n else None  # n averages so far; the first update copies
+        expected = value if expected is None else decay * expected + (1 - decay) * value
+        assert float(ema.module.weight) == pytest.approx(expected) and float(ema.module.stat) == value
+    plain = make_ema(module, 0.9, warmup=False)
+    plain.update_parameters(module)
+    module.weight.data.fill_(0.0)
+    plain.update_parameters(module)
+    assert float(plain.module.weight) == pytest.approx(0.9 * 8.0)
