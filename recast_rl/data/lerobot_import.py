@@ -1,19 +1,23 @@
-"""Import LeRobot datasets (``LeRobotDataset`` v3.0 on disk) into a demo store.
+"""Import LeRobot datasets (``LeRobotDataset`` v3.0 or v2.1 on disk) into a demo store.
 
-A LeRobot dataset directory holds ``meta/info.json`` (features, fps, codebase version),
-``meta/tasks.parquet`` (task texts), ``meta/episodes/*/*.parquet`` (per-episode rows and video
-spans), ``data/*/*.parquet`` (one row per frame: ``observation.state``, ``action``,
+A v3.0 dataset directory (LeRobot 0.4.x) holds ``meta/info.json`` (features, fps, codebase
+version), ``meta/tasks.parquet`` (task texts), ``meta/episodes/*/*.parquet`` (per-episode rows and
+video spans), ``data/*/*.parquet`` (one row per frame: ``observation.state``, ``action``,
 ``episode_index``, ``frame_index``, ``timestamp``, ``task_index``, ...) and
 ``videos/<feature>/*/*.mp4`` (the camera frames; several episodes back to back in one file).
+It is opened with LeRobot's own ``LeRobotDataset(repo_id, root=...)``, which reads a local root
+offline. A v2.1 directory (earlier LeRobot releases: ``meta/episodes.jsonl``, ``meta/tasks.jsonl``,
+one ``data/chunk-*/episode_*.parquet`` and one ``videos/chunk-*/<feature>/episode_*.mp4`` per
+episode) is read with pyarrow: LeRobot 0.4.4 only converts v2.1, with a script that needs the
+``jsonlines`` package (not installed here).
 
-The dataset is opened with LeRobot's own ``LeRobotDataset(repo_id, root=...)``, which reads a
-local root offline. Its frame access (``dataset[i]``) cannot decode videos here (its ``pyav``
-backend calls ``torchvision.io.VideoReader``, gone from torchvision 0.29, and torchcodec is not
-installed), so the frames are decoded with PyAV directly, at the timestamps LeRobot itself would
-query (the episode's ``from_timestamp`` + the frame's ``timestamp``, within the dataset's
-``tolerance_s``). TorchRL's ``LeRobotExperienceReplay`` is not used: it reads datasets only from a
-Hub snapshot (``snapshot_download``), not from a local root, and decodes videos only with
-torchcodec (``docs/data.md``).
+LeRobot's frame access (``dataset[i]``) cannot decode videos here (its ``pyav`` backend calls
+``torchvision.io.VideoReader``, gone from torchvision 0.29, and torchcodec is not installed), so
+the frames are decoded with PyAV directly, at the timestamps LeRobot itself would query (the
+episode's start in the file, ``from_timestamp`` in v3.0 and 0 in v2.1, + the frame's
+``timestamp``, within ``tolerance_s``). TorchRL's ``LeRobotExperienceReplay`` is not used: it
+reads datasets only from a Hub snapshot (``snapshot_download``), not from a local root, and
+decodes videos only with torchcodec (``docs/so101.md``, "Data").
 
 Features are mapped onto the store's keys by an explicit ``feature_map`` ``{store key: LeRobot
 feature}``; :func:`so101_feature_map` is the SO-101 one (``observation.state`` -> ``proprio``,
@@ -44,8 +48,8 @@ from recast_rl.data.schema import key_str, schema_from_episode
 
 logger = logging.getLogger(__name__)
 
-#: The on-disk format version this importer reads (LeRobot 0.4.x writes it).
-SUPPORTED_VERSION = "v3.0"
+#: On-disk format versions this importer reads: LeRobot 0.4.x writes v3.0, earlier releases v2.1.
+SUPPORTED_VERSIONS = ("v3.0", "v2.1")
 STATE_FEATURE = "observation.state"
 ACTION_FEATURE = "action"
 IMAGE_PREFIX = "observation.images."
@@ -71,15 +75,10 @@ def read_info(root: str | os.PathLike) -> dict:
         raise LeRobotFormatError(f"{file} does not exist: {root} is not a LeRobot dataset root")
     info = json.loads(file.read_text())
     version = info.get("codebase_version")
-    if version != SUPPORTED_VERSION:
-        hint = (
-            "convert it with LeRobot's lerobot/datasets/v30/convert_dataset_v21_to_v30.py "
-            "(--root=<parent dir> --push-to-hub=false; needs the jsonlines package)"
-            if str(version).startswith("v2")
-            else "re-record or convert it with a LeRobot release that writes v3.0"
-        )
+    if version not in SUPPORTED_VERSIONS:
         raise LeRobotFormatError(
-            f"{file}: codebase_version is {version!r}, this importer reads {SUPPORTED_VERSION!r}; {hint}"
+            f"{file}: codebase_version is {version!r}, this importer reads {list(SUPPORTED_VERSIONS)}; "
+            "convert it with a LeRobot release that writes v3.0"
         )
     return info
 
@@ -111,11 +110,6 @@ def _check_feature_map(feature_map: Mapping[NestedKey, str], features: Mapping, 
                 f"{'an image key' if visual else 'a key outside'} {keys.IMAGES}/<camera>"
             )
     return mapping
-
-
-def _column(hf_dataset, name: str) -> np.ndarray:
-    """One numeric column of the frame table ``[N, *shape]`` (no per-row Python conversion)."""
-    return np.asarray(hf_dataset.with_format("numpy")[name])
 
 
 def _decode_span(path: Path, timestamps: np.ndarray, tolerance_s: float, where: str) -> np.ndarray:
@@ -157,13 +151,120 @@ def _decode_span(path: Path, timestamps: np.ndarray, tolerance_s: float, where: 
     return np.stack(frames)[nearest]
 
 
-def _parquet_images(hf_dataset, name: str, rows: np.ndarray) -> np.ndarray:
-    """Frames of an ``image`` feature (PNG bytes in the parquet) as uint8 ``[T, H, W, 3]``."""
+def _png_frames(column) -> np.ndarray:
+    """An ``image`` feature's frames (PNG bytes in a parquet struct column) as uint8 ``[T, H, W, 3]``."""
     from PIL import Image
 
-    column = hf_dataset.data.table.column(name).combine_chunks()  # struct<bytes, path>
-    data = column.field("bytes")
-    return np.stack([np.asarray(Image.open(io.BytesIO(data[int(r)].as_py())).convert("RGB")) for r in rows])
+    data = column.combine_chunks().field("bytes")
+    return np.stack([np.asarray(Image.open(io.BytesIO(b.as_py())).convert("RGB")) for b in data])
+
+
+class _EpisodeSource:
+    """One episode's data as the importer needs it, whichever format version holds it."""
+
+    def __init__(self, columns: dict[str, np.ndarray], videos: dict[str, tuple[Path, float]], images) -> None:
+        self.columns = columns  # feature -> [T, ...] numeric values (+ timestamp, task_index)
+        self.videos = videos  # video feature -> (file, start time of the episode in it, seconds)
+        self.images = images  # image feature -> uint8 [T, H, W, 3]
+
+
+class _V30Reader:
+    """v3.0 through LeRobot's own ``LeRobotDataset`` (a local root, offline)."""
+
+    def __init__(self, root: Path, repo_id: str, info: dict, names: Sequence[str]) -> None:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        if not any((root / "data").rglob("*.parquet")):
+            # LeRobotDataset would try to download the missing files from the Hub
+            raise LeRobotFormatError(f"{root / 'data'} holds no parquet files: the dataset's frame table is missing")
+        self.root = root
+        self.dataset = LeRobotDataset(repo_id, root=root, download_videos=False, video_backend="pyav")
+        meta = self.dataset.meta
+        self.num_episodes = meta.total_episodes
+        self.fps, self.robot_type, self.tolerance_s = meta.fps, meta.robot_type, self.dataset.tolerance_s
+        self.task_texts = {int(i): str(t) for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
+        numeric = [n for n in names if info["features"][n]["dtype"] not in _VISUAL_DTYPES]
+        table = self.dataset.hf_dataset.with_format("numpy")
+        self.columns = {n: np.asarray(table[n]) for n in {*numeric, "timestamp", "task_index"}}  # [N, ...]
+        absolute = np.asarray(table["index"])  # [N] global frame index of each table row
+        self.row_of = np.full(int(absolute.max()) + 1, -1, dtype=np.int64)
+        self.row_of[absolute] = np.arange(absolute.shape[0])
+        self.names = list(names)
+
+    def episode(self, e: int, where: str) -> _EpisodeSource:
+        meta = self.dataset.meta
+        ep = meta.episodes[e]
+        if int(ep["episode_index"]) != e:
+            raise LeRobotFormatError(f"{where}: row {e} of meta/episodes holds episode {ep['episode_index']}")
+        rows = self.row_of[np.arange(int(ep["dataset_from_index"]), int(ep["dataset_to_index"]))]  # [T]
+        if (rows < 0).any():
+            raise LeRobotFormatError(f"{where}: frame rows missing from the data table")
+        kinds = {n: meta.features[n]["dtype"] for n in self.names}
+        videos = {
+            n: (self.root / meta.get_video_file_path(e, n), float(ep[f"videos/{n}/from_timestamp"]))
+            for n, kind in kinds.items()
+            if kind == "video"
+        }
+        table = self.dataset.hf_dataset.data.table
+        images = {n: _png_frames(table.column(n).take(rows)) for n, kind in kinds.items() if kind == "image"}
+        return _EpisodeSource({n: v[rows] for n, v in self.columns.items()}, videos, images)
+
+
+class _V21Reader:
+    """v2.1 (LeRobot < 0.4: one parquet and one mp4 per episode, ``meta/*.jsonl``) read with pyarrow:
+    LeRobot 0.4.4 itself only converts it (``convert_dataset_v21_to_v30``, which needs jsonlines)."""
+
+    def __init__(self, root: Path, repo_id: str, info: dict, names: Sequence[str]) -> None:
+        self.root, self.info, self.names = root, info, list(names)
+        self.fps, self.robot_type = info["fps"], info.get("robot_type")
+        self.tolerance_s = 1e-4  # LeRobotDataset's default
+        episodes = _jsonl(root / "meta" / "episodes.jsonl")
+        self.lengths = {int(r["episode_index"]): int(r["length"]) for r in episodes}
+        self.num_episodes = len(self.lengths)
+        if sorted(self.lengths) != list(range(self.num_episodes)):
+            raise LeRobotFormatError(
+                f"{root}/meta/episodes.jsonl: episode indices {sorted(self.lengths)[:8]}... "
+                f"are not 0..{self.num_episodes - 1}"
+            )
+        self.task_texts = {int(r["task_index"]): str(r["task"]) for r in _jsonl(root / "meta" / "tasks.jsonl")}
+
+    def _path(self, template_key: str, e: int, **extra: str) -> Path:
+        chunk = e // int(self.info.get("chunks_size", 1000))
+        return self.root / self.info[template_key].format(episode_chunk=chunk, episode_index=e, **extra)
+
+    def episode(self, e: int, where: str) -> _EpisodeSource:
+        import pyarrow.parquet as pq
+
+        file = self._path("data_path", e)
+        if not file.is_file():
+            raise FileNotFoundError(f"{where}: data file {file} is missing")
+        table = pq.read_table(file)
+        if table.num_rows != self.lengths[e]:
+            raise LeRobotFormatError(
+                f"{where}: {file} holds {table.num_rows} rows, episodes.jsonl says {self.lengths[e]}"
+            )
+        kinds = {n: self.info["features"][n]["dtype"] for n in self.names}
+        numeric = {*(n for n, k in kinds.items() if k not in _VISUAL_DTYPES), "timestamp", "task_index"}
+        columns = {n: _numeric(table.column(n)) for n in numeric}
+        videos = {n: (self._path("video_path", e, video_key=n), 0.0) for n, k in kinds.items() if k == "video"}
+        images = {n: _png_frames(table.column(n)) for n, k in kinds.items() if k == "image"}
+        return _EpisodeSource(columns, videos, images)
+
+
+def _numeric(column) -> np.ndarray:
+    """A numeric parquet column ``[T]`` or ``[T, D]`` (list-typed per row) as a numpy array."""
+    import pyarrow as pa
+
+    kind = column.type
+    if pa.types.is_list(kind) or pa.types.is_fixed_size_list(kind) or pa.types.is_large_list(kind):
+        return np.asarray(column.to_pylist(), dtype=kind.value_type.to_pandas_dtype())
+    return column.to_numpy()
+
+
+def _jsonl(file: Path) -> list[dict]:
+    if not file.is_file():
+        raise LeRobotFormatError(f"{file} does not exist: the dataset's metadata is incomplete")
+    return [json.loads(line) for line in file.read_text().splitlines() if line.strip()]
 
 
 def _images(frames_hwc: np.ndarray, image_size: tuple[int, int] | None, where: str) -> torch.Tensor:
@@ -205,35 +306,23 @@ def import_lerobot_dataset(
         image_size: ``(H, W)`` to resize every camera to (antialiased); default as recorded.
         success: the success flag stored for every imported episode (LeRobot records none).
     """
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
     root = Path(root)
     info = read_info(root)
-    if not any((root / "data").rglob("*.parquet")):
-        # LeRobotDataset would try to download the missing files from the Hub
-        raise LeRobotFormatError(f"{root / 'data'} holds no parquet files: the dataset's frame table is missing")
     repo_id = repo_id or f"local/{root.name}"
     mapping = _check_feature_map(feature_map or so101_feature_map(info), info["features"], root)
-    dataset = LeRobotDataset(repo_id, root=root, download_videos=False, video_backend="pyav")
-    meta = dataset.meta
-    task_texts = {int(i): str(t) for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
-
-    numeric = {key: name for key, name in mapping.items() if meta.features[name]["dtype"] not in _VISUAL_DTYPES}
-    columns = {name: _column(dataset.hf_dataset, name) for name in {*numeric.values(), "timestamp", "task_index"}}
-    absolute = _column(dataset.hf_dataset, "index")  # [N] global frame index of each table row
-    row_of = np.full(int(absolute.max()) + 1, -1, dtype=np.int64)
-    row_of[absolute] = np.arange(absolute.shape[0])
-
-    wanted = list(range(meta.total_episodes)) if episodes is None else [int(e) for e in episodes]
+    reader_type = _V30Reader if info["codebase_version"] == "v3.0" else _V21Reader
+    reader = reader_type(root, repo_id, info, list(dict.fromkeys(mapping.values())))
+    wanted = list(range(reader.num_episodes)) if episodes is None else [int(e) for e in episodes]
     for e in wanted:
-        if not 0 <= e < meta.total_episodes:
-            raise IndexError(f"episodes: {e} out of range; {root} holds episodes 0..{meta.total_episodes - 1}")
+        if not 0 <= e < reader.num_episodes:
+            raise IndexError(f"episodes: {e} out of range; {root} holds episodes 0..{reader.num_episodes - 1}")
+    kinds = {name: info["features"][name]["dtype"] for name in mapping.values()}
     task = task or repo_id
     task_info = {
         "source": "lerobot",
         "repo_id": repo_id,
-        "robot_type": meta.robot_type,
-        "fps": meta.fps,
+        "robot_type": reader.robot_type,
+        "fps": reader.fps,
         "codebase_version": info["codebase_version"],
         "feature_map": {key_str(k): v for k, v in mapping.items()},
         "image_size": list(image_size) if image_size is not None else None,
@@ -247,24 +336,20 @@ def import_lerobot_dataset(
     try:
         for e in wanted:
             where = f"{root} episode {e}"
-            ep = meta.episodes[e]
-            if int(ep["episode_index"]) != e:
-                raise LeRobotFormatError(f"{where}: row {e} of meta/episodes holds episode {ep['episode_index']}")
-            rows = row_of[np.arange(int(ep["dataset_from_index"]), int(ep["dataset_to_index"]))]  # [T]
-            if (rows < 0).any():
-                raise LeRobotFormatError(f"{where}: frame rows missing from the data table")
-            instruction = _episode_instruction(columns["task_index"][rows], task_texts, where)
+            source = reader.episode(e, where)
+            instruction = _episode_instruction(source.columns["task_index"], reader.task_texts, where)
+            numeric = {key: name for key, name in mapping.items() if kinds[name] not in _VISUAL_DTYPES}
             td = TensorDict(
-                {key: torch.from_numpy(np.ascontiguousarray(columns[name][rows])) for key, name in numeric.items()},
-                batch_size=[rows.shape[0]],
+                {key: torch.from_numpy(np.ascontiguousarray(source.columns[name])) for key, name in numeric.items()},
+                batch_size=[source.columns["timestamp"].shape[0]],
             )
             for key, name in mapping.items():
-                dtype = meta.features[name]["dtype"]
-                if dtype == "video":
-                    ts = float(ep[f"videos/{name}/from_timestamp"]) + columns["timestamp"][rows].astype(np.float64)
-                    hwc = _decode_span(root / meta.get_video_file_path(e, name), ts, dataset.tolerance_s, where)
-                elif dtype == "image":
-                    hwc = _parquet_images(dataset.hf_dataset, name, rows)
+                if kinds[name] == "video":
+                    file, start = source.videos[name]
+                    ts = start + source.columns["timestamp"].astype(np.float64)  # [T] seconds into the file
+                    hwc = _decode_span(file, ts, reader.tolerance_s, where)
+                elif kinds[name] == "image":
+                    hwc = source.images[name]
                 else:
                     continue
                 td.set(key, _images(hwc, image_size, f"{where} {name}"))

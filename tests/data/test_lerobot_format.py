@@ -7,6 +7,7 @@ The source dataset is written by LeRobot itself (``LeRobotDataset.create`` + ``a
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -200,13 +201,76 @@ def test_refusals(lerobot_root, tmp_path):
         export_lerobot_dataset([], lerobot_root, fps=FPS)
     old = tmp_path / "old"
     (old / "meta").mkdir(parents=True)
-    (old / "meta" / "info.json").write_text(json.dumps({"codebase_version": "v2.1", "features": {}}))
-    with pytest.raises(LeRobotFormatError, match=r"codebase_version is 'v2\.1'.*convert_dataset_v21_to_v30"):
+    (old / "meta" / "info.json").write_text(json.dumps({"codebase_version": "v2.0", "features": {}}))
+    with pytest.raises(
+        LeRobotFormatError, match=r"codebase_version is 'v2\.0', this importer reads \['v3\.0', 'v2\.1'\]"
+    ):
         import_lerobot_dataset(old, tmp_path / "s", chunk_size=H)
     bad = _episode_with_nan()
     with pytest.raises(ValueError, match="non-finite"):
         export_lerobot_dataset([(bad, "x")], tmp_path / "nan", fps=FPS, vcodec="h264")
     assert not (tmp_path / "nan").exists()
+
+
+def _write_v21(v3_root: Path, root: Path) -> None:
+    """The same episodes in LeRobot's v2.1 layout (as LeRobot < 0.4 recorded it; LeRobot 0.4.4 no
+    longer writes it): one parquet and one mp4 per episode, ``meta/episodes.jsonl`` and
+    ``meta/tasks.jsonl``, per-episode timestamps from 0. The layout follows LeRobot's own
+    ``convert_dataset_v21_to_v30.py``."""
+    import av
+    import pyarrow.parquet as pq
+
+    info = json.loads((v3_root / "meta" / "info.json").read_text())
+    info.update(
+        codebase_version="v2.1",
+        chunks_size=1000,
+        data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+        video_path="videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+    )
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    frames = pq.read_table(next((v3_root / "data").rglob("*.parquet")))
+    episode_index = frames.column("episode_index").to_numpy()
+    tasks = pq.read_table(v3_root / "meta" / "tasks.parquet").to_pandas()
+    lines = [
+        json.dumps({"task_index": int(i), "task": t}) for t, i in zip(tasks.index, tasks["task_index"], strict=True)
+    ]
+    (root / "meta" / "tasks.jsonl").write_text("\n".join(lines) + "\n")
+    episodes = []
+    for e, length in enumerate(LENGTHS):
+        data = root / info["data_path"].format(episode_chunk=0, episode_index=e)
+        data.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(frames.filter(episode_index == e), data)
+        video = root / info["video_path"].format(
+            episode_chunk=0, video_key=f"observation.images.{CAMERA}", episode_index=e
+        )
+        video.parent.mkdir(parents=True, exist_ok=True)
+        with av.open(str(video), "w") as container:
+            stream = container.add_stream("h264", rate=FPS)
+            stream.width = stream.height = SIZE
+            stream.pix_fmt = "yuv420p"
+            for t in range(length):
+                container.mux(stream.encode(av.VideoFrame.from_ndarray(_image(e, t), format="rgb24")))
+            container.mux(stream.encode())
+        episodes.append(json.dumps({"episode_index": e, "tasks": [TASKS[e]], "length": length}))
+    (root / "meta" / "episodes.jsonl").write_text("\n".join(episodes) + "\n")
+
+
+def test_v21_import_matches_v30(lerobot_root, imported, tmp_path):
+    v21 = tmp_path / "v21"
+    _write_v21(lerobot_root, v21)
+    import_lerobot_dataset(v21, tmp_path / "store", chunk_size=H)
+    store, _ = imported
+    back = DemoStore.open(tmp_path / "store")
+    assert [e.length for e in back.episodes()] == list(LENGTHS)
+    for e in range(len(LENGTHS)):
+        a, b = store.episode(e), back.episode(e)
+        assert b.get_non_tensor(keys.INSTRUCTION) == TASKS[e]
+        for key in (keys.PROPRIO, keys.ACTION, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK):
+            assert torch.equal(a.get(key), b.get(key)), key
+        source = torch.from_numpy(np.stack([_image(e, t) for t in range(LENGTHS[e])])).permute(0, 3, 1, 2).float()
+        err = (b.get(keys.camera_key(CAMERA)).float()[:, None] - source[None]).abs().mean((2, 3, 4))
+        assert err.diagonal().max() < IMAGE_TOL and torch.equal(err.argmin(1), torch.arange(LENGTHS[e]))
 
 
 def _episode_with_nan():
