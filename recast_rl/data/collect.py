@@ -7,6 +7,12 @@ trainer may pick windows of stride 1 or H from the same store; the observations 
 the deployed policy sees (same wrapper code), only not subsampled. Camera frames are rendered
 only when the env's ``obs_mode`` has images, i.e. only when they are stored.
 
+The experts read privileged state from the raw ManiSkill env under the TorchRL env
+(:func:`expert_interface`) and act in the simulator's units; an ``so101_sim`` config
+(:class:`~recast_rl.envs.so101.env.SO101Env`) converts their ``pd_joint_pos`` radians to LeRobot units
+with the SO-101 joint table before the env sees them, so the stored ``action`` and ``proprio`` are
+the units SO101Env and the real arm speak.
+
 Resuming: the store's task table records, per env config, how many episodes were committed and
 ``next_seed``; :func:`collect_demos` continues from there until the target count is reached.
 Episodes that failed after the last commit are re-run on resume (seeds are deterministic, so a
@@ -36,6 +42,8 @@ from recast_rl.data.schema import key_str, schema_from_episode
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.experts import make_expert
 from recast_rl.envs.factory import make_base_env
+from recast_rl.envs.maniskill import ManiSkillEnv
+from recast_rl.envs.so101.env import SO101Env
 
 logger = logging.getLogger(__name__)
 
@@ -84,23 +92,44 @@ def load_expert(cfg: EnvConfig, spec: str | None = None) -> Any:
     return getattr(importlib.import_module(module), name)()
 
 
-def _sim(env: TransformedEnv) -> Any:
-    # the experts read privileged state from the raw ManiSkill env under the TorchRL wrapper
-    return env.base_env._sim
+def expert_interface(env: TransformedEnv) -> tuple[Any, Callable[[torch.Tensor], torch.Tensor]]:
+    """``(sim, to_env_action)``: the raw ManiSkill env an expert reads (``expert.act(sim)``) and the
+    conversion of its action ``[1, d_a]`` to the env's action ``env.action_spec.shape``.
+
+    ManiSkillEnv: its simulator, actions unchanged. SO101Env: its sim backend's ``sim``, the expert's
+    ``pd_joint_pos`` radians turned into LeRobot units by the env's joint table.
+    """
+    base, shape = env.base_env, env.action_spec.shape
+    if isinstance(base, ManiSkillEnv):
+        return base._sim, lambda action: action.reshape(shape)
+    if isinstance(base, SO101Env):
+        sim = getattr(base.backend, "sim", None)
+        if sim is None:
+            raise TypeError(
+                f"SO101Env backend {type(base.backend).__name__} exposes no simulator (.sim); scripted experts "
+                "need the simulated backend (EnvConfig.backend='so101_sim')"
+            )
+        table = base.joints
+
+        def to_lerobot(action: torch.Tensor) -> torch.Tensor:
+            radians = action.detach().cpu().double().numpy().reshape(shape)  # [D] pd_joint_pos radians
+            return torch.as_tensor(table.from_sim(radians), dtype=torch.float32)  # [D] degrees, gripper 0-100
+
+        return sim, to_lerobot
+    raise TypeError(f"scripted experts run on ManiSkillEnv or SO101Env, got {type(base).__name__}")
 
 
 def run_expert_episode(env: TransformedEnv, expert: Any, seed: int, max_steps: int) -> Episode:
     """Reset ``env`` with ``seed``, run ``expert`` until done (success, failure or the step limit)."""
     if env.batch_size != torch.Size([]):
         raise ValueError(f"collection runs one env per process; env batch_size is {list(env.batch_size)}")
-    sim = _sim(env)
+    sim, to_env_action = expert_interface(env)
     env.set_seed(seed)
     first = env.reset()
     expert.reset(sim, seed)
-    action_shape = env.action_spec.shape
 
     def policy(td: TensorDictBase) -> TensorDictBase:
-        return td.set(keys.ACTION, expert.act(sim).reshape(action_shape))
+        return td.set(keys.ACTION, to_env_action(expert.act(sim)))
 
     rollout = env.rollout(max_steps, policy, tensordict=first, auto_reset=False, break_when_any_done=True)  # [T]
     instruction = rollout[0][keys.INSTRUCTION]

@@ -2,6 +2,10 @@
 
 ``load_env_config("PickCube")`` reads ``envs/PickCube.yaml``; recipes select it with ``env=NAME``.
 Every length is in env steps (one ManiSkill control step); a policy call runs ``chunk_size`` of them.
+
+``backend`` picks the TorchRL env: ``physx_cpu`` / ``physx_cuda`` build a
+:class:`~recast_rl.envs.maniskill.ManiSkillEnv`; ``so101_sim`` builds an
+:class:`~recast_rl.envs.so101.env.SO101Env` over the simulated SO-101 (LeRobot units, as the real arm).
 """
 
 from __future__ import annotations
@@ -18,7 +22,10 @@ from recast_rl.validation import is_positive_int, require
 
 ENVS_DIR = PROJECT_ROOT / "envs"
 OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
-BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda")
+SO101_SIM = "so101_sim"
+BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda", SO101_SIM)
+#: what an ``so101_sim`` config must say (SO101Env's fixed robot, controller and reward)
+SO101_SIM_FIXED: dict[str, str] = {"robot": "so101", "control_mode": "pd_joint_pos", "reward_mode": "sparse"}
 
 
 @dataclass
@@ -32,7 +39,9 @@ class EnvConfig:
     robot: str = "panda"
     """ManiSkill robot uid (``"panda"``, ``"so100"``)."""
     backend: str = "physx_cpu"
-    """Simulator: ``"physx_cpu"`` (one env per process) or ``"physx_cuda"`` (``num_envs`` per GPU)."""
+    """``"physx_cpu"`` (ManiSkillEnv, one env per process), ``"physx_cuda"`` (ManiSkillEnv, ``num_envs``
+    per GPU) or ``"so101_sim"`` (SO101Env over SO101SimBackend on the CPU simulator: proprio and
+    action in LeRobot units [6], camera ``wrist``, the task's own instruction)."""
     num_envs: int = 1
     """Parallel envs inside one simulator; > 1 only with ``physx_cuda``."""
     obs_mode: str = "state"
@@ -81,6 +90,16 @@ class EnvConfig:
         )
         _expect(isinstance(self.control_mode, str), "control_mode", self.control_mode, "a str")
         _expect(isinstance(self.task_kwargs, dict), "task_kwargs", self.task_kwargs, "a mapping")
+        if self.backend == SO101_SIM:
+            for name, fixed in SO101_SIM_FIXED.items():
+                value = getattr(self, name)
+                _expect(value == fixed, name, value, f"{fixed!r} with backend {SO101_SIM!r}")
+            _expect(
+                len(self.instructions) == 1,
+                "instructions",
+                self.instructions,
+                f"one text with backend {SO101_SIM!r} (SO101Env's fallback; the SO-101 tasks write their own)",
+            )
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvConfig:

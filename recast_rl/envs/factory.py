@@ -11,6 +11,11 @@
             policy.make_tensordict_primer(),                # outside: fast state advances once per call
         ))
 
+``cfg.backend == "so101_sim"`` puts :class:`~recast_rl.envs.so101.env.SO101Env` over
+:class:`~recast_rl.envs.so101.sim_backend.SO101SimBackend` in ManiSkillEnv's place (same keys and
+transforms; proprio/action in LeRobot units, as on the real arm). Its ``obs_mode``: ``state`` =
+proprio + task_state, ``rgb`` = wrist camera + proprio, ``rgb+state`` = all three.
+
 With ``num_workers > 0`` (CPU simulator: one env per process) the first three layers run in each
 worker of a :class:`~torchrl.envs.ParallelEnv` and InitTracker + primer wrap the batch, so a chunk
 of H actions crosses the process boundary once per policy call.
@@ -25,7 +30,7 @@ from typing import Any
 
 from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, TransformedEnv
 
-from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.config import SO101_SIM, EnvConfig
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
 
@@ -41,9 +46,12 @@ def register_project_tasks() -> None:
         importlib.import_module(TASK_PACKAGE)
 
 
-def make_base_env(cfg: EnvConfig) -> ManiSkillEnv:
-    """The bare ManiSkill env of ``cfg`` (no step limit, one action per step)."""
+def make_base_env(cfg: EnvConfig) -> EnvBase:
+    """The bare env of ``cfg`` (no step limit, one action per step): a ManiSkillEnv, or an
+    SO101Env with ``backend: so101_sim``."""
     register_project_tasks()
+    if cfg.backend == SO101_SIM:
+        return make_so101_sim_env(cfg)
     return ManiSkillEnv(
         cfg.task_id,
         obs_mode=cfg.obs_mode,
@@ -56,6 +64,22 @@ def make_base_env(cfg: EnvConfig) -> ManiSkillEnv:
         reward_mode=cfg.reward_mode,
         task_kwargs=cfg.task_kwargs,
     )
+
+
+def make_so101_sim_env(cfg: EnvConfig) -> EnvBase:
+    """``SO101Env`` over ``SO101SimBackend`` for an ``so101_sim`` config (no safety limits: the
+    simulator's joint limits and the env's URDF clipping only)."""
+    from recast_rl.envs.so101.env import SO101Env
+    from recast_rl.envs.so101.sim_backend import SO101SimBackend, sim_task_for
+
+    backend = SO101SimBackend(
+        task=sim_task_for(cfg.task_id),
+        cameras=("wrist",) if cfg.obs_mode in ("rgb", "rgb+state") else (),
+        image_size=cfg.camera_size,
+        task_kwargs=cfg.task_kwargs,
+        task_state=cfg.obs_mode in ("state", "rgb+state"),
+    )
+    return SO101Env(backend, instruction=cfg.instructions[0])
 
 
 def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:

@@ -9,22 +9,35 @@ import torch
 from torchrl.envs.utils import check_env_specs
 
 from recast_rl import keys
-from recast_rl.envs.config import ENVS_DIR, EnvConfig, load_env_config
+from recast_rl.envs.config import ENVS_DIR, SO101_SIM, EnvConfig, load_env_config
 from recast_rl.envs.factory import make_base_env, make_env
+from recast_rl.envs.maniskill import ManiSkillEnv
+from recast_rl.envs.so101.env import SO101Env
 
 ALL_CONFIGS = sorted(p.stem for p in Path(ENVS_DIR).glob("*.yaml"))
 
 
 def _check_config(name: str, overrides: dict) -> None:
-    env = make_env(load_env_config(name, overrides))
+    """The config's full stack passes check_env_specs and gives what its obs_mode promises (either base env)."""
+    cfg = load_env_config(name, overrides)
+    env = make_env(cfg)
     try:
         check_env_specs(env)
         td = env.reset()
+        base = env.base_env
         text = td[keys.INSTRUCTION]
         assert isinstance(text, str)
-        if env.base_env.hooks.instruction is None:  # drawn from the config; tasks may write their own
-            assert text in env.base_env.instructions
+        if isinstance(base, ManiSkillEnv):
+            assert cfg.backend != SO101_SIM
+            if base.hooks.instruction is None:  # drawn from the config; tasks may write their own
+                assert text in base.instructions
+        else:  # backend so101_sim: SO101Env in LeRobot units, the task writes the instruction
+            assert isinstance(base, SO101Env) and cfg.backend == SO101_SIM
+            assert text.startswith("press ")
+            assert td.get(keys.PROPRIO).shape == env.action_spec.shape[-1:] == (6,)
         assert td.get(keys.PROPRIO).dtype == torch.float32
+        assert (keys.IMAGES in td) == (cfg.obs_mode != "state")
+        assert (keys.TASK_STATE in td) == (cfg.obs_mode != "rgb")
     finally:
         env.close()
 

@@ -54,8 +54,14 @@ class SO101Backend(Protocol):
         what it sent).
         """
 
-    def observe(self) -> BackendObservation:
-        """The observation after the last command (sim: after one control step)."""
+    def observe(self, render: bool = True) -> BackendObservation:
+        """The observation after the last command (sim: after one control step).
+
+        ``render=False``: the caller will not read this observation's images, so a backend may skip
+        producing them (``images`` then lacks those cameras; the sim backend skips its render).
+        Optional: a backend whose ``observe()`` takes no ``render`` is always asked for images
+        (``SO101Env`` checks the signature once).
+        """
 
     def disconnect(self) -> None:
         """Release torque (hardware) and close; idempotent, safe after a failed connect."""

@@ -18,11 +18,20 @@ Safety lives here, not in the policy: every command goes through :class:`~recast
 (non-finite refused with nothing sent, limits, ``max_relative_target``) and a watchdog holds the
 arm when the next command is late. ``with SO101Env(...) as env:`` (or ``close()``, or interpreter
 exit) releases torque and disconnects, also on exceptions and Ctrl-C.
+
+Rendering (as :class:`~recast_rl.envs.maniskill.ManiSkillEnv`): resets and done steps always
+render; a step whose ``"_render"`` entry (``keys.RENDER_MASK``) is False asks the backend for an
+observation without images (``observe(render=False)``, when the backend's ``observe`` takes that
+flag). :class:`~recast_rl.envs.transforms.ChunkedActions` writes ``"_render"=False`` on every step
+of a chunk but the last, so a chunk renders once. On a step that does not render, ``images`` hold
+the last rendered frame (MultiAction keeps only the chunk's last observation, which is rendered,
+so a policy never sees those). A backend without the flag renders on every step.
 """
 
 from __future__ import annotations
 
 import atexit
+import inspect
 import logging
 import threading
 import weakref
@@ -104,6 +113,8 @@ class SO101Env(EnvBase):
         self._held = False
         self._pending_seed: int | None = None
         self._instruction_now = instruction
+        self._images: dict[str, torch.Tensor] = {}  # camera -> uint8 [3, H, W], the last rendered frame
+        self.skips_renders = _observe_takes_render(robot)  # backend honours observe(render=False)
         try:
             robot.connect()
             self._make_specs(robot.reset(seed=0))  # sizes (task state, images) from a real observation
@@ -185,13 +196,17 @@ class SO101Env(EnvBase):
             raise RuntimeError("the watchdog failed to hold the arm; see the chained error") from err
 
     # --- EnvBase API -------------------------------------------------------------------------------
-    def _observation_td(self, obs: BackendObservation, clipped: np.ndarray) -> TensorDict:
+    def _observation_td(self, obs: BackendObservation, clipped: np.ndarray, rendered: bool = True) -> TensorDict:
+        """``rendered=False``: ``obs`` was asked without images; cameras it lacks keep their last frame."""
         source: dict[str, Any] = {keys.PROPRIO: torch.as_tensor(obs.joints, dtype=torch.float32)}
         if self.backend.cameras:
-            missing = [c for c in self.backend.cameras if c not in obs.images]
+            missing = [c for c in self.backend.cameras if c not in obs.images and (rendered or c not in self._images)]
             if missing:
                 raise RuntimeError(f"backend observation lacks cameras {missing}; it declared {self.backend.cameras}")
-            source[keys.IMAGES] = {c: torch.as_tensor(obs.images[c]) for c in self.backend.cameras}
+            for cam, image in obs.images.items():
+                if cam in self.backend.cameras:
+                    self._images[cam] = torch.as_tensor(image)  # uint8 [3, H, W]
+            source[keys.IMAGES] = {c: self._images[c] for c in self.backend.cameras}
         if self.task_state_dim:
             source[keys.TASK_STATE] = torch.as_tensor(obs.task_state, dtype=torch.float32)
         success = bool(obs.success) if obs.success is not None else False
@@ -226,11 +241,15 @@ class SO101Env(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(keys.ACTION)  # [D]
+        render_mask = tensordict.get(keys.RENDER_MASK, None)  # bool [] or None (render)
+        render = render_mask is None or bool(render_mask.any()) or not self.skips_renders
         _, clipped = self._command(_as_vector(action))
         with self._lock:
-            obs = self.backend.observe()
+            obs = self.backend.observe(render=False) if not render else self.backend.observe()
+            if not render and obs.success:  # a done step always renders: it may end the chunk
+                obs, render = self.backend.observe(), True
             self._observe(obs)
-            td = self._observation_td(obs, clipped)
+            td = self._observation_td(obs, clipped, rendered=render)
             self._held = False
         success = td.get(keys.SUCCESS)  # [1]
         td.set(keys.REWARD, success.float())
@@ -261,6 +280,14 @@ class SO101Env(EnvBase):
             atexit.unregister(self._atexit)
             self._atexit = None
         super().close(raise_if_closed=raise_if_closed)
+
+
+def _observe_takes_render(backend: SO101Backend) -> bool:
+    """Whether ``backend.observe`` takes the optional ``render`` flag of the SO101Backend contract."""
+    try:
+        return "render" in inspect.signature(backend.observe).parameters
+    except (TypeError, ValueError):  # a builtin or C callable without a signature: the plain contract
+        return False
 
 
 def _as_vector(action: Sequence[float] | np.ndarray | torch.Tensor) -> np.ndarray:

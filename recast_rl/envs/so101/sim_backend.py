@@ -5,6 +5,8 @@
     obs = backend.reset(seed=0)            # joints in LeRobot units, images["wrist"] uint8 [3, 64, 64]
     backend.send_action(obs.joints)        # absolute targets, LeRobot units -> pd_joint_pos radians
     obs = backend.observe()                # after one control step
+    obs = backend.observe(render=False)    # the same, without rendering: images == {}
+    backend.sim                            # the raw ManiSkill env (scripted experts read it)
     backend.disconnect()
 
 Units: the backend speaks LeRobot's (body joints in degrees, gripper 0-100) and converts with the
@@ -15,7 +17,14 @@ floor of an empty scene (no task state, success ``None``).
 
 Cameras: ``"wrist"`` is the agent's camera on ``gripper_link``. The ManiSkill env runs in state
 mode and the backend renders only the cameras it reports, once per observation (SAPIEN's CPU
-renderer costs tens of ms a frame): ``cameras=()`` never renders.
+renderer costs tens of ms a frame): ``cameras=()`` never renders, and ``observe(render=False)``
+skips the render of one observation (``SO101Env`` asks for that inside an action chunk, whose
+intermediate frames nobody reads; resets always render).
+
+Privileged access: :attr:`SO101SimBackend.sim` is the raw ManiSkill env (``BaseEnv``) under the
+backend, the one documented way in for scripted experts (``expert.act(backend.sim)`` gives
+``pd_joint_pos`` radians; ``backend.joints.from_sim`` turns them into this backend's units) and
+tests. Stepping or resetting it directly bypasses the backend (its last observation goes stale).
 """
 
 from __future__ import annotations
@@ -46,6 +55,16 @@ CONTROL_MODE = "pd_joint_pos"
 SIM_STEPS_PER_CONTROL = 5  # physics steps per control step (ManiSkill's default: 100 Hz sim, 20 Hz control)
 
 
+
+def sim_task_for(task_id: str) -> str:
+    """The backend ``task`` that builds ManiSkill env ``task_id`` (``"SO101ButtonSequence-v1"`` ->
+    ``"ButtonSequence-v1"``; ``"Empty-v1"`` -> ``"none"``)."""
+    tasks = {maniskill_id: name for name, maniskill_id in SO101_TASKS.items()} | {EMPTY_SCENE: NO_TASK}
+    if task_id not in tasks:
+        raise ValueError(f"task_id={task_id!r} has no simulated SO-101 task; expected one of {sorted(tasks)}")
+    return tasks[task_id]
+
+
 class SO101SimBackend:
     """One simulated SO-101 (a ManiSkill env on the CPU simulator) speaking LeRobot units.
 
@@ -57,6 +76,8 @@ class SO101SimBackend:
         arms: ``("",)``; two arms are not simulated (raises ``NotImplementedError``).
         task_kwargs: constructor arguments of the task (e.g. ``{"sequence": "T1"}``).
         robot_init_qpos_noise: std (rad) of the rest-pose joint noise per episode (tasks only).
+        task_state: report the task's privileged state (``False``: ``task_state`` is ``None`` and
+            ``task_state_dim`` 0, as on hardware; success and instruction are still reported).
     """
 
     def __init__(
@@ -68,6 +89,7 @@ class SO101SimBackend:
         arms: Sequence[str] = SINGLE_ARM,
         task_kwargs: dict[str, Any] | None = None,
         robot_init_qpos_noise: float = 0.02,
+        task_state: bool = True,
     ) -> None:
         self.arms = validate_arms(arms)
         if self.arms != SINGLE_ARM:
@@ -85,6 +107,8 @@ class SO101SimBackend:
             raise ValueError(f"image_size={tuple(image_size)!r}; expected (H, W), two positive ints")
         if int(control_hz) != control_hz or control_hz < 1:
             raise ValueError(f"control_hz={control_hz!r}; expected a positive integer (ManiSkill's control_freq)")
+        if not isinstance(task_state, bool):
+            raise TypeError(f"task_state={task_state!r}; expected a bool")
         if task == NO_TASK and task_kwargs:
             raise ValueError(f"task_kwargs={task_kwargs!r} given with task={NO_TASK!r}; the bare arm takes none")
         self.task = task
@@ -93,6 +117,7 @@ class SO101SimBackend:
         self.control_hz = float(control_hz)
         self.task_kwargs = dict(task_kwargs or {})
         self.robot_init_qpos_noise = float(robot_init_qpos_noise)
+        self.report_task_state = task_state
         self.joints = JointTable.for_arms(self.arms)
         self.task_state_dim = 0
         self._gym_env: gym.Env | None = None
@@ -105,6 +130,11 @@ class SO101SimBackend:
     @property
     def is_connected(self) -> bool:
         return self._sim is not None
+
+    @property
+    def sim(self) -> Any:
+        """The raw ManiSkill env (``BaseEnv``, one sub-scene) this backend drives; raises before ``connect()``."""
+        return self._require_connected()
 
     @property
     def task_id(self) -> str:
@@ -134,6 +164,7 @@ class SO101SimBackend:
         self._sim = self._gym_env.unwrapped
         if self.task != NO_TASK:
             self._hooks = task_hooks(self.task_id)
+        if self._hooks is not None and self.report_task_state:
             # ManiSkill resets once while building the env: the task state exists, its size is known now
             info = self._sim.get_info()
             self.task_state_dim = int(self._hooks.task_state(self._sim, self._sim.get_obs(info), info).shape[-1])
@@ -176,11 +207,12 @@ class SO101SimBackend:
         self._success = self._flag(info)
         return joints.copy()
 
-    def observe(self) -> BackendObservation:
+    def observe(self, render: bool = True) -> BackendObservation:
+        """The observation after the last command; ``render=False`` leaves ``images`` empty (no render)."""
         self._require_connected()
         if self._last is None:
             raise RuntimeError("observe() before reset(); reset(seed) starts an episode")
-        return self._observation(*self._last)
+        return self._observation(*self._last, render=render)
 
     # --- helpers ---------------------------------------------------------------------------------------
     def _require_connected(self) -> Any:
@@ -192,17 +224,18 @@ class SO101SimBackend:
     def _flag(info: dict) -> bool | None:
         return bool(info["success"][0]) if "success" in info else None
 
-    def _observation(self, obs: Any, info: dict) -> BackendObservation:
+    def _observation(self, obs: Any, info: dict, render: bool = True) -> BackendObservation:
         sim = self._sim
         qpos = sim.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)  # [6] radians
         task_state, instruction = None, None
         if self._hooks is not None:
-            task_state = self._hooks.task_state(sim, obs, info)[0].cpu().numpy().astype(np.float32)  # [S]
+            if self.report_task_state:
+                task_state = self._hooks.task_state(sim, obs, info)[0].cpu().numpy().astype(np.float32)  # [S]
             if self._hooks.instruction is not None:
                 instruction = self._hooks.instruction(sim)[0]
         return BackendObservation(
             joints=self.joints.from_sim(qpos),
-            images=self._render() if self.cameras else {},
+            images=self._render() if self.cameras and render else {},
             task_state=task_state,
             success=self._success,
             instruction=instruction,
