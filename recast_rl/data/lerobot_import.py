@@ -159,13 +159,13 @@ def _png_frames(column) -> np.ndarray:
     return np.stack([np.asarray(Image.open(io.BytesIO(b.as_py())).convert("RGB")) for b in data])
 
 
+@dataclass(frozen=True)
 class _EpisodeSource:
     """One episode's data as the importer needs it, whichever format version holds it."""
 
-    def __init__(self, columns: dict[str, np.ndarray], videos: dict[str, tuple[Path, float]], images) -> None:
-        self.columns = columns  # feature -> [T, ...] numeric values (+ timestamp, task_index)
-        self.videos = videos  # video feature -> (file, start time of the episode in it, seconds)
-        self.images = images  # image feature -> uint8 [T, H, W, 3]
+    columns: dict[str, np.ndarray]  # feature -> [T, ...] numeric values (+ timestamp, task_index)
+    videos: dict[str, tuple[Path, float]]  # video feature -> (file, the episode's start in it, seconds)
+    images: dict[str, np.ndarray]  # image feature -> uint8 [T, H, W, 3]
 
 
 class _V30Reader:

@@ -178,6 +178,37 @@ def test_export_of_rollout_episodes(tmp_path):
     assert back.get_non_tensor(keys.INSTRUCTION) == "stack the cubes"
 
 
+def test_image_features_stored_in_the_parquet(tmp_path):
+    """``dtype: image`` (PNG frames inside the data parquet, ``--dataset.video=false``)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    names = joint_feature_names(6)
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (6,), "names": names},
+        "action": {"dtype": "float32", "shape": (6,), "names": names},
+        "observation.images.top": {
+            "dtype": "image",
+            "shape": (SIZE, SIZE, 3),
+            "names": ["height", "width", "channels"],
+        },
+    }
+    root = tmp_path / "images"
+    dataset = LeRobotDataset.create("local/images", FPS, features, root=root, use_videos=False)
+    for e, length in enumerate((3, 2)):
+        for t in range(length):
+            dataset.add_frame(
+                {"observation.state": _state(e, t), "action": _action(e, t), "observation.images.top": _image(e, t),
+                 "task": TASKS[e]}
+            )  # fmt: skip
+        dataset.save_episode()
+    dataset.finalize()
+    import_lerobot_dataset(root, tmp_path / "store", chunk_size=2)
+    ep = DemoStore.open(tmp_path / "store").episode(1)
+    expected = torch.from_numpy(np.stack([_image(1, t) for t in range(2)])).permute(0, 3, 1, 2)
+    assert torch.equal(ep.get(keys.camera_key("top")), expected)  # PNG: lossless
+    assert torch.equal(ep.get(keys.ACTION)[:, 0], torch.tensor([_action(1, 0)[0], _action(1, 1)[0]]))
+
+
 def test_refusals(lerobot_root, tmp_path):
     with pytest.raises(LeRobotFormatError, match="is not a LeRobot dataset root"):
         import_lerobot_dataset(tmp_path, tmp_path / "s", chunk_size=H)
