@@ -2,10 +2,13 @@
 
     python recipes/collect_demos.py env=ButtonSequence episodes=200 out=demos/buttons
     python recipes/collect_demos.py 'env=[ButtonSequence,ButtonCount]' episodes=100 out=demos/memory
+    python recipes/collect_demos.py env=SO101ButtonSequence episodes=200 out=demos/so101 obs_mode=rgb
 
 One stored frame per env step (the per-step env: base env + StepCounter, no ChunkedActions), so
 training can use windows of stride 1 or H. Rerunning the same command after an interruption
-resumes: finished episodes are kept, a half-written one is discarded. See docs/data.md.
+resumes: finished episodes are kept, a half-written one is discarded. An ``so101_sim`` env config
+(SO101ButtonSequence) collects through SO101Env: ``proprio`` and ``action`` in LeRobot units [6],
+those of the real arm. See docs/data.md.
 """
 
 from __future__ import annotations

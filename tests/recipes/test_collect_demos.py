@@ -18,7 +18,10 @@ from hydra import compose, initialize_config_dir
 from recast_rl import keys
 from recast_rl.data import DemoStore
 from recast_rl.data.collect import collect_demos
-from recast_rl.envs.config import load_env_config
+from recast_rl.envs.config import EnvConfig, load_env_config
+from recast_rl.envs.factory import make_base_env
+from recast_rl.envs.so101.env import SO101Env
+from recast_rl.envs.so101.joints import JointTable
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "collect_demos.py"
@@ -106,6 +109,55 @@ def test_recipe_puts_several_envs_in_one_store(tmp_path):
     assert texts[0].startswith("press") and texts[1].startswith("press") and texts[0] != texts[1]
     window = store.window_sampler(2, 16, stride=8).sample()
     assert torch.equal(window[keys.TASK_ID][:, 0], window[keys.EPISODE][:, 0])  # task i <-> episode i here
+
+
+def test_so101_recipe_collects_through_so101env_in_lerobot_units(tmp_path):
+    """env=SO101ButtonSequence stores what SO101Env (and the real arm) speak: 6 joints, degrees and
+    a 0-100 gripper; replaying a stored episode's actions on SO101Env reproduces its frames."""
+    spec = importlib.util.spec_from_file_location("collect_demos_recipe", RECIPE)
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    with initialize_config_dir(config_dir=str(RECIPE.parent / "configs"), version_base=None):
+        cfg = compose(
+            "collect_demos",
+            overrides=[
+                "env=SO101ButtonSequence",
+                "episodes=1",
+                f"out={tmp_path / 'so101'}",
+                "obs_mode=state",
+                "+env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}",  # one press: ~40 steps
+            ],
+        )
+    recipe.main(cfg)
+    store = DemoStore.open(tmp_path / "so101", chunk_size=8)
+    (task,) = store.tasks
+    assert task.num_episodes == 1 and task.next_seed == 1  # seed 0 succeeded
+    assert task.info["backend"] == "so101_sim"
+    ep = store.episode(0)
+    table = JointTable.for_arms()
+    proprio, action = ep[keys.PROPRIO], ep[keys.ACTION]  # [T, 6] each
+    assert proprio.shape[1:] == action.shape[1:] == (6,) and bool(ep[keys.EPISODE_SUCCESS].all())
+    lower = torch.as_tensor(table.lower, dtype=torch.float32)  # [6] degrees, gripper 0
+    upper = torch.as_tensor(table.upper, dtype=torch.float32)  # [6] degrees, gripper 100
+    assert bool(((action >= lower) & (action <= upper)).all())
+    assert bool(((proprio >= lower - 1) & (proprio <= upper + 1)).all())
+    assert proprio[:, 1].abs().max() > 30.0  # shoulder_lift in degrees (radians stay below pi)
+    torch.testing.assert_close(action[:, 5], torch.zeros(len(action)), atol=1e-3, rtol=0)  # jaws closed: 0 of 0-100
+
+    collected_with = EnvConfig.from_dict({k: v for k, v in task.info.items() if k != "pad_to"})
+    env = make_base_env(collected_with)
+    try:
+        assert isinstance(env, SO101Env)
+        env.set_seed(0)
+        td = env.reset()
+        assert torch.equal(td[keys.PROPRIO], proprio[0])  # the stored first frame is SO101Env's reset, same seed
+        assert torch.equal(td[keys.TASK_STATE], ep[keys.TASK_STATE][0])
+        for t in range(len(action)):
+            assert torch.equal(td[keys.PROPRIO], proprio[t]), t
+            td = env.step(td.set(keys.ACTION, action[t]))["next"]
+        assert td[keys.SUCCESS].item()
+    finally:
+        env.close()
 
 
 def _run_recipe(out: Path, episodes: int, **popen) -> subprocess.Popen:
