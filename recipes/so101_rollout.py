@@ -91,6 +91,7 @@ class StepRecorder:
 
     The collector resets the env right after an episode ends, so a reset moves the frames recorded
     so far to :meth:`pop_episode` (an empty episode, such as the one after that reset, keeps nothing).
+    Its ``observe`` takes no ``render`` flag, so ``SO101Env`` renders every step: each frame has images.
     """
 
     def __init__(self, backend: Any) -> None:

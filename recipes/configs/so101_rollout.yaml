@@ -5,7 +5,7 @@ checkpoint: ???            # checkpoint directory (recast_rl.checkpoint.save_che
 use_ema: true              # load the EMA weights (false: the raw trained weights)
 device: cpu
 torch_threads: 1           # torch intra-op threads (null: torch's default); on CPU next to the simulator's render
-                           # threads, 2 threads made policy calls ~30x slower here (docs/so101.md, "Rollouts")
+                           # threads, 2 threads made policy calls 30-60x slower here (docs/so101.md, "Rollouts")
 backend: sim               # sim | lerobot
 backend_kwargs: {}         # passed to the backend's constructor (sim: task options; lerobot: port, id, cameras, ...)
 instruction: ""            # the instruction when the backend gives none (hardware: the task text)
