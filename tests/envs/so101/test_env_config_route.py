@@ -63,17 +63,6 @@ def test_config_route_builds_so101env_over_the_sim_backend_in_lerobot_units():
         env.close()
 
 
-@pytest.mark.slow  # SO101Env's first reset renders the camera: ~15-20 s of shader compilation
-def test_rgb_mode_is_camera_and_proprio_only_as_on_the_arm():
-    env = make_base_env(so101_config("rgb"))
-    try:
-        assert env.backend.cameras == ("wrist",) and env.backend.task_state_dim == 0
-        assert keys.TASK_STATE not in env.observation_spec
-        assert env.observation_spec[keys.camera_key("wrist")].shape == (3, 64, 64)
-    finally:
-        env.close()
-
-
 @pytest.mark.parametrize(
     ("field", "value", "expected"),
     [
@@ -179,9 +168,13 @@ def test_expert_in_lerobot_units_solves_the_task_through_so101env():
 
 
 @pytest.mark.slow  # the first wrist-camera render costs ~15-20 s under lavapipe
-def test_wrist_camera_renders_once_per_chunk_and_keeps_the_consumed_frame():
+def test_rgb_mode_renders_the_wrist_camera_once_per_chunk_and_keeps_the_consumed_frame():
+    """obs_mode=rgb: the wrist camera and proprio only, as on the arm; one render per policy call."""
     env = make_env(so101_config("rgb"))
     backend = env.base_env.backend
+    assert backend.cameras == ("wrist",) and backend.task_state_dim == 0
+    assert keys.TASK_STATE not in env.observation_spec
+    assert env.observation_spec[keys.camera_key("wrist")].shape == (3, 64, 64)
     renders = []
     original = backend._render
 
@@ -196,9 +189,11 @@ def test_wrist_camera_renders_once_per_chunk_and_keeps_the_consumed_frame():
         sweep[:] = td[keys.PROPRIO]
         sweep[:, 0] += torch.arange(1, H + 1) * 3.0  # pan 3 degrees a step: every frame differs
         assert len(renders) == 1
+        first = td[keys.camera_key("wrist")].clone()
         td = env.step(td.set(keys.ACTION, sweep))["next"]
         assert len(renders) == 2  # reset + the chunk's last step, not one per env step
         now = original()["wrist"]  # the sim is still at the chunk's last step
         torch.testing.assert_close(td[keys.camera_key("wrist")], torch.as_tensor(now))
+        assert not torch.equal(td[keys.camera_key("wrist")], first)  # a new frame, not the reset's
     finally:
         env.close()
