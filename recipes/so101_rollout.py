@@ -1,9 +1,15 @@
 """Roll out a checkpoint on the SO-101 (simulated or real) as in the paper's 20-trial protocol.
 
-    python recipes/so101_rollout.py checkpoint=ckpt/buttons                     # sim, 20 trials
-    python recipes/so101_rollout.py checkpoint=ckpt/buttons backend=lerobot \\
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b         # sim, 20 trials
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b1 env=envs/SO101ButtonSequence-T1.yaml
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/real backend=lerobot \\
         '+backend_kwargs={port: /dev/ttyACM0, robot_id: so101, cameras: {wrist: {index_or_path: 0}}}' \\
-        instruction="press the red button" max_relative_target=10 watchdog_s=0.5
+        instruction="press the red button" max_episode_steps=600 max_relative_target=10 watchdog_s=0.5
+
+In sim the env is built from the env config ``env=`` (default ``SO101ButtonSequence``, the config
+the SO-101 demos are collected with) through the env factory, so a checkpoint is evaluated on the
+task it was trained on: task kwargs, obs_mode, camera size and (unless ``max_episode_steps=`` is given) the episode
+limit come from that config, and a policy whose chunk size differs from the config's is refused.
 
 Each trial: (hardware) the operator resets the scene and confirms; the env is reset (sim: from the
 trial's seed); a TorchRL ``Collector`` runs the policy on ``SO101Env`` until the episode ends
@@ -38,6 +44,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, Resize, TransformedEnv
 
 from recast_rl import keys
+from recast_rl.envs.config import SO101_SIM, EnvConfig, load_env_config
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
 
 logger = logging.getLogger("so101_rollout")
@@ -150,34 +157,83 @@ class StepRecorder:
 def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
     """``SO101Env`` + the deployment stack: env-step limit, chunks, InitTracker, the policy's primer.
 
-    With ``cfg.record_lerobot`` the backend is wrapped in a :class:`StepRecorder`
-    (``env.base_env.backend``)."""
-    from recast_rl.envs.so101.env import SO101Env, make_backend
-
-    backend_kwargs = OmegaConf.to_container(cfg.backend_kwargs, resolve=True) if cfg.backend_kwargs else {}
+    ``backend=sim``: the env config ``cfg.env`` (:func:`sim_env_config`) builds the simulated task
+    through the env factory, as the demos were collected (``make_so101_sim_env``); ``backend=lerobot``:
+    the real arm from ``cfg.backend_kwargs``. The recipe's safety options apply to both. With
+    ``cfg.record_lerobot`` the backend is wrapped in a :class:`StepRecorder` (``env.base_env.backend``)."""
     limits = OmegaConf.to_container(cfg.joint_limits, resolve=True) if cfg.joint_limits else None
     relative = cfg.max_relative_target
     if isinstance(relative, DictConfig):
         relative = OmegaConf.to_container(relative, resolve=True)
-    if cfg.backend == "lerobot" and backend_kwargs.get("cameras"):
-        backend_kwargs["cameras"] = camera_configs(backend_kwargs["cameras"])
-    backend = make_backend(cfg.backend, **backend_kwargs)
-    base = SO101Env(
-        StepRecorder(backend) if cfg.record_lerobot else backend,
-        max_relative_target=relative,
-        joint_limits={k: tuple(v) for k, v in limits.items()} if limits else None,
-        watchdog_s=cfg.watchdog_s,
-        instruction=cfg.instruction,
-    )
-    transforms = [
-        ChunkStepCounter(max_steps=cfg.max_episode_steps),
-        ChunkedActions(max_episode_steps=cfg.max_episode_steps),
-    ]
+    safety = {
+        "max_relative_target": relative,
+        "joint_limits": {k: tuple(v) for k, v in limits.items()} if limits else None,
+        "watchdog_s": cfg.watchdog_s,
+    }
+    wrap = StepRecorder if cfg.record_lerobot else None
+    env_cfg = sim_env_config(cfg, policy) if cfg.backend == "sim" else None
+    max_steps = episode_steps(cfg, env_cfg)  # checked before a real arm is connected
+    if env_cfg is not None:
+        from recast_rl.envs.factory import make_so101_sim_env
+
+        base = make_so101_sim_env(env_cfg, wrap_backend=wrap, **safety)
+    else:
+        base = make_hardware_env(cfg, wrap, safety)
+    transforms = [ChunkStepCounter(max_steps=max_steps), ChunkedActions(max_episode_steps=max_steps)]
     resize = policy_image_resize(policy, base)
     if resize is not None:
         transforms.append(resize)
     transforms += [InitTracker(), policy.make_tensordict_primer()]
     return TransformedEnv(base, Compose(*transforms))
+
+
+def sim_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
+    """The env config of a sim rollout, ``cfg.env`` (``envs/<name>.yaml`` or a YAML path), checked:
+    backend ``so101_sim``, the policy's chunk size, and no sim task options given elsewhere."""
+    from recast_rl.envs.factory import require_policy_chunk_size
+
+    if cfg.backend_kwargs:
+        raise ValueError(
+            f"backend_kwargs={OmegaConf.to_container(cfg.backend_kwargs)} given with backend=sim; the simulated "
+            f"task is built from the env config env={cfg.env!r}: set task options in that config's task_kwargs "
+            "(or point env= at a variant of it); backend_kwargs is for backend=lerobot"
+        )
+    if cfg.instruction:
+        raise ValueError(
+            f"instruction={cfg.instruction!r} given with backend=sim; the fallback instruction is the env "
+            f"config's instructions[0] (env={cfg.env!r}) and the SO-101 tasks write their own"
+        )
+    env_cfg = load_env_config(str(cfg.env))
+    if env_cfg.backend != SO101_SIM:
+        raise ValueError(
+            f"env={cfg.env!r} has backend={env_cfg.backend!r}; backend=sim rolls out on SO101Env and needs an "
+            f"env config with backend {SO101_SIM!r} (e.g. env=SO101ButtonSequence)"
+        )
+    require_policy_chunk_size(env_cfg, policy)
+    return env_cfg
+
+
+def make_hardware_env(cfg: DictConfig, wrap: Callable[[Any], Any] | None, safety: dict[str, Any]) -> Any:
+    """``SO101Env`` over the real arm (``cfg.backend``, ``cfg.backend_kwargs``)."""
+    from recast_rl.envs.so101.env import SO101Env, make_backend
+
+    backend_kwargs = OmegaConf.to_container(cfg.backend_kwargs, resolve=True) if cfg.backend_kwargs else {}
+    if backend_kwargs.get("cameras"):
+        backend_kwargs["cameras"] = camera_configs(backend_kwargs["cameras"])
+    backend = make_backend(cfg.backend, **backend_kwargs)
+    return SO101Env(wrap(backend) if wrap is not None else backend, instruction=cfg.instruction, **safety)
+
+
+def episode_steps(cfg: DictConfig, env_cfg: EnvConfig | None) -> int:
+    """``cfg.max_episode_steps``, or the env config's when null (sim); hardware has no default."""
+    if cfg.max_episode_steps is not None:
+        return cfg.max_episode_steps
+    if env_cfg is None:
+        raise ValueError(
+            f"max_episode_steps=null with backend={cfg.backend!r}; only backend=sim takes the env config's "
+            "limit: give the trial's env steps on hardware (e.g. max_episode_steps=600 at 30 Hz)"
+        )
+    return env_cfg.max_episode_steps
 
 
 def policy_image_resize(policy: TensorDictModuleBase, env: Any) -> Resize | None:

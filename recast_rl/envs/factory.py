@@ -26,13 +26,19 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, TransformedEnv
 
 from recast_rl.envs.config import SO101_SIM, EnvConfig
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
+
+if TYPE_CHECKING:
+    from recast_rl.envs.so101.backend import SO101Backend
+    from recast_rl.envs.so101.env import SO101Env
+    from recast_rl.envs.so101.sim_backend import SO101SimBackend
 
 logger = logging.getLogger(__name__)
 
@@ -66,20 +72,39 @@ def make_base_env(cfg: EnvConfig) -> EnvBase:
     )
 
 
-def make_so101_sim_env(cfg: EnvConfig) -> EnvBase:
-    """``SO101Env`` over ``SO101SimBackend`` for an ``so101_sim`` config (no safety limits: the
-    simulator's joint limits and the env's URDF clipping only)."""
-    from recast_rl.envs.so101.env import SO101Env
+def make_so101_sim_backend(cfg: EnvConfig) -> SO101SimBackend:
+    """The simulated SO-101 of an ``so101_sim`` config: the task of ``task_id`` with ``task_kwargs``,
+    the wrist camera in the rgb modes (``camera_size``), the task state in the state modes."""
     from recast_rl.envs.so101.sim_backend import SO101SimBackend, sim_task_for
 
-    backend = SO101SimBackend(
+    return SO101SimBackend(
         task=sim_task_for(cfg.task_id),
         cameras=("wrist",) if cfg.obs_mode in ("rgb", "rgb+state") else (),
         image_size=cfg.camera_size,
         task_kwargs=cfg.task_kwargs,
         task_state=cfg.obs_mode in ("state", "rgb+state"),
     )
-    return SO101Env(backend, instruction=cfg.instructions[0])
+
+
+def make_so101_sim_env(
+    cfg: EnvConfig, *, wrap_backend: Callable[[SO101Backend], SO101Backend] | None = None, **env_options: Any
+) -> SO101Env:
+    """``SO101Env`` over :func:`make_so101_sim_backend` for an ``so101_sim`` config.
+
+    Args:
+        cfg: the env config (its ``instructions[0]`` is SO101Env's fallback instruction).
+        wrap_backend: called on the backend before SO101Env takes it (e.g. a recorder passing every call on).
+        **env_options: SO101Env's safety options (``max_relative_target``, ``joint_limits``,
+            ``watchdog_s``); none by default: the simulator's joint limits and the env's URDF clipping only.
+    """
+    from recast_rl.envs.so101.env import SO101Env
+
+    backend = make_so101_sim_backend(cfg)
+    return SO101Env(
+        wrap_backend(backend) if wrap_backend is not None else backend,
+        instruction=cfg.instructions[0],
+        **env_options,
+    )
 
 
 def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:
@@ -134,6 +159,14 @@ def attach_policy(env: TransformedEnv, cfg: EnvConfig, policy: Any) -> Transform
     """
     if not hasattr(policy, "make_tensordict_primer"):
         raise TypeError(f"policy {type(policy).__name__} has no make_tensordict_primer(); expected a stateful policy")
+    require_policy_chunk_size(cfg, policy)
+    env.append_transform(policy.make_tensordict_primer())
+    return env
+
+
+def require_policy_chunk_size(cfg: EnvConfig, policy: Any) -> None:
+    """Refuse a policy whose ``config.expert.chunk_size`` differs from ``cfg.chunk_size`` (a policy
+    without that attribute is not checked)."""
     policy_chunk = getattr(getattr(getattr(policy, "config", None), "expert", None), "chunk_size", None)
     if policy_chunk is not None and policy_chunk != cfg.chunk_size:
         raise ValueError(
@@ -142,8 +175,6 @@ def attach_policy(env: TransformedEnv, cfg: EnvConfig, policy: Any) -> Transform
             "(episode limits, the button tasks' hold) would silently change; build the policy with "
             f"chunk_size={cfg.chunk_size}"
         )
-    env.append_transform(policy.make_tensordict_primer())
-    return env
 
 
 def env_batch_size(env: EnvBase) -> tuple[int, ...]:

@@ -1,17 +1,21 @@
 # recipes/so101_rollout.py: trials of a checkpoint on SO101Env (docs/so101.md, "Rollouts").
-#   python recipes/so101_rollout.py checkpoint=ckpt/buttons                  # simulator, 20 trials
-#   python recipes/so101_rollout.py checkpoint=ckpt/buttons backend=lerobot '+backend_kwargs={port: /dev/ttyACM0}'
+#   python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b     # simulator, 20 trials
+#   python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/real backend=lerobot max_episode_steps=600 \
+#       '+backend_kwargs={port: /dev/ttyACM0}'
 checkpoint: ???            # checkpoint directory (recast_rl.checkpoint.save_checkpoint)
 use_ema: true              # load the EMA weights (false: the raw trained weights)
 device: cpu
 torch_threads: 1           # torch intra-op threads (null: torch's default); on CPU next to the simulator's render
                            # threads, 2 threads made policy calls 30-60x slower here (docs/so101.md, "Rollouts")
 backend: sim               # sim | lerobot
-backend_kwargs: {}         # passed to the backend's constructor (sim: task options; lerobot: port, id, cameras, ...)
-instruction: ""            # the instruction when the backend gives none (hardware: the task text)
+env: SO101ButtonSequence   # sim: the env config (envs/NAME.yaml or a YAML path, backend so101_sim) the env is built
+                           # from, as the demos were: task kwargs, obs_mode, camera size, chunk_size (must equal the
+                           # policy's), episode limit; unused with backend=lerobot
+backend_kwargs: {}         # lerobot: passed to LeRobotBackend (port, robot_id, cameras, ...); refused with sim
+instruction: ""            # lerobot: the task text (the arm gives none); refused with sim (the task writes its own)
 trials: 20                 # the paper's protocol: 20 trials per task
 seed: 0                    # trial k resets the simulator from seed + k (hardware ignores it)
-max_episode_steps: 200     # env steps per trial before truncation
+max_episode_steps: null    # env steps per trial before truncation; null: the env config's (sim), required on hardware
 max_relative_target: null  # largest joint change per step (LeRobot units), scalar or {joint: value}; null: off
 joint_limits: null         # {joint: [lower, upper]} narrowing the URDF limits (LeRobot units)
 watchdog_s: null           # hold the arm when no command arrives within this many seconds (hardware: e.g. 0.5)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from omegaconf import OmegaConf
 
 from recast_rl import keys
@@ -18,8 +19,9 @@ ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "so101_rollout.py"
 CONFIG = ROOT / "recipes" / "configs" / "so101_rollout.yaml"
 MAX_STEPS = 12  # env steps per trial: 3 policy calls of H=4 (tiny preset)
-STATE_ONLY = {"task": "ButtonSequence-v1", "cameras": [], "image_size": [32, 32]}
-WRIST = {**STATE_ONLY, "cameras": ["wrist"]}  # the first camera frame costs ~17 s (renderer start, lavapipe)
+#: the shipped SO-101 demo config, resized for the tiny policy: H=4 (its task's hold too), state only, 12 steps
+STATE_ONLY = {"obs_mode": "state", "chunk_size": 4, "max_episode_steps": MAX_STEPS, "camera_size": [32, 32]}
+WRIST = {**STATE_ONLY, "obs_mode": "rgb+state"}  # the first camera frame costs ~17 s (renderer start, lavapipe)
 
 
 def _recipe():
@@ -30,30 +32,37 @@ def _recipe():
     return module
 
 
-def _config(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, **overrides):
+def _env_yaml(path: Path, fields: dict, **task_kwargs) -> Path:
+    """A variant of envs/SO101ButtonSequence.yaml with ``fields`` replaced (task chunk_size = chunk_size)."""
+    data = yaml.safe_load((ROOT / "envs" / "SO101ButtonSequence.yaml").read_text())
+    data.update(fields)
+    data["task_kwargs"] = {**data["task_kwargs"], "chunk_size": data["chunk_size"], **task_kwargs}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _config(tmp_path: Path, checkpoint: Path, env: Path | str | dict, **overrides):
+    """The recipe's config; ``env`` a YAML path or name, or the fields of a SO101ButtonSequence variant."""
+    if isinstance(env, dict):
+        env = _env_yaml(tmp_path / "envs" / "SO101ButtonSequence-test.yaml", env)
     cfg = OmegaConf.load(CONFIG)
-    cfg.merge_with(
-        {
-            "checkpoint": str(checkpoint),
-            "out": str(tmp_path / "out"),
-            "trials": 2,
-            "max_episode_steps": MAX_STEPS,
-            "backend_kwargs": backend_kwargs,
-            **overrides,
-        }
-    )
+    cfg.merge_with({"checkpoint": str(checkpoint), "out": str(tmp_path / "out"), "trials": 2, "env": str(env)})
+    cfg.merge_with(overrides)
     return cfg
 
 
-def _save_tiny_checkpoint(path: Path, backend_kwargs: dict) -> Path:
-    """A tiny policy sized from the sim env's specs, saved through recast_rl.checkpoint."""
+def _save_tiny_checkpoint(path: Path, env_fields: dict) -> Path:
+    """A tiny policy sized from the env config's SO101Env (the env factory), saved through recast_rl.checkpoint."""
     from recast_rl.checkpoint import save_checkpoint
-    from recast_rl.envs.so101.env import SO101Env
+    from recast_rl.envs.config import load_env_config
+    from recast_rl.envs.factory import make_base_env
     from recast_rl.policy import RecastPolicy
 
     torch.manual_seed(0)
-    with SO101Env("sim", **backend_kwargs) as env:
+    with make_base_env(load_env_config(_env_yaml(path.parent / "env.yaml", env_fields))) as env:
         policy = RecastPolicy.from_env(env, "tiny")
+    assert policy.config.expert.chunk_size == env_fields["chunk_size"]
     return save_checkpoint(path, policy=policy, ema_policy=policy, step=0)
 
 
@@ -69,10 +78,65 @@ def test_two_trials_logged_with_fast_state_carried_and_reset(checkpoint, tmp_pat
 @pytest.mark.slow
 def test_wrist_camera_trials_with_video_resized_for_the_policy(tmp_path):
     checkpoint = _save_tiny_checkpoint(tmp_path / "ckpt", WRIST)  # the policy reads 32x32
-    rollouts = _check_trials(tmp_path, checkpoint, {**WRIST, "image_size": [40, 48]}, video=True)
+    rollouts = _check_trials(tmp_path, checkpoint, {**WRIST, "camera_size": [40, 48]}, video=True)
     assert rollouts[0].get(keys.camera_key("wrist")).shape[-2:] == (32, 32)  # torchrl Resize, once per call
     info = json.loads((tmp_path / "out" / "lerobot" / "meta" / "info.json").read_text())
     assert info["features"]["observation.images.wrist"]["shape"] == [40, 48, 3]  # recorded as the camera sees
+
+
+def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(checkpoint, tmp_path):
+    """backend=sim: the task of env= (its task kwargs, obs_mode, limit) under the recipe's safety filter."""
+    from recast_rl.checkpoint import load_policy
+    from recast_rl.envs.so101.sim_backend import SO101SimBackend
+    from recast_rl.envs.tasks.programs import ProgramDistribution
+
+    recipe = _recipe()
+    env_yaml = _env_yaml(
+        tmp_path / "SO101ButtonSequence-L2.yaml", STATE_ONLY, program_distribution={"lengths": [2], "exclude": ["T1"]}
+    )
+    policy = load_policy(checkpoint)
+    cfg = _config(tmp_path, checkpoint, env_yaml, record_lerobot=True, max_relative_target=3.0)
+    env = recipe.make_env(cfg, policy)
+    try:
+        recorder = env.base_env.backend
+        assert isinstance(recorder, recipe.StepRecorder) and isinstance(recorder.backend, SO101SimBackend)
+        task = recorder.backend.sim.unwrapped  # the raw ManiSkill task
+        assert task.program_distribution == ProgramDistribution(lengths=(2,), exclude=("T1",))
+        assert task.chunk_size == 4  # the success hold counts policy calls of the config's H
+        assert recorder.cameras == () and recorder.task_state_dim > 0  # obs_mode: state
+        assert env.transform[0].max_steps == MAX_STEPS  # max_episode_steps=null: the env config's
+        assert env.base_env.safety.max_relative.tolist() == [3.0] * 6
+        for seed in range(3):  # episodes draw their programs from that distribution: length 2 only
+            env.set_seed(seed)
+            env.reset()
+            assert task.program_length.tolist() == [2]
+    finally:
+        env.close()
+    env = recipe.make_env(_config(tmp_path, checkpoint, env_yaml, max_episode_steps=8), policy)
+    try:
+        assert isinstance(env.base_env.backend, SO101SimBackend) and env.transform[0].max_steps == 8
+    finally:
+        env.close()
+
+
+def test_sim_rollout_refuses_what_would_run_another_task(checkpoint, tmp_path):
+    from recast_rl.checkpoint import load_policy
+
+    recipe = _recipe()
+    policy = load_policy(checkpoint)  # H=4
+    with pytest.raises(ValueError, match=r"policy chunk_size=4 differs from the env config's chunk_size=8"):
+        recipe.make_env(_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
+    with pytest.raises(ValueError, match=r"env='ButtonSequence' has backend='physx_cpu'.*'so101_sim'"):
+        recipe.make_env(_config(tmp_path, checkpoint, "ButtonSequence"), policy)
+    t1 = {"task_kwargs": {"sequence": "T1"}}  # the old way to pick the task: now the env config's job
+    with pytest.raises(
+        ValueError, match=r"backend_kwargs=\{'task_kwargs': \{'sequence': 'T1'\}\} given with backend=sim"
+    ):
+        recipe.make_env(_config(tmp_path, checkpoint, STATE_ONLY, backend_kwargs=t1), policy)
+    with pytest.raises(ValueError, match=r"instruction='press red' given with backend=sim"):
+        recipe.make_env(_config(tmp_path, checkpoint, STATE_ONLY, instruction="press red"), policy)
+    with pytest.raises(ValueError, match=r"max_episode_steps=null with backend='lerobot'"):
+        recipe.make_env(_config(tmp_path, checkpoint, STATE_ONLY, backend="lerobot"), policy)  # before any port opens
 
 
 def test_camera_configs_from_the_command_line():
@@ -85,11 +149,12 @@ def test_camera_configs_from_the_command_line():
     assert two["right"]["wrist"].index_or_path == 2
 
 
-def _check_trials(tmp_path: Path, checkpoint: Path, backend_kwargs: dict, *, video: bool) -> list:
+def _check_trials(tmp_path: Path, checkpoint: Path, env_fields: dict, *, video: bool) -> list:
     from recast_rl.checkpoint import load_policy
 
     recipe = _recipe()
-    cfg = _config(tmp_path, checkpoint, backend_kwargs, video=video, record_lerobot=True)
+    cfg = _config(tmp_path, checkpoint, env_fields, video=video, record_lerobot=True)
+    assert cfg.max_episode_steps is None  # the env config's limit, MAX_STEPS
     policy = load_policy(cfg.checkpoint, use_ema=True)
     rollouts = []
     run_trial = recipe.run_trial
@@ -172,7 +237,7 @@ def test_hardware_needs_a_success_prompt_and_prompts_are_injected(checkpoint, tm
     recipe = _recipe()
     policy = load_policy(checkpoint)
     with pytest.raises(ValueError, match="reports no task success; pass success_fn"):
-        recipe.run_trials(_config(tmp_path, checkpoint, STATE_ONLY, backend="lerobot"), policy)
+        recipe.run_trials(_config(tmp_path, checkpoint, STATE_ONLY, backend="lerobot", max_episode_steps=8), policy)
     asked, ready = [], []
     cfg = _config(tmp_path, checkpoint, STATE_ONLY, max_episode_steps=4)
     with torch.no_grad():
@@ -208,8 +273,8 @@ def test_real_arm_path_on_the_fake_serial_line(monkeypatch, tmp_path):
     checkpoint = save_checkpoint(tmp_path / "ckpt", policy=policy, ema_policy=policy, step=0)
     backend = {"port": "/dev/ttyFAKE0", "calibration_dir": str(tmp_path), "control_hz": 1000}
     cfg = _config(
-        tmp_path, checkpoint, backend, backend="lerobot", max_episode_steps=8, max_relative_target=2.0,
-        instruction="press the red button", record_lerobot=True,
+        tmp_path, checkpoint, "SO101ButtonSequence", backend="lerobot", backend_kwargs=backend, max_episode_steps=8,
+        max_relative_target=2.0, instruction="press the red button", record_lerobot=True,
     )  # fmt: skip
     from recast_rl.checkpoint import load_policy
 
