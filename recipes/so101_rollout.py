@@ -391,6 +391,7 @@ def run_trials(
                 f"backend={cfg.backend!r} reports no task success; pass success_fn (the recipe asks the operator)"
             )
         success_fn = sim_success
+    episode_steps(cfg, sim_env_config(cfg, policy) if cfg.backend == "sim" else None)  # refused before any file
     log = TrialLog(cfg.out)
     lerobot_root = log.out / "lerobot"
     if cfg.record_lerobot and lerobot_root.exists():

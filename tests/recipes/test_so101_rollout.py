@@ -126,6 +126,9 @@ def test_sim_rollout_refuses_what_would_run_another_task(checkpoint, tmp_path):
     policy = load_policy(checkpoint)  # H=4
     with pytest.raises(ValueError, match=r"policy chunk_size=4 differs from the env config's chunk_size=8"):
         recipe.make_env(_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
+    with pytest.raises(ValueError, match=r"policy chunk_size=4 differs"):
+        recipe.run_trials(_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
+    assert not (tmp_path / "out").exists()  # refused before the trial log is started: out= stays reusable
     with pytest.raises(ValueError, match=r"env='ButtonSequence' has backend='physx_cpu'.*'so101_sim'"):
         recipe.make_env(_config(tmp_path, checkpoint, "ButtonSequence"), policy)
     t1 = {"task_kwargs": {"sequence": "T1"}}  # the old way to pick the task: now the env config's job
