@@ -89,7 +89,7 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                                 generator=generator)  # [R, B, H, d_a]
             clean = targets[:, t]  # [B, H, d_a]
             actions_tau = flow.interpolate(clean, noise, tau)  # [R, B, H, d_a]
-            v, write_features = policy.velocity(None, actions_tau, tau, state, context=contexts[t])
+            v, write_features = policy.velocity(windows[:, t], actions_tau, tau, state, context=contexts[t])
             generation_noise = None
             next_state = state
             if t < window - 1 and memory.has_state:
