@@ -1,8 +1,8 @@
 """Train a RecastVLA policy (or Matched Base) on a demo store with sequential flow matching.
 
-    python recipes/train.py data=demos/buttons env=ButtonSequence policy=small memory=shared out_dir=runs/shared
-    python recipes/train.py data=demos/buttons env=ButtonSequence memory=none recipe=memory out_dir=runs/base
-    python recipes/train.py ... out_dir=runs/shared resume=true           # continue a killed run
+    python recipes/train.py data=demos/buttons env=ButtonSequence policy=small memory=shared out_dir=outputs/runs/shared
+    python recipes/train.py data=demos/buttons env=ButtonSequence memory=none recipe=memory out_dir=outputs/runs/base
+    python recipes/train.py ... out_dir=outputs/runs/shared resume=true           # continue a killed run
     torchrun --nproc_per_node=2 recipes/train.py data=... device=cuda     # DistributedDataParallel
 
 Reads top-down: logger, seed, data, policy, loss, optimiser, loop. Validation uses the EMA
