@@ -1,6 +1,6 @@
 """Overlay the train/validation loss curves of several training runs in one PNG.
 
-    python recipes/plot_runs.py outputs/runs/base outputs/runs/layer_local outputs/runs/shared --out docs/figures/curves.png
+    python recipes/plot_runs.py outputs/runs/base outputs/runs/layer_local outputs/runs/shared --out curves.png
 
 Each RUN_DIR is an ``out_dir`` of ``recipes/train.py`` (its ``curves.json`` and ``config.yaml``);
 a run's label is its memory kind and recipe (``shared / paper``) unless ``--labels`` names them.
