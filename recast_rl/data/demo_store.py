@@ -255,13 +255,18 @@ class DemoStore:
     def open_or_create(
         cls,
         path: str | os.PathLike,
-        chunk_size: int,
+        chunk_size: int | None,
         schema: Mapping[NestedKey, tuple[Iterable[int], torch.dtype]] | Iterable[FieldSpec],
         **create_kwargs: Any,
     ) -> DemoStore:
-        """Open ``path`` for writing if it holds a store (same H and schema), else create it."""
+        """Open ``path`` for writing if it holds a store (same H and schema), else create it.
+
+        ``chunk_size=None`` accepts an existing store's H; creating a new store needs it.
+        """
         if (Path(path) / METADATA).exists():
             return cls.open(path, chunk_size, schema, writable=True)
+        if chunk_size is None:
+            raise ValueError(f"chunk_size (H) is needed to create a new store at {path}")
         return cls.create(path, chunk_size, schema, **create_kwargs)
 
     @staticmethod

@@ -31,7 +31,7 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey, unravel_key
 
 from recast_rl import keys
-from recast_rl.data.demo_store import METADATA, DemoStore
+from recast_rl.data.demo_store import DemoStore
 from recast_rl.data.schema import key_str, schema_from_episode
 
 logger = logging.getLogger(__name__)
@@ -161,12 +161,7 @@ def import_maniskill_trajectories(
                     continue
                 td = _episode_td(traj, obs_map, where)
                 if opened is None:
-                    if (Path(store) / METADATA).exists():
-                        opened = DemoStore.open(store, chunk_size, schema_from_episode(td), writable=True)
-                    elif chunk_size is None:
-                        raise ValueError(f"chunk_size (H) is needed to create a new store at {store}")
-                    else:
-                        opened = DemoStore.create(store, chunk_size, schema_from_episode(td))
+                    opened = DemoStore.open_or_create(store, chunk_size, schema_from_episode(td))
                 opened.add_episode(
                     td,
                     task=task,
