@@ -36,6 +36,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from recast_rl.atomic import fsync_path
 from recast_rl.config import PolicyConfig
 from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder
 from recast_rl.policy import RecastPolicy
@@ -123,7 +124,7 @@ def save_checkpoint(
             json.dump(meta, f, indent=1)
             f.flush()
             os.fsync(f.fileno())
-        _fsync_dir(tmp)
+        fsync_path(tmp)
         if path.exists():
             aside = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
             os.replace(path, aside)
@@ -131,7 +132,7 @@ def save_checkpoint(
             shutil.rmtree(aside)
         else:
             os.replace(tmp, path)
-        _fsync_dir(path.parent)
+        fsync_path(path.parent)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -148,19 +149,7 @@ def _encoder_record(policy: RecastPolicy) -> dict[str, Any]:
 
 def _save_tensors(file: Path, tensors: Mapping[str, torch.Tensor]) -> None:
     save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(file))
-    fd = os.open(file, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    fsync_path(file)
 
 
 def _jsonable(what: str, value: Any) -> Any:

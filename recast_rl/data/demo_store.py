@@ -32,6 +32,7 @@ from torchrl.data import TensorDictReplayBuffer, TensorStorage
 from torchrl.envs.transforms import Transform
 
 from recast_rl import keys
+from recast_rl.atomic import write_text_atomic
 from recast_rl.data.chunks import action_chunks
 from recast_rl.data.schema import (
     FieldSpec,
@@ -94,17 +95,7 @@ class EpisodeSplit:
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON so that ``path`` holds either the old or the new content, never a mix."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    write_text_atomic(path, json.dumps(obj, indent=1))
 
 
 def _field_file(key: NestedKey) -> str:

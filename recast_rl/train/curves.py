@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from recast_rl.atomic import write_text_atomic
 
 CURVES_FILE = "curves.json"
 
@@ -30,11 +31,7 @@ class LossHistory:
         return LossHistory([p for p in self.train if p[0] <= step], [p for p in self.val if p[0] <= step])
 
     def save(self, run_dir: str | Path) -> Path:
-        path = Path(run_dir) / CURVES_FILE
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(self.to_dict()))
-        os.replace(tmp, path)
-        return path
+        return write_text_atomic(Path(run_dir) / CURVES_FILE, json.dumps(self.to_dict()))
 
     @classmethod
     def load(cls, run_dir: str | Path) -> LossHistory:

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import yaml
 
+from recast_rl.atomic import write_text_atomic
+
 CONFIG_FILE = "config.yaml"
 POINTERS = ("last", "best")
 
@@ -64,9 +66,7 @@ class RunDir:
 
     def write_config(self, config: dict) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
-        tmp = self.root / f".{CONFIG_FILE}.tmp"
-        tmp.write_text(yaml.safe_dump(config, sort_keys=False))
-        os.replace(tmp, self.root / CONFIG_FILE)
+        write_text_atomic(self.root / CONFIG_FILE, yaml.safe_dump(config, sort_keys=False))
 
     def read_config(self) -> dict:
         return yaml.safe_load((self.root / CONFIG_FILE).read_text())
