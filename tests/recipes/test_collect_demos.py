@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import signal
@@ -13,7 +12,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from recast_rl import keys
 from recast_rl.data import DemoStore
@@ -22,6 +20,7 @@ from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.factory import make_base_env
 from recast_rl.envs.so101.env import SO101Env
 from recast_rl.envs.so101.joints import JointTable
+from tests.support.recipes import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "collect_demos.py"
@@ -85,23 +84,15 @@ def test_failures_are_dropped_unless_kept(tmp_path):
 
 
 def test_recipe_puts_several_envs_in_one_store(tmp_path):
-    spec = importlib.util.spec_from_file_location("collect_demos_recipe", RECIPE)
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
-    with initialize_config_dir(config_dir=str(RECIPE.parent / "configs"), version_base=None):
-        cfg = compose(
-            "collect_demos",
-            overrides=[
-                "env=[ButtonSequence,ButtonCount]",
-                "episodes=1",
-                f"out={tmp_path / 'multi'}",
-                "obs_mode=state",
-                "+env_overrides.task_kwargs={chunk_size: 8}",
-                "+env_overrides.max_episode_steps=192",
-                "seed=3",
-            ],
-        )
-    recipe.main(cfg)
+    run_recipe("collect_demos", [
+        "env=[ButtonSequence,ButtonCount]",
+        "episodes=1",
+        f"out={tmp_path / 'multi'}",
+        "obs_mode=state",
+        "+env_overrides.task_kwargs={chunk_size: 8}",
+        "+env_overrides.max_episode_steps=192",
+        "seed=3",
+    ])
     store = DemoStore.open(tmp_path / "multi", chunk_size=8)
     assert [t.name for t in store.tasks] == ["ButtonSequence", "ButtonCount"]
     assert [e.task_id for e in store.episodes()] == [0, 1]
@@ -114,21 +105,13 @@ def test_recipe_puts_several_envs_in_one_store(tmp_path):
 def test_so101_recipe_collects_through_so101env_in_lerobot_units(tmp_path):
     """env=SO101ButtonSequence stores what SO101Env (and the real arm) speak: 6 joints, degrees and
     a 0-100 gripper; replaying a stored episode's actions on SO101Env reproduces its frames."""
-    spec = importlib.util.spec_from_file_location("collect_demos_recipe", RECIPE)
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
-    with initialize_config_dir(config_dir=str(RECIPE.parent / "configs"), version_base=None):
-        cfg = compose(
-            "collect_demos",
-            overrides=[
-                "env=SO101ButtonSequence",
-                "episodes=1",
-                f"out={tmp_path / 'so101'}",
-                "obs_mode=state",
-                "+env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}",  # one press: ~40 steps
-            ],
-        )
-    recipe.main(cfg)
+    run_recipe("collect_demos", [
+        "env=SO101ButtonSequence",
+        "episodes=1",
+        f"out={tmp_path / 'so101'}",
+        "obs_mode=state",
+        "+env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}",  # one press: ~40 steps
+    ])
     store = DemoStore.open(tmp_path / "so101", chunk_size=8)
     (task,) = store.tasks
     assert task.num_episodes == 1 and task.next_seed == 1  # seed 0 succeeded

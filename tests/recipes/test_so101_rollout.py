@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,9 +12,9 @@ import yaml
 from omegaconf import OmegaConf
 
 from recast_rl import keys
+from tests.support.recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
-RECIPE = ROOT / "recipes" / "so101_rollout.py"
 CONFIG = ROOT / "recipes" / "configs" / "so101_rollout.yaml"
 MAX_STEPS = 12  # env steps per trial: 3 policy calls of H=4 (tiny preset)
 #: the shipped SO-101 demo config, resized for the tiny policy: H=4 (its task's hold too), state only, 12 steps
@@ -25,11 +23,7 @@ WRIST = {**STATE_ONLY, "obs_mode": "rgb+state"}  # the first camera frame costs 
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("so101_rollout", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their module through sys.modules
-    spec.loader.exec_module(module)
-    return module
+    return load_recipe("so101_rollout")
 
 
 def _env_yaml(path: Path, fields: dict, **task_kwargs) -> Path:

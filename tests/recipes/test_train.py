@@ -7,7 +7,6 @@ from __future__ import annotations
 import copy
 import csv
 import hashlib
-import importlib.util
 import json
 import os
 import signal
@@ -19,7 +18,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from recast_rl import keys
 from recast_rl.checkpoint import load_policy, read_checkpoint_metadata
@@ -29,10 +27,10 @@ from recast_rl.train.curves import LossHistory
 from recast_rl.train.optim import WarmupCosine
 from recast_rl.train.rng import capture_rng, restore_rng
 from recast_rl.train.run_dir import RunDir
+from tests.support.recipes import load_recipe, run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "train.py"
-PLOT = ROOT / "recipes" / "plot_runs.py"
 SHORT = {"obs_mode": "state", "max_episode_steps": 192}
 TINY = ["policy=tiny", "batch_size=2", "val_fraction=0.34", "schedule.warmup_steps=1", "progress=false",
         "log_every=1", "val_batches=1"]
@@ -52,18 +50,8 @@ def button_store(tmp_path_factory) -> Path:
     return path
 
 
-def _module(path: Path, name: str):
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _run(overrides: list[str]) -> None:
-    recipe = _module(RECIPE, "train_recipe")
-    with initialize_config_dir(config_dir=str(RECIPE.parent / "configs"), version_base=None):
-        cfg = compose("train", overrides=overrides)
-    recipe.main(cfg)
+    run_recipe("train", overrides)
 
 
 def _losses(run_dir: Path) -> dict[int, list[float]]:
@@ -115,7 +103,7 @@ def test_smoke_run_writes_a_loadable_checkpoint(button_store, tmp_path):
     with pytest.raises(ValueError, match=r"resume=true with another config.*batch_size: saved 2, now 3"):
         _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=4", "batch_size=3", "resume=true"])
 
-    figure = _module(PLOT, "plot_runs").main([str(out), str(out), "--out", str(tmp_path / "both.png")])
+    figure = load_recipe("plot_runs").main([str(out), str(out), "--out", str(tmp_path / "both.png")])
     assert figure.stat().st_size > 10_000
 
 

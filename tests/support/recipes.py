@@ -1,0 +1,29 @@
+"""Recipes in-process: load a script from ``recipes/`` as a module, or run it with Hydra overrides."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+from hydra import compose, initialize_config_dir
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+
+
+def load_recipe(name: str) -> ModuleType:
+    """``recipes/<name>.py`` as a module (registered in ``sys.modules``: its dataclasses resolve through it)."""
+    spec = importlib.util.spec_from_file_location(f"{name}_recipe", RECIPES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_recipe(name: str, overrides: list[str]) -> None:
+    """``python recipes/<name>.py *overrides``, in this process (config ``recipes/configs/<name>.yaml``)."""
+    recipe = load_recipe(name)
+    with initialize_config_dir(config_dir=str(RECIPES / "configs"), version_base=None):
+        cfg = compose(name, overrides=overrides)
+    recipe.main(cfg)
