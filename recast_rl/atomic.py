@@ -1,7 +1,9 @@
-"""Crash-safe writes: a reader (or a resumed run) finds the old content or the new, never a mix."""
+"""Crash-safe writes (a reader or a resumed run finds the old content or the new, never a mix), and
+the checked read of the versioned JSON records written that way."""
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -26,3 +28,21 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     os.replace(tmp, path)
     fsync_path(path.parent)
     return path
+
+
+def read_json_record(file: Path, *, record_format: str, version: int, error: type[Exception], what: str) -> dict:
+    """Read a JSON record written by :func:`write_text_atomic`; check its ``format`` and ``version``.
+
+    ``error`` is raised (naming ``file``) for bad JSON, another format or another version; ``what``
+    names the record in the bad-JSON message ("the checkpoint record").
+    """
+    try:
+        meta = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise error(f"{file} is not valid JSON ({e}): {what} is damaged") from e
+    if not isinstance(meta, dict) or meta.get("format") != record_format:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise error(f"{file}: format is {got!r}, expected {record_format!r}")
+    if meta.get("version") != version:
+        raise error(f"{file}: version {meta.get('version')!r}, this code reads version {version}")
+    return meta

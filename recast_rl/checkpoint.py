@@ -36,7 +36,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from recast_rl.atomic import fsync_path
+from recast_rl.atomic import fsync_path, read_json_record
 from recast_rl.config import PolicyConfig
 from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder
 from recast_rl.policy import RecastPolicy
@@ -198,15 +198,8 @@ def read_checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"{path} is not a checkpoint directory (it does not exist or is a file)")
     if not file.is_file():
         raise CheckpointError(f"{file} is missing: {path} is not a complete checkpoint")
-    try:
-        meta = json.loads(file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CheckpointError(f"{file} is not valid JSON ({e}): the checkpoint record is damaged") from e
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise CheckpointError(f"{file}: format is {got!r}, expected {FORMAT!r}")
-    if meta.get("version") != VERSION:
-        raise CheckpointError(f"{file}: version {meta.get('version')!r}, this code reads version {VERSION}")
+    meta = read_json_record(file, record_format=FORMAT, version=VERSION, error=CheckpointError,
+                            what="the checkpoint record")
     for name in ("step", "policy_config", "encoder", "train_config", "extra", "has_ema"):
         if name not in meta:
             raise CheckpointError(f"{file}: entry {name!r} is missing")

@@ -32,7 +32,7 @@ from torchrl.data import TensorDictReplayBuffer, TensorStorage
 from torchrl.envs.transforms import Transform
 
 from recast_rl import keys
-from recast_rl.atomic import write_text_atomic
+from recast_rl.atomic import read_json_record, write_text_atomic
 from recast_rl.data.chunks import action_chunks
 from recast_rl.data.schema import (
     FieldSpec,
@@ -265,15 +265,8 @@ class DemoStore:
         file = path / METADATA
         if not file.is_file():
             raise StoreCorruptedError(f"{file} does not exist: {path} is not a demo store (or was never committed)")
-        try:
-            meta = json.loads(file.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise StoreCorruptedError(f"{file} is not valid JSON ({e}); the store's commit record is damaged") from e
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-            raise StoreCorruptedError(f"{file}: format is {got!r}, expected {FORMAT!r}")
-        if meta.get("version") != VERSION:
-            raise StoreCorruptedError(f"{file}: version {meta.get('version')!r}, this code reads version {VERSION}")
+        meta = read_json_record(file, record_format=FORMAT, version=VERSION, error=StoreCorruptedError,
+                                what="the store's commit record")
         required = {
             "chunk_size": int,
             "fields": list,
