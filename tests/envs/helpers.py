@@ -1,4 +1,5 @@
-"""A stand-in stateful chunk policy for env tests (the LSTMModule pattern, without a network)."""
+"""Env-test helpers: a stand-in stateful chunk policy (the LSTMModule pattern, without a network) and a
+success forced at a chosen env step."""
 
 from __future__ import annotations
 
@@ -35,3 +36,15 @@ class CountingChunkPolicy(TensorDictModuleBase):
 
     def make_tensordict_primer(self) -> TensorDictPrimer:
         return TensorDictPrimer({CALLS: Unbounded(shape=(1,), dtype=torch.int64)}, expand_specs=True)
+
+
+def succeed_from_step(monkeypatch, sim, step: int) -> None:
+    """Make the ManiSkill env ``sim`` report success from its env step ``step`` on (its own ``evaluate`` otherwise)."""
+    original = sim.evaluate
+
+    def evaluate():
+        info = original()
+        info["success"] = sim.elapsed_steps >= step
+        return info
+
+    monkeypatch.setattr(sim, "evaluate", evaluate)

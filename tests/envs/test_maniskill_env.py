@@ -13,6 +13,7 @@ from recast_rl.envs.config import ENVS_DIR, SO101_SIM, EnvConfig, load_env_confi
 from recast_rl.envs.factory import make_base_env, make_env
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.so101.env import SO101Env
+from tests.envs.helpers import succeed_from_step
 
 ALL_CONFIGS = sorted(p.stem for p in Path(ENVS_DIR).glob("*.yaml"))
 
@@ -162,14 +163,7 @@ def test_truncation_mid_chunk_stops_the_chunk():
 def test_success_mid_chunk_stops_the_chunk_and_renders_terminal_frame(monkeypatch):
     env = make_env(EnvConfig(task_id="PickCube-v1", obs_mode="rgb", chunk_size=8, max_episode_steps=100))
     sim = env.base_env._sim
-    original = sim.evaluate
-
-    def evaluate():
-        info = original()
-        info["success"] = sim.elapsed_steps >= 3  # success fires at env step 3 of the chunk
-        return info
-
-    monkeypatch.setattr(sim, "evaluate", evaluate)
+    succeed_from_step(monkeypatch, sim, 3)  # success fires at env step 3 of the chunk
     calls, restore = _count_renders(env)
     try:
         td = env.reset().set(keys.ACTION, torch.zeros(8, 4))

@@ -17,6 +17,7 @@ from recast_rl.envs.so101.joints import JointTable
 from recast_rl.envs.so101.sim_backend import SO101SimBackend, sim_task_for
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
 from recast_rl.policy import RecastPolicy
+from tests.envs.helpers import succeed_from_step
 
 H = 8
 ONE_PRESS = {"task_kwargs": {"chunk_size": H, "sequence": ["orange"]}}  # ~30 env steps with the expert
@@ -106,14 +107,7 @@ def test_make_env_stacks_the_chunk_transforms_and_the_policy_primer():
 def test_success_mid_chunk_renders_the_terminal_frame(monkeypatch):
     env = make_env(so101_config("state"))
     sim = env.base_env.backend.sim
-    original = sim.evaluate
-
-    def evaluate():
-        info = original()
-        info["success"] = sim.elapsed_steps >= 3  # success fires at env step 3 of the chunk
-        return info
-
-    monkeypatch.setattr(sim, "evaluate", evaluate)
+    succeed_from_step(monkeypatch, sim, 3)  # success fires at env step 3 of the chunk
     try:
         flags = spy_on_renders(env.base_env.backend)
         out = env.step(hold_chunk(env.reset()))["next"]
