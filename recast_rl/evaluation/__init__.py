@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: collector rollouts, success / NCS metrics, state studies, reports."""
