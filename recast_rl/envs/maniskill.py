@@ -16,6 +16,10 @@ Why not gymnasium's vector wrappers: they ignore TorchRL's ``"_step"`` mask, so
   render, ``images`` hold the last rendered frame (MultiAction keeps only the chunk's last
   observation, so those are never seen by a policy).
 - Episode length is not ManiSkill's: the TorchRL ``StepCounter`` truncates (in env steps).
+- Evaluation entries: every bool tensor the task's ``evaluate()`` returns besides ``success`` becomes a
+  flag ``("eval", <name>)`` bool ``[*B, 1]``, every integer tensor an entry ``("eval", <name>)`` int64
+  ``[*B, 1]`` (e.g. the button tasks' ``progress``), at reset and under ``"next"`` on every step. They
+  are for evaluators only: a policy reads images, proprio, task_state and instruction, never ``eval``.
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ from recast_rl.envs.hooks import TaskHooks, task_hooks
 logger = logging.getLogger(__name__)
 
 OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
+#: info entries ManiSkill's ``get_info()`` adds itself (not the task's ``evaluate()``): never eval entries
+MANISKILL_INFO_KEYS: frozenset[str] = frozenset({"elapsed_steps"})
 SIM_BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda")
 
 
@@ -56,7 +62,7 @@ class ManiSkillEnv(EnvBase):
     Args:
         task_id: a registered ManiSkill env id (``"PickCube-v1"``, or a recast-rl task).
         obs_mode: ``"state"`` (proprio + task_state), ``"rgb"`` (images + proprio) or
-            ``"rgb+state"`` (all three). Every mode also gives instruction, success and eval flags.
+            ``"rgb+state"`` (all three). Every mode also gives instruction, success and eval entries.
         control_mode: ManiSkill controller, e.g. ``"pd_ee_delta_pos"``.
         robot: ManiSkill robot uid (``"panda"``, ``"so100"``); ``None`` keeps the task's default.
         num_envs: parallel envs in one simulator; > 1 needs ``sim_backend="physx_cuda"``.
@@ -151,14 +157,32 @@ class ManiSkillEnv(EnvBase):
 
         obs, info = self._sim.reset(seed=0)
         self.eval_flags: tuple[str, ...] = self._eval_flags(info)
+        self.eval_integers: tuple[str, ...] = self._eval_integers(info)
         self._make_specs(obs, info)
 
     # --- specs -----------------------------------------------------------------------------------
     @staticmethod
     def _eval_flags(info: Mapping[str, Any]) -> tuple[str, ...]:
+        """Names of the bool tensors of ``evaluate()`` other than ``success`` (published as bool flags)."""
         return tuple(
             sorted(
                 k for k, v in info.items() if k != "success" and isinstance(v, torch.Tensor) and v.dtype == torch.bool
+            )
+        )
+
+    @staticmethod
+    def _eval_integers(info: Mapping[str, Any]) -> tuple[str, ...]:
+        """Names of the integer tensors of ``evaluate()`` (published as int64 entries; ManiSkill's own
+        ``elapsed_steps`` excluded)."""
+        return tuple(
+            sorted(
+                k
+                for k, v in info.items()
+                if k not in MANISKILL_INFO_KEYS
+                and isinstance(v, torch.Tensor)
+                and v.dtype != torch.bool
+                and not v.dtype.is_floating_point
+                and not v.dtype.is_complex
             )
         )
 
@@ -182,8 +206,13 @@ class ManiSkillEnv(EnvBase):
             obs_spec[keys.TASK_STATE] = Unbounded(shape=(*B, S), device=dev)
         obs_spec[keys.INSTRUCTION] = NonTensor(shape=B, device=dev, example_data="pick up the cube")
         obs_spec[keys.SUCCESS] = flag.clone()
-        if self.eval_flags:  # omitted when the task has none (empty Composites break ParallelEnv)
-            obs_spec[keys.EVAL_FLAGS] = Composite({f: flag.clone() for f in self.eval_flags}, shape=B, device=dev)
+        if self.eval_flags or self.eval_integers:  # omitted when the task has none (empty Composites break ParallelEnv)
+            integer = Unbounded(shape=(*B, 1), dtype=torch.int64, device=dev)
+            obs_spec[keys.EVAL_FLAGS] = Composite(
+                {**{f: flag.clone() for f in self.eval_flags}, **{n: integer.clone() for n in self.eval_integers}},
+                shape=B,
+                device=dev,
+            )
         self.observation_spec = obs_spec
         space = self._sim.single_action_space
         self.action_spec = Bounded(
@@ -254,13 +283,16 @@ class ManiSkillEnv(EnvBase):
         if self.use_task_state:
             out[keys.TASK_STATE] = self.hooks.task_state(self._sim, obs, info)
         out[keys.SUCCESS] = info["success"].reshape(-1, 1).bool()
+        missing = [k for k in (*self.eval_flags, *self.eval_integers) if k not in info]
+        if missing:
+            raise RuntimeError(
+                f"task {self.task_id} evaluate() returned {sorted(info)}, without {missing}; expected the bool "
+                f"flags {self.eval_flags} and integer entries {self.eval_integers} it returned at construction"
+            )
         for f in self.eval_flags:
-            if f not in info:
-                raise RuntimeError(
-                    f"task {self.task_id} evaluate() returned {sorted(info)}; expected the bool flags "
-                    f"{self.eval_flags} it returned at construction"
-                )
             out[keys.eval_flag_key(f)] = info[f].reshape(-1, 1)
+        for n in self.eval_integers:
+            out[keys.eval_flag_key(n)] = info[n].reshape(-1, 1).to(torch.int64)
         return out
 
     # --- EnvBase API -------------------------------------------------------------------------------

@@ -57,6 +57,8 @@ HIDDEN_Z = -1.0  # z where objects not in the scene right now are parked (under 
 CAMERA_EYE = (0.25, 0.0, 0.22)  # base camera: in front of the row, looking back at the buttons and the arm
 CAMERA_TARGET = (-0.02, 0.0, 0.03)
 
+DEFAULT_COLORS = ("orange", "blue")  # the buttons of ButtonSequence / ButtonCount unless ``colors=`` says otherwise
+
 # --- timing (policy calls of H env steps) --------------------------------------------------------
 DEFAULT_CHUNK_SIZE = 8
 HOLD_CALLS = 2  # success needs this many policy calls without a press after the program
@@ -113,7 +115,7 @@ class ButtonTaskEnv(BaseEnv):
     def __init__(
         self,
         *args: Any,
-        colors: Sequence[str] = ("orange", "blue"),
+        colors: Sequence[str] = DEFAULT_COLORS,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         robot_uids: str = "panda",
         robot_init_qpos_noise: float = 0.02,
@@ -192,7 +194,9 @@ class ButtonTaskEnv(BaseEnv):
             self._program_len = torch.zeros(e, dtype=torch.long)  # [E]
             self._progress = torch.zeros(e, dtype=torch.long)  # [E] correct presses so far
             self._num_presses = torch.zeros(e, dtype=torch.long)  # [E] all registered presses
-            self._failed = torch.zeros(e, dtype=torch.bool)  # [E]
+            self._failed = torch.zeros(e, dtype=torch.bool)  # [E] == _wrong_press | _extra_press
+            self._wrong_press = torch.zeros(e, dtype=torch.bool)  # [E] failed on a press other than the next one
+            self._extra_press = torch.zeros(e, dtype=torch.bool)  # [E] failed on a press after the program
             self._armed = torch.ones(e, n, dtype=torch.bool)  # [E, N]
             self._steps_since_press = torch.zeros(e, dtype=torch.long)  # [E]
             self._pressed_now = torch.zeros(e, n, dtype=torch.bool)  # [E, N] registered this step
@@ -224,6 +228,8 @@ class ButtonTaskEnv(BaseEnv):
             self._progress[env_idx] = 0
             self._num_presses[env_idx] = 0
             self._failed[env_idx] = False
+            self._wrong_press[env_idx] = False
+            self._extra_press[env_idx] = False
             self._armed[env_idx] = True
             self._pressed_now[env_idx] = False
             self._steps_since_press[env_idx] = 0
@@ -266,7 +272,10 @@ class ButtonTaskEnv(BaseEnv):
         done = self._progress >= self._program_len
         expected = self._program.gather(1, self._progress.clamp(max=MAX_PROGRAM_LENGTH - 1)[:, None])[:, 0]
         correct = any_press & ~done & (button == expected) & ~self._failed
-        self._failed |= any_press & ~correct
+        failing = any_press & ~correct & ~self._failed  # [E] the press that ends the episode as a failure
+        self._wrong_press |= failing & ~done
+        self._extra_press |= failing & done
+        self._failed |= failing
         self._progress += correct.long()
         self._num_presses += any_press.long()
         self._steps_since_press = torch.where(any_press, 0, self._steps_since_press + 1)
@@ -317,12 +326,27 @@ class ButtonTaskEnv(BaseEnv):
     # --- evaluation ------------------------------------------------------------------------------
     def program_complete(self) -> torch.Tensor:
         """``[E]`` all presses done, no failure (the hold may still be running). Privileged: kept out of
-        ``evaluate()``, whose flags the TorchRL wrapper publishes next to the observation."""
+        ``evaluate()`` (nothing an evaluator needs: success follows it after the hold)."""
         return (self._progress >= self._program_len) & ~self._failed
 
     def evaluate(self) -> dict[str, torch.Tensor]:
+        """Episode outcome and progress, for evaluation only (no policy input reads them).
+
+        Returns ``[E]`` tensors: ``success`` (program done, then the hold), ``fail`` (a wrong or extra
+        press; terminates), its two kinds ``wrong_press`` (a press of another button than the program's
+        next one, program incomplete) and ``extra_press`` (any press after the program was complete),
+        ``fail == wrong_press | extra_press``, latched until the env's next reset; and ``progress``
+        (int64, correct presses so far). An episode that ends truncated with neither success nor fail
+        is a timeout: the evaluator infers it, there is no flag.
+        """
         success = self.program_complete() & (self._steps_since_press >= self.hold_steps)
-        return {"success": success, "fail": self._failed.clone()}
+        return {
+            "success": success,
+            "fail": self._failed.clone(),
+            "wrong_press": self._wrong_press.clone(),
+            "extra_press": self._extra_press.clone(),
+            "progress": self._progress.clone(),
+        }
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict) -> torch.Tensor:
         frac = self._progress.float() / self._program_len.clamp(min=1).float()  # [E]

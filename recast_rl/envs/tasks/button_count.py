@@ -9,9 +9,17 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from recast_rl.envs.hooks import register_task_hooks
-from recast_rl.envs.tasks.button_base import DEFAULT_CHUNK_SIZE, MEMORY_TASK_HOOKS, ButtonTaskEnv, episode_limit_steps
+from recast_rl.envs.tasks.button_base import (
+    DEFAULT_CHUNK_SIZE,
+    DEFAULT_COLORS,
+    MEMORY_TASK_HOOKS,
+    ButtonTaskEnv,
+    episode_limit_steps,
+)
 from recast_rl.envs.tasks.ceiling import sequence_ceiling
 from recast_rl.envs.tasks.programs import MAX_PROGRAM_LENGTH, MIN_PROGRAM_LENGTH, instruction_text
+
+DEFAULT_COUNTS = (1, 2, 3, 4)  # the training distribution of k unless ``counts=`` says otherwise
 
 
 @register_env("ButtonCount-v1", max_episode_steps=episode_limit_steps(MAX_PROGRAM_LENGTH))
@@ -46,8 +54,8 @@ class ButtonCountEnv(ButtonTaskEnv):
         *args: Any,
         color: str | None = None,
         count: int | None = None,
-        counts: Sequence[int] = (1, 2, 3, 4),
-        colors: Sequence[str] = ("orange", "blue"),
+        counts: Sequence[int] = DEFAULT_COUNTS,
+        colors: Sequence[str] = DEFAULT_COLORS,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         **kwargs: Any,
     ) -> None:

@@ -9,7 +9,13 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from recast_rl.envs.hooks import register_task_hooks
-from recast_rl.envs.tasks.button_base import DEFAULT_CHUNK_SIZE, MEMORY_TASK_HOOKS, ButtonTaskEnv, episode_limit_steps
+from recast_rl.envs.tasks.button_base import (
+    DEFAULT_CHUNK_SIZE,
+    DEFAULT_COLORS,
+    MEMORY_TASK_HOOKS,
+    ButtonTaskEnv,
+    episode_limit_steps,
+)
 from recast_rl.envs.tasks.ceiling import sequence_ceiling
 from recast_rl.envs.tasks.programs import (
     MAX_PROGRAM_LENGTH,
@@ -55,7 +61,7 @@ class ButtonSequenceEnv(ButtonTaskEnv):
         *args: Any,
         sequence: str | Sequence[str] | None = None,
         program_distribution: ProgramDistribution | Mapping[str, Any] | None = None,
-        colors: Sequence[str] = ("orange", "blue"),
+        colors: Sequence[str] = DEFAULT_COLORS,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         **kwargs: Any,
     ) -> None:

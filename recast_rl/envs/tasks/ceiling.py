@@ -28,6 +28,7 @@ between presses, as the expert demonstrations do.
 
 from __future__ import annotations
 
+import functools
 from collections import Counter
 from collections.abc import Sequence
 
@@ -75,8 +76,9 @@ def stop_probability(
     return (mass[num_presses] * ok_t[:, None]).sum(0) * q_idle**hold_idles  # [G]
 
 
+@functools.lru_cache(maxsize=256)
 def best_stop_probability(num_presses: int, limit_calls: int) -> float:
-    """max over q_0 of :func:`stop_probability` (exhaustive grid search)."""
+    """max over q_0 of :func:`stop_probability` (exhaustive grid search; cached per argument pair)."""
     grid = np.linspace(0.0, 1.0, CEILING_GRID_POINTS)
     return float(stop_probability(num_presses, limit_calls, grid).max())
 

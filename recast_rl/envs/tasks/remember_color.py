@@ -20,7 +20,7 @@ from recast_rl.envs.tasks.button_base import (
     ButtonTaskEnv,
     episode_limit_steps,
 )
-from recast_rl.envs.tasks.ceiling import cue_ceiling
+from recast_rl.envs.tasks.ceiling import cue_ceiling, sequence_ceiling
 from recast_rl.envs.tasks.programs import PALETTE
 
 CUE_CALLS = 1  # the cue is visible for this many policy calls (CUE_CALLS * H env steps)
@@ -28,6 +28,7 @@ CUE_POS = (0.13, 0.0, 0.06)  # where the cue light floats, behind the button row
 CUE_HALF_SIZE = (0.02, 0.02, 0.02)
 CUE_HOLD_GRIPPER = -1.0  # gripper command (closed) while the arm is held during the cue
 INSTRUCTION = "press the button of the colour shown at the start"
+REMEMBER_COLOR_COLORS = ("orange", "blue", "green")  # the buttons unless ``colors=`` says otherwise
 
 
 def remember_color_limit_steps(chunk_size: int = DEFAULT_CHUNK_SIZE) -> int:
@@ -67,7 +68,7 @@ class RememberColorEnv(ButtonTaskEnv):
     def __init__(
         self,
         *args: Any,
-        colors: Sequence[str] = ("orange", "blue", "green"),
+        colors: Sequence[str] = REMEMBER_COLOR_COLORS,
         cue: str | None = None,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         **kwargs: Any,
@@ -140,8 +141,11 @@ class RememberColorEnv(ButtonTaskEnv):
         return fields
 
     def memoryless_ceiling(self, limit_steps: int | None = None) -> float:
-        """Best success rate of a memoryless policy: 1/N guess x the stopping factor (``ceiling.py``)."""
+        """Best success rate of a memoryless policy: 1/N guess x the stopping factor (``ceiling.py``);
+        with a fixed ``cue`` nothing is hidden and only the stopping factor remains."""
         limit = remember_color_limit_steps(self.chunk_size) if limit_steps is None else limit_steps
+        if self._fixed_cue is not None:
+            return sequence_ceiling((self._fixed_cue,), limit // self.chunk_size)
         return cue_ceiling(self.num_buttons, limit // self.chunk_size)
 
 

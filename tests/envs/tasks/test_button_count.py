@@ -29,12 +29,16 @@ def test_k_presses_then_hold_succeeds_and_one_more_fails(make_driver):
     for _ in range(3):
         d.press(b)
     assert d.info["fail"].item() and d.terminated and not d.info["success"].item()
+    # the (k+1)-th press is an extra press; the correct presses stay counted
+    assert d.info["extra_press"].item() and not d.info["wrong_press"].item()
+    assert d.info["progress"].item() == 2
 
 
 def test_other_button_fails(make_driver):
     d = make_driver(ENV, color="orange", count=2)
     d.press(d.base.colors.index("blue"))
     assert d.info["fail"].item() and d.terminated
+    assert d.info["wrong_press"].item() and not d.info["extra_press"].item()
 
 
 def test_sampled_counts(make_driver):

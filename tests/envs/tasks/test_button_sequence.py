@@ -55,15 +55,21 @@ def test_wrong_press_fails_and_terminates(make_driver):
     assert d.info["fail"].item()
     assert d.terminated
     assert not d.info["success"].item()
+    assert d.info["wrong_press"].item() and not d.info["extra_press"].item()
+    assert d.info["progress"].item() == 0
 
 
 def test_extra_press_after_program_fails(make_driver):
     d = make_driver(ENV, sequence=["orange"])
     d.press(idx(d, "orange"))
     assert d.base.program_complete().item() and not d.terminated
-    assert set(d.info) == {"elapsed_steps", "success", "fail"}  # no progress flag next to the observation
+    # evaluation entries only: the program-complete state stays privileged
+    assert set(d.info) == {"elapsed_steps", "success", "fail", "wrong_press", "extra_press", "progress"}
+    assert d.info["progress"].item() == 1 and not d.info["fail"].item()
     d.press(idx(d, "orange"))
     assert d.info["fail"].item() and d.terminated and not d.info["success"].item()
+    assert d.info["extra_press"].item() and not d.info["wrong_press"].item()
+    assert d.info["progress"].item() == 1
 
 
 def test_success_needs_the_hold(make_driver):

@@ -43,10 +43,22 @@ def test_cued_press_succeeds_other_fails(make_driver):
     d.press(d.base.colors.index("orange"))
     d.idle(d.base.hold_steps)
     assert d.info["success"].item()
+    assert d.info["progress"].item() == 1 and not d.info["fail"].item()
     d.env.reset(seed=1, options={"cue": "blue"})
     d.idle(d.base.cue_steps)
     d.press(d.base.colors.index("green"))
     assert d.info["fail"].item() and d.terminated
+    assert d.info["wrong_press"].item() and not d.info["extra_press"].item()  # the wrong colour
+
+
+def test_second_press_after_the_cued_one_is_an_extra_press(make_driver):
+    d = make_driver(ENV, cue="blue")
+    d.idle(d.base.cue_steps)
+    d.press(d.base.colors.index("blue"))
+    assert d.info["progress"].item() == 1 and not d.terminated
+    d.press(d.base.colors.index("blue"))
+    assert d.info["fail"].item() and d.terminated and not d.info["success"].item()
+    assert d.info["extra_press"].item() and not d.info["wrong_press"].item()
 
 
 def test_observation_after_cue_does_not_depend_on_it(make_driver):
