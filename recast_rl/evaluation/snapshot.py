@@ -1,6 +1,6 @@
 """Fast-state snapshots: one env's W saved after a rollout and imported into another task's episodes.
 
-The Similar-/Other-task state studies (paper Sec. 4.3, App. C.3) initialise a target episode with the
+The Similar-/Other-task state studies (paper Sec. 4.2, App. A.4) initialise a target episode with the
 final fast state W_end of one complete source rollout. A snapshot is that state plus what is needed
 to refuse importing it where it means nothing: the memory kind, the per-field shapes, the policy
 config and a fingerprint of the memory's parameters (a state is only meaningful when read and
