@@ -88,15 +88,15 @@ class FastStateSnapshot:
             got = tuple(self.state.batch_size) if isinstance(self.state, TensorDictBase) else type(self.state).__name__
             raise FastStateSnapshotError(f"state has batch size {got}: expected an unbatched TensorDict (one env); "
                                          "use snapshot_from_policy_state to pick one env of a batch")
-        devices = sorted({str(value.device) for value in _fields(self.state).values()})
-        if devices != ["cpu"]:
-            raise FastStateSnapshotError(f"state is on {devices}: expected the CPU "
-                                         "(snapshot_from_policy_state moves it there)")
         self.state_shapes = {name: tuple(shape) for name, shape in self.state_shapes.items()}
         if set(self.state_shapes) != set(keys.FAST_STATE_FIELDS):
             raise FastStateSnapshotError(f"state_shapes names {sorted(self.state_shapes)}: expected the fields "
                                          f"{sorted(keys.FAST_STATE_FIELDS)}")
         check_state_fields(_fields(self.state), self.state_shapes, source="the snapshot's state")
+        devices = sorted({str(value.device) for value in _fields(self.state).values()})
+        if devices != ["cpu"]:
+            raise FastStateSnapshotError(f"state is on {devices}: expected the CPU "
+                                         "(snapshot_from_policy_state moves it there)")
         self.meta = _as_json("meta", self.meta)
         self.policy_config = _as_json("policy_config", self.policy_config)
 
@@ -107,10 +107,8 @@ class FastStateSnapshot:
         """
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise FastStateSnapshotError(f"num_envs={num_envs!r} is invalid: expected a positive integer")
-        fields = {name: self.state.get(name).unsqueeze(0).repeat(num_envs, *([1] * self.state.get(name).dim()))
-                  for name in keys.FAST_STATE_FIELDS}  # each [num_envs, *shape]
-        state = TensorDict(fields, batch_size=[num_envs])
-        return state if device is None else state.to(device)
+        state = self.state if device is None else self.state.to(device)
+        return state.expand(num_envs).clone()  # each field [num_envs, *shape], contiguous
 
 
 # --- checks shared by construction, capture and loading ---------------------------------------------
