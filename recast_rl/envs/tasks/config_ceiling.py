@@ -8,11 +8,16 @@
 Every value is that of :mod:`recast_rl.envs.tasks.ceiling` at ``cfg.max_episode_steps // cfg.chunk_size``
 policy calls: the config's episode limit, which the TorchRL step counter applies (not the task's default
 limit). Per program they equal the task envs' ``memoryless_ceiling(..., limit_steps=cfg.max_episode_steps)``.
+
+``python -m recast_rl.envs.tasks.config_ceiling [NAME ...]`` logs the value of each shipped config
+(``envs/NAME.yaml``; default: all of them).
 """
 
 from __future__ import annotations
 
+import argparse
 import itertools
+import logging
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -20,7 +25,7 @@ from typing import Any
 import mani_skill.envs  # noqa: F401  (registers ManiSkill's tasks, so any config's task_id resolves)
 from mani_skill.utils.registration import REGISTERED_ENVS
 
-from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.config import EnvConfig, available_env_configs, load_env_config
 from recast_rl.envs.tasks.button_base import DEFAULT_CHUNK_SIZE, DEFAULT_COLORS
 from recast_rl.envs.tasks.button_count import DEFAULT_COUNTS, ButtonCountEnv
 from recast_rl.envs.tasks.button_sequence import ButtonSequenceEnv
@@ -34,6 +39,8 @@ from recast_rl.envs.tasks.programs import (
     validate_colors,
 )
 from recast_rl.envs.tasks.remember_color import INSTRUCTION, REMEMBER_COLOR_COLORS, RememberColorEnv
+
+logger = logging.getLogger(__name__)
 
 Program = tuple[str, ...]
 
@@ -170,3 +177,25 @@ def _task_class(cfg: EnvConfig) -> type[Any]:
     if cfg.task_id not in REGISTERED_ENVS:
         raise ValueError(f"EnvConfig.task_id={cfg.task_id!r} is not a registered ManiSkill env")
     return REGISTERED_ENVS[cfg.task_id].cls
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("names", nargs="*", help="env config names (envs/NAME.yaml); default: every shipped one")
+    args = parser.parse_args()
+    for name in args.names or available_env_configs():
+        cfg = load_env_config(name)
+        ceiling = memoryless_ceiling_for(cfg)
+        text = "none (no memory task)" if ceiling is None else f"{ceiling:.4f}"
+        logger.info(
+            "%s (%s, limit %d calls): memoryless ceiling %s",
+            name,
+            cfg.task_id,
+            cfg.max_episode_steps // cfg.chunk_size,
+            text,
+        )
+
+
+if __name__ == "__main__":
+    main()
