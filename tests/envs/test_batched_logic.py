@@ -47,7 +47,12 @@ class _FakeSim:
 
     def get_info(self) -> dict:
         success = self.qpos[:, 0] >= 1.0
-        return {"success": success, "is_moved": self.qpos.abs().sum(-1) > 0, "elapsed_steps": self.elapsed.clone()}
+        return {
+            "success": success,
+            "is_moved": self.qpos.abs().sum(-1) > 0,
+            "moves": self.elapsed.to(torch.int32),  # an integer evaluate() entry: published as int64
+            "elapsed_steps": self.elapsed.clone(),  # ManiSkill's own counter: not an eval entry
+        }
 
     def get_obs(self, info=None, unflattened=False) -> dict:
         return {"agent": {"qpos": self.qpos.clone()}, "extra": {"x": self.qpos[:, :1].clone()}}
@@ -94,6 +99,11 @@ def test_specs_are_batched(batched_env):
     td = env.reset()
     assert td.get(keys.PROPRIO).shape == (N, 5) and td.get(keys.TASK_STATE).shape == (N, 1)
     assert td.get(keys.eval_flag_key("is_moved")).shape == (N, 1)
+    assert env.eval_integers == ("moves",)
+    moves = td.get(keys.eval_flag_key("moves"))
+    assert moves.dtype == torch.int64 and moves.shape == (N, 1)
+    assert env.observation_spec[keys.eval_flag_key("moves")].dtype == torch.int64
+    assert keys.eval_flag_key("elapsed_steps") not in env.observation_spec.keys(True)
     assert td[keys.INSTRUCTION] == [""] * N
 
 
@@ -121,6 +131,7 @@ def test_done_mid_chunk_freezes_that_env_while_others_finish(batched_env):
     assert sim.elapsed.tolist() == [2, 4, 4]
     assert out.get(keys.PROPRIO)[:, 0].tolist() == pytest.approx([1.0, 0.4, 0.4])
     assert out.get(keys.SUCCESS).squeeze(-1).tolist() == [True, False, False]
+    assert out.get(keys.eval_flag_key("moves")).squeeze(-1).tolist() == [2, 4, 4]  # env 0's value at its done
 
 
 def test_torchrl_step_counter_counts_masked_steps(batched_env):
