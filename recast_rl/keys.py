@@ -14,6 +14,8 @@ Layout of one env step (leading batch dims ``[*B]``: env batch, then time in a r
             w1 [*B, M, Hd], b1 [*B, Hd],     #   layer-local memory: one more dim J after *B
             w2 [*B, Hd, M], b2 [*B, M]),
         action: float32 [*B, H, d_a]         # one action chunk per policy call (MultiAction)
+        flow_noise: float32 [*B, H, d_a]     # optional: the chunk's τ=0 noise (evaluation's common noise)
+        episode_seed: int64 [*B, 1]          # evaluation only: the reset seed of the env's episode
         next: TensorDict(
             <observation keys>, reward [*B, 1], done/terminated/truncated bool [*B, 1],
             success bool [*B, 1], eval: TensorDict(<flag>: bool [*B, 1]),
@@ -55,11 +57,16 @@ RESET_MASK: NestedKey = "_reset"
 # bool [*B]: False asks ManiSkillEnv not to render cameras on this step (ChunkedActions sets it on
 # every step of a chunk but the last); absent means render. Done steps and resets always render.
 RENDER_MASK: NestedKey = "_render"
+# int64 [*B, 1]: the reset seed of the current episode (recast_rl.evaluation.EpisodeSeeds writes it)
+EPISODE_SEED: NestedKey = "episode_seed"
 
 # --- policy state -------------------------------------------------------------------------------
 FAST_STATE: NestedKey = "fast_state"
 NEXT_FAST_STATE: NestedKey = ("next", FAST_STATE)
 FAST_STATE_FIELDS: tuple[str, ...] = ("w1", "b1", "w2", "b2")
+# float32 [*B, H, d_a]: when present, the policy starts its Euler integration from this noise instead
+# of drawing it (recast_rl.evaluation.EpisodeNoise: the same noise for every policy compared)
+FLOW_NOISE: NestedKey = "flow_noise"
 
 # --- demo store ---------------------------------------------------------------------------------
 TASK_ID: NestedKey = "task_id"

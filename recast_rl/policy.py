@@ -148,10 +148,21 @@ class RecastPolicy(TensorDictModuleBase):
         return (v[0] if squeeze else v), write_features
 
     def generate(self, obs: TensorDictBase, state: TensorDict) -> tuple[Tensor, TensorDict]:
-        """K Euler evaluations reading W_t, then one update (C = K): raw chunk [B, H, d_a], W_{t+1}."""
+        """K Euler evaluations reading W_t, then one update (C = K): raw chunk [B, H, d_a], W_{t+1}.
+
+        The τ = 0 noise is ``obs["flow_noise"]`` when present (evaluation feeds every compared policy
+        the same noise), else drawn from ``noise_generator``.
+        """
         cfg = self.config.expert
-        noise = torch.randn(obs.batch_size[0], cfg.chunk_size, cfg.action_dim, device=self._device,
-                            generator=self.noise_generator)  # [B, H, d_a], τ = 0
+        expected = (obs.batch_size[0], cfg.chunk_size, cfg.action_dim)
+        noise = obs.get(keys.FLOW_NOISE, None)
+        if noise is None:
+            noise = torch.randn(*expected, device=self._device, generator=self.noise_generator)  # [B, H, d_a], τ = 0
+        elif tuple(noise.shape) != expected:
+            raise ValueError(f"{keys.FLOW_NOISE!r} has shape {tuple(noise.shape)}; expected {expected} "
+                             "(batch, chunk_size, action_dim)")
+        else:
+            noise = noise.to(self._device, torch.float32)
         actions, next_state = sample_chunk(self.expert, self.memory, self.encode(obs), noise, state,
                                            self.config.num_flow_steps)
         return self.normalizer.denormalize("action", actions), next_state

@@ -1,0 +1,204 @@
+"""Evaluate a policy on one env config through a TorchRL ``Collector``: fixed episode seeds, common
+generation noise, the fast state carried by the policy's primer, one :class:`EpisodeRecord` each.
+
+Env stack (``make_eval_env``)::
+
+    [ParallelEnv over n workers:]  ManiSkillEnv | SO101Env
+                                   + ChunkStepCounter + ChunkedActions (MultiAction, H per call)
+                                   + EpisodeSeeds(base + w, stride n)         # per worker w
+    + InitTracker + policy primer                                              # in this process
+
+The actor is ``EpisodeNoise -> StateConditionPolicy(policy)``. The collector runs until every
+worker has finished its quota of episodes (:func:`~recast_rl.evaluation.seeding.worker_quotas`), so
+the evaluated seeds are exactly ``seed .. seed + episodes - 1`` for any worker count; episodes a
+worker starts past its quota are discarded.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.envs import InitTracker, ParallelEnv, TransformedEnv
+
+from recast_rl import keys
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.factory import attach_policy, make_chunked_env
+from recast_rl.evaluation.conditions import FULL, StateConditionPolicy
+from recast_rl.evaluation.metrics import EpisodeRecord, failure_kind
+from recast_rl.evaluation.seeding import EpisodeNoise, EpisodeSeeds, worker_quotas
+from recast_rl.policy import RecastPolicy
+
+logger = logging.getLogger(__name__)
+
+
+class _SeededWorker:
+    """Picklable constructor of one worker's env: chunked env + EpisodeSeeds(first, stride)."""
+
+    def __init__(self, cfg: EnvConfig, first: int, stride: int) -> None:
+        self.cfg, self.first, self.stride = cfg, first, stride
+
+    def __call__(self) -> TransformedEnv:
+        env = make_chunked_env(self.cfg)
+        env.append_transform(EpisodeSeeds(self.first, self.stride))
+        return env
+
+
+def make_eval_env(cfg: EnvConfig, policy: RecastPolicy, *, seed: int, num_workers: int = 0) -> TransformedEnv:
+    """The evaluation env stack (module doc): ``num_workers = 0`` one env here, ``n > 0`` n simulator
+    processes (batch ``[n]``)."""
+    if not isinstance(num_workers, int) or num_workers < 0:
+        raise ValueError(f"num_workers={num_workers!r}: expected an int >= 0")
+    if num_workers == 0:
+        env = _SeededWorker(cfg, seed, 1)()
+    else:
+        env = TransformedEnv(ParallelEnv(num_workers, [_SeededWorker(cfg, seed + w, num_workers)
+                                                       for w in range(num_workers)]))
+    env.append_transform(InitTracker())
+    return attach_policy(env, cfg, policy)
+
+
+@dataclass
+class CallTrace:
+    """Per-call data kept for the probe and the drift plot (only when asked for)."""
+
+    states: list[torch.Tensor] = field(default_factory=list)  # flattened W_t read by each call [S]
+    progress: list[int] = field(default_factory=list)  # ("eval", "progress") before each call
+    task: list[str] = field(default_factory=list)
+
+
+def _flat_state(state: TensorDictBase) -> torch.Tensor:
+    """A fast state [*B] -> [*B, S] (fields in key order)."""
+    return torch.cat([state.get(k).flatten(len(state.batch_size)) for k in sorted(state.keys())], dim=-1)
+
+
+def _drift(policy: RecastPolicy, state: TensorDictBase) -> torch.Tensor:
+    """‖W - W_0‖ of each env's state [*B]."""
+    init = TensorDict({k: v.detach() for k, v in policy.memory.init_state.items()}, batch_size=[])
+    return (_flat_state(state) - _flat_state(init.expand(*state.batch_size))).norm(dim=-1)
+
+
+@torch.no_grad()
+def evaluate_episodes(
+    policy: RecastPolicy,
+    cfg: EnvConfig,
+    *,
+    task: str,
+    policy_label: str,
+    episodes: int,
+    seed: int = 0,
+    noise_seed: int = 0,
+    num_workers: int = 0,
+    condition: str = FULL,
+    imported_state: TensorDict | None = None,
+    train_seed: int | None = None,
+    checkpoint: str | None = None,
+    trace: CallTrace | None = None,
+    on_episode: Callable[[EpisodeRecord], None] | None = None,
+) -> list[EpisodeRecord]:
+    """Run ``episodes`` episodes (seeds ``seed .. seed + episodes - 1``) and return their records in seed order.
+
+    Args:
+        policy: the policy (moved to CPU and eval mode in place; its parameters are not changed).
+        cfg: the env config; ``task`` names it in the records.
+        num_workers: simulator processes (0: one env in this process).
+        condition / imported_state: the state condition (:mod:`recast_rl.evaluation.conditions`).
+        trace: when given, each counted call's W_t (flattened) and task progress are appended to it.
+        on_episode: called with each counted record as it finishes (progress bars).
+    """
+    if not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes={episodes!r}: expected an int >= 1")
+    policy = policy.cpu().eval()
+    workers = max(num_workers, 1)
+    quotas = worker_quotas(episodes, workers)
+    if num_workers > episodes:
+        raise ValueError(f"num_workers={num_workers} > episodes={episodes}: some workers would count no episode")
+    actor = TensorDictSequential(
+        EpisodeNoise(noise_seed, policy.config.expert.chunk_size, policy.config.expert.action_dim),
+        StateConditionPolicy(policy, condition, imported_state),
+    )
+    env = make_eval_env(cfg, policy, seed=seed, num_workers=num_workers)
+    calls_per_episode = math.ceil(cfg.max_episode_steps / cfg.chunk_size)
+    collector = Collector(env, actor, frames_per_batch=workers * calls_per_episode, total_frames=-1)
+    records: list[EpisodeRecord] = []
+    open_calls: list[list[TensorDictBase]] = [[] for _ in range(workers)]
+    counted = [0] * workers
+    try:
+        for batch in collector:
+            batch = batch.reshape(workers, -1)  # [n, calls]
+            for w in range(workers):
+                for t in range(batch.shape[1]):
+                    call = batch[w, t]
+                    open_calls[w].append(call)
+                    if not bool(call.get(("next", keys.DONE))):
+                        continue
+                    episode, open_calls[w] = open_calls[w], []
+                    if counted[w] >= quotas[w]:
+                        continue
+                    counted[w] += 1
+                    record = _episode_record(policy, episode, cfg, task=task, policy_label=policy_label,
+                                             condition=condition, train_seed=train_seed, checkpoint=checkpoint)
+                    records.append(record)
+                    if trace is not None:
+                        _append_trace(trace, episode, task)
+                    if on_episode is not None:
+                        on_episode(record)
+            if all(c >= q for c, q in zip(counted, quotas, strict=True)):
+                break
+    finally:
+        collector.shutdown()
+        if not env.is_closed:
+            env.close()
+    records.sort(key=lambda r: r.episode_seed)
+    expected = list(range(seed, seed + episodes))
+    if [r.episode_seed for r in records] != expected:
+        raise RuntimeError(f"evaluated seeds {[r.episode_seed for r in records]}; expected {expected}")
+    return records
+
+
+def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvConfig, *, task: str,
+                    policy_label: str, condition: str, train_seed: int | None,
+                    checkpoint: str | None) -> EpisodeRecord:
+    first, last = calls[0], calls[-1]
+    seeds = {int(c.get(keys.EPISODE_SEED)) for c in calls}
+    if len(seeds) != 1:
+        raise RuntimeError(f"one episode's calls carry several episode seeds {sorted(seeds)}")
+    success = bool(last.get(("next", keys.SUCCESS)))
+    length = int(last.get(("next", keys.STEP_COUNT)))
+    flags = {}
+    if ("next", keys.EVAL_FLAGS) in last.keys(True):
+        flags = {k: bool(v) for k, v in last.get(("next", keys.EVAL_FLAGS)).items() if v.dtype == torch.bool}
+    drift: list[float] = []
+    if policy.state_keys:
+        drift = [float(_drift(policy, c.get(keys.NEXT_FAST_STATE))) for c in calls]
+    return EpisodeRecord(
+        policy=policy_label,
+        condition=condition,
+        task=task,
+        episode_seed=seeds.pop(),
+        success=success,
+        length=length,
+        step_limit=cfg.max_episode_steps,
+        first_success_step=length if success else None,
+        failure=failure_kind(success=success, truncated=bool(last.get(("next", keys.TRUNCATED))), flags=flags),
+        calls=len(calls),
+        instruction=str(first.get(keys.INSTRUCTION)),
+        drift=drift,
+        train_seed=train_seed,
+        checkpoint=checkpoint,
+    )
+
+
+def _append_trace(trace: CallTrace, calls: list[TensorDictBase], task: str) -> None:
+    progress_key = (keys.EVAL_FLAGS, "progress")
+    for c in calls:
+        if keys.FAST_STATE in c:
+            trace.states.append(_flat_state(c.get(keys.FAST_STATE)).float())
+        trace.progress.append(int(c.get(progress_key)) if progress_key in c.keys(True) else -1)
+        trace.task.append(task)
