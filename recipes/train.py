@@ -115,7 +115,7 @@ class Validator:
         self.noise_gen = torch.Generator(device=device)
         self.data = window_data(store, ema_policy, window=cfg.recipe.window, batch_size=cfg.batch_size,
                                 stride=stride, anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
-                                episodes=episodes, generator=self.data_gen)
+                                episodes=episodes, generator=self.data_gen, balance_tasks=cfg.balance_tasks)
         self.loss = SequentialFlowMatchingLoss(ema_policy, replicas=cfg.recipe.replicas,
                                                write_source=cfg.recipe.write_source, burn_in=cfg.recipe.burn_in,
                                                generator=self.noise_gen)
@@ -177,7 +177,7 @@ def main(cfg: DictConfig) -> None:
                   "noise": torch.Generator(device=device).manual_seed(info.seed(cfg.seed) + 1)}
     train_data = window_data(store, policy, window=cfg.recipe.window, batch_size=cfg.batch_size, stride=stride,
                              anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
-                             episodes=train_episodes, generator=generators["data"])
+                             episodes=train_episodes, generator=generators["data"], balance_tasks=cfg.balance_tasks)
 
     # loss; parameters the loss never reaches are frozen (a probe batch with its own RNGs), then optimiser
     def make_loss(generator: torch.Generator) -> SequentialFlowMatchingLoss:

@@ -20,7 +20,7 @@ import fcntl
 import json
 import logging
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -432,6 +432,10 @@ class DemoStore:
             ]
         return list(self._episodes)
 
+    def episode_tasks(self) -> dict[int, int]:
+        """``{episode id: task id}`` of every committed episode (``window_sampler(balance_by=...)``)."""
+        return {e.episode: e.task_id for e in self.episodes()}
+
     def frames(self, fields: Sequence[NestedKey] | None = None) -> TensorDict:
         """The committed rows ``[num_rows]`` as a memory-mapped TensorDict view (no copy).
 
@@ -483,6 +487,7 @@ class DemoStore:
         strict_length: bool = True,
         fields: Sequence[NestedKey] | None = None,
         generator: torch.Generator | None = None,
+        balance_by: Mapping[int, Hashable] | None = None,
         **rb_kwargs: Any,
     ) -> TensorDictReplayBuffer:
         """A replay buffer whose ``sample()`` gives ``[batch_size, window]`` windows of frames.
@@ -490,7 +495,8 @@ class DemoStore:
         Window b holds frames ``t_b, t_b + stride, ..., t_b + (window - 1) * stride`` of one episode;
         windows never cross episodes and stored ``is_init`` flags are left untouched (TorchRL's
         ``SliceSampler(init_key=None)`` semantics). See :class:`EpisodeWindowSampler` for
-        ``anchor`` ("random" | "start") and ``strict_length``; ``episodes`` restricts sampling to
+        ``anchor`` ("random" | "start"), ``strict_length`` and ``balance_by`` (episode id -> group with
+        equal window shares, e.g. :meth:`episode_tasks`); ``episodes`` restricts sampling to
         those ids (e.g. one side of :meth:`split_episodes`). ``batch_size`` counts windows (B);
         ``rb_kwargs`` go to ``TensorDictReplayBuffer`` (e.g. ``prefetch``, ``pin_memory``).
         """
@@ -505,6 +511,7 @@ class DemoStore:
             strict_length=strict_length,
             episodes=episodes,
             generator=generator,
+            balance_by=balance_by,
         )
         # the sampler draws batch_size // window windows; the buffer's batch is counted in frames
         return self.replay_buffer(sampler=sampler, batch_size=batch_size * window, fields=fields, **rb_kwargs)

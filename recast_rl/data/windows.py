@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Hashable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,10 @@ class EpisodeWindowSampler(Sampler):
     - ``anchor``: ``"random"`` (any start whose span fits) or ``"start"`` (t = 0, the episode start);
     - ``episodes``: sample only those episode ids (a train or validation split);
     - windows drawn uniformly over all valid (episode, start) pairs, so every frame of a long
-      episode weighs as much as a frame of a short one (``SliceSampler`` picks an episode first).
+      episode weighs as much as a frame of a short one (``SliceSampler`` picks an episode first);
+    - ``balance_by`` (episode id -> group, e.g. its task): every group gets the same share of the
+      windows, uniform over (episode, start) pairs inside a group. Without it a task of short
+      episodes (PushCube, ~11 frames) next to long ones (the button tasks, ~100) gets ~2% of them.
 
     Stored ``is_init`` is never modified (``init_key=None``): only a window anchored at the
     episode start has ``is_init`` at its first frame. With ``strict_length=True`` episodes shorter
@@ -52,6 +55,7 @@ class EpisodeWindowSampler(Sampler):
         episodes: Sequence[int] | torch.Tensor | None = None,
         traj_key: NestedKey = keys.EPISODE,
         generator: torch.Generator | None = None,
+        balance_by: Mapping[int, Hashable] | None = None,
     ):
         if window < 1:
             raise ValueError(f"window (T) must be >= 1, got {window}")
@@ -68,6 +72,7 @@ class EpisodeWindowSampler(Sampler):
             raise ValueError("episodes: an empty selection leaves nothing to sample")
         self.traj_key = traj_key
         self._generator = generator
+        self.balance_by = None if balance_by is None else {int(k): v for k, v in balance_by.items()}
         self._cache: dict[str, Any] = {}
 
     @property
@@ -105,12 +110,27 @@ class EpisodeWindowSampler(Sampler):
                     f"{self.stride} spans (episode lengths {int(lengths.min())}..{int(lengths.max())}); "
                     "use a shorter window/stride or strict_length=False"
                 )
-            starts, lengths = starts[fits], lengths[fits]
+            run_ids, starts, lengths = run_ids[fits], starts[fits], lengths[fits]
         # windows per episode: one from its start, or one per start whose span fits (>= 1 if short)
         num_starts = torch.ones_like(lengths) if self.anchor == "start" else (lengths - self.span + 1).clamp_min(1)
         runs = (starts, lengths, num_starts)
-        self._cache = {"len": n, "runs": runs}
+        self._cache = {"len": n, "runs": runs, "run_weights": self._run_weights(run_ids, num_starts)}
         return runs
+
+    def _run_weights(self, run_ids: torch.Tensor, num_starts: torch.Tensor) -> torch.Tensor | None:
+        """Probability of drawing each episode when balancing groups: share 1/G per group, split over
+        its episodes in proportion to their window starts. ``None`` without ``balance_by``."""
+        if self.balance_by is None:
+            return None
+        missing = [int(e) for e in run_ids if int(e) not in self.balance_by]
+        if missing:
+            raise ValueError(f"balance_by has no group for episodes {missing[:8]}: map every sampled episode")
+        groups = [self.balance_by[int(e)] for e in run_ids]
+        per_group: dict[Hashable, int] = {}
+        for g, k in zip(groups, num_starts.tolist(), strict=True):
+            per_group[g] = per_group.get(g, 0) + k
+        share = torch.tensor([1.0 / (len(per_group) * per_group[g]) for g in groups], dtype=torch.float64)
+        return share * num_starts.double()  # [E], sums to 1
 
     def _sampleable_count(self, storage: Storage, batch_size: int) -> int:
         if len(storage) == 0:
@@ -126,10 +146,15 @@ class EpisodeWindowSampler(Sampler):
         num_windows = batch_size // self.window
         starts, lengths, num_starts = self._runs(storage)
         gen = self._generator if self._generator is not None else self._rng
-        cum = torch.cumsum(num_starts, 0)  # [E]
-        draw = torch.randint(int(cum[-1]), (num_windows,), generator=gen)  # [B]
-        run = torch.searchsorted(cum, draw, right=True)  # [B]
-        offset = draw - (cum[run] - num_starts[run])  # [B] first frame within the episode
+        run_weights = self._cache["run_weights"]
+        if run_weights is None:  # uniform over (episode, start) pairs
+            cum = torch.cumsum(num_starts, 0)  # [E]
+            draw = torch.randint(int(cum[-1]), (num_windows,), generator=gen)  # [B]
+            run = torch.searchsorted(cum, draw, right=True)  # [B]
+            offset = draw - (cum[run] - num_starts[run])  # [B] first frame within the episode
+        else:  # a group first (equal shares), then uniform over its (episode, start) pairs
+            run = torch.multinomial(run_weights, num_windows, replacement=True, generator=gen)  # [B]
+            offset = (torch.rand(num_windows, generator=gen, dtype=torch.float64) * num_starts[run]).long()  # [B]
         steps = offset.unsqueeze(1) + torch.arange(self.window) * self.stride  # [B, T]
         length = lengths[run].unsqueeze(1)  # [B, 1]
         valid = steps < length  # [B, T]
@@ -146,6 +171,7 @@ class EpisodeWindowSampler(Sampler):
             "anchor": self.anchor,
             "strict_length": self.strict_length,
             "episodes": None if self.episodes is None else self.episodes.tolist(),
+            "balance_by": None if self.balance_by is None else {str(k): str(v) for k, v in self.balance_by.items()},
         }
 
     def state_dict(self) -> dict[str, Any]:

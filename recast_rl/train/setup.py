@@ -118,10 +118,12 @@ def observation_fields(policy: RecastPolicy) -> list:
 
 def window_data(store: DemoStore, policy: RecastPolicy, *, window: int, batch_size: int, stride: int,
                 anchor: str, strict_length: bool, episodes: torch.Tensor,
-                generator: torch.Generator) -> TensorDictReplayBuffer:
-    """The store's [B, T] window buffer over ``episodes``, drawing with ``generator``."""
+                generator: torch.Generator, balance_tasks: bool = False) -> TensorDictReplayBuffer:
+    """The store's [B, T] window buffer over ``episodes``, drawing with ``generator``; with
+    ``balance_tasks`` every task gets the same share of windows (``EpisodeWindowSampler.balance_by``)."""
     return store.window_sampler(window, batch_size, stride=stride, anchor=anchor, strict_length=strict_length,
-                                episodes=episodes, fields=observation_fields(policy), generator=generator)
+                                episodes=episodes, fields=observation_fields(policy), generator=generator,
+                                balance_by=store.episode_tasks() if balance_tasks else None)
 
 
 def freeze_unused_parameters(policy: RecastPolicy, loss_module: torch.nn.Module, windows) -> list[str]:

@@ -120,3 +120,28 @@ def test_window_buffer_is_a_snapshot(filled_store, make_episode):
     filled_store.add_episode(make_episode(40, tag=400.0), task="A", instruction="new", durable=False)
     assert rb.sample()[keys.EPISODE].max() <= 3
     assert DemoStore.open(filled_store.path).window_sampler(1, 256).sample()[keys.EPISODE].max() == 4
+
+
+def test_balanced_sampling_gives_each_task_an_equal_share(filled_store):
+    """Tasks B (episodes 0, 2: 5 + 3 frames) and A (1, 3: 12 + 30): unbalanced, B's share is its share of
+    window starts (2 of 40 at T=4: episode 2 is too short); balanced, each task gets half."""
+    tasks = filled_store.episode_tasks()
+    assert tasks == {0: filled_store.task_id("B"), 1: filled_store.task_id("A"),
+                     2: filled_store.task_id("B"), 3: filled_store.task_id("A")}
+    plain = filled_store.window_sampler(4, 4000, generator=torch.Generator().manual_seed(0)).sample()
+    balanced_rb = filled_store.window_sampler(4, 4000, generator=torch.Generator().manual_seed(0), balance_by=tasks)
+    balanced = balanced_rb.sample()
+    _check_windows(balanced, 4, 1)
+    share_b = lambda s: (s[keys.EPISODE][:, 0] == 0).float().mean().item()  # noqa: E731 (episode 2 has no start)
+    assert share_b(plain) == pytest.approx(2 / 40, abs=0.015)
+    assert share_b(balanced) == pytest.approx(0.5, abs=0.03)
+    # inside task A, starts stay uniform: episode 1 has 9 of A's 9 + 27 starts
+    a = balanced[keys.EPISODE][:, 0][balanced[keys.EPISODE][:, 0] != 0]
+    assert (a == 1).float().mean().item() == pytest.approx(9 / 36, abs=0.03)
+    assert set(balanced[keys.FRAME_INDEX][:, 0][balanced[keys.EPISODE][:, 0] == 3].tolist()) == set(range(27))
+
+
+def test_balance_by_must_map_every_episode(filled_store):
+    rb = filled_store.window_sampler(4, 8, balance_by={0: "B", 1: "A"})
+    with pytest.raises(ValueError, match=r"balance_by has no group for episodes \[3\]"):
+        rb.sample()
