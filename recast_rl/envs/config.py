@@ -23,6 +23,8 @@ from recast_rl.validation import is_positive_int, require
 ENVS_DIR = PROJECT_ROOT / "envs"
 OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
 SO101_SIM = "so101_sim"
+#: low-dim observations ``pad_to`` may widen
+PADDABLE: tuple[str, ...] = ("proprio", "task_state")
 BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda", SO101_SIM)
 #: what an ``so101_sim`` config must say (SO101Env's fixed robot, controller and reward)
 SO101_SIM_FIXED: dict[str, str] = {"robot": "so101", "control_mode": "pd_joint_pos", "reward_mode": "sparse"}
@@ -60,6 +62,9 @@ class EnvConfig:
     """ManiSkill reward mode."""
     task_kwargs: dict[str, Any] = field(default_factory=dict)
     """Extra keyword arguments of the task constructor."""
+    pad_to: dict[str, int] = field(default_factory=dict)
+    """Zero-pad low-dim observations to these widths, e.g. ``{"task_state": 32}``: what
+    ``collect_demos pad_to=...`` did to a multi-task store, so a policy trained on it sees the same widths."""
 
     def __post_init__(self) -> None:
         self.camera_size = tuple(self.camera_size)
@@ -90,6 +95,13 @@ class EnvConfig:
         )
         _expect(isinstance(self.control_mode, str), "control_mode", self.control_mode, "a str")
         _expect(isinstance(self.task_kwargs, dict), "task_kwargs", self.task_kwargs, "a mapping")
+        self.pad_to = dict(self.pad_to)
+        _expect(
+            set(self.pad_to) <= set(PADDABLE) and all(is_positive_int(w) for w in self.pad_to.values()),
+            "pad_to",
+            self.pad_to,
+            f"a mapping from {list(PADDABLE)} to ints >= 1",
+        )
         if self.backend == SO101_SIM:
             for name, fixed in SO101_SIM_FIXED.items():
                 value = getattr(self, name)

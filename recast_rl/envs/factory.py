@@ -33,7 +33,7 @@ from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, Transformed
 
 from recast_rl.envs.config import SO101_SIM, EnvConfig
 from recast_rl.envs.maniskill import ManiSkillEnv
-from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
+from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter, PadFeatures
 
 if TYPE_CHECKING:
     from recast_rl.envs.so101.backend import SO101Backend
@@ -108,10 +108,13 @@ def make_so101_sim_env(
 
 
 def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:
-    """Base env + ChunkStepCounter (env steps) + ChunkedActions (H per call): one process's part."""
+    """Base env [+ PadFeatures(cfg.pad_to)] + ChunkStepCounter (env steps) + ChunkedActions (H per call):
+    one process's part."""
+    pad = [PadFeatures(cfg.pad_to)] if cfg.pad_to else []
     return TransformedEnv(
         make_base_env(cfg),
         Compose(
+            *pad,
             ChunkStepCounter(max_steps=cfg.max_episode_steps),
             # one reward per policy call, the sum over its steps: a chunk that ends early (done) then has the
             # same shape as a full one, which ParallelEnv's shared buffers need
@@ -162,8 +165,30 @@ def attach_policy(env: TransformedEnv, cfg: EnvConfig, policy: Any) -> Transform
     if not hasattr(policy, "make_tensordict_primer"):
         raise TypeError(f"policy {type(policy).__name__} has no make_tensordict_primer(); expected a stateful policy")
     require_policy_chunk_size(cfg, policy)
+    require_policy_observation_widths(env, policy)
     env.append_transform(policy.make_tensordict_primer())
     return env
+
+
+def require_policy_observation_widths(env: EnvBase, policy: Any) -> None:
+    """Refuse a policy whose encoder expects another ``proprio`` / ``task_state`` width than ``env``
+    observes (a policy without an ``encoder`` is not checked). A policy trained on a padded
+    multi-task store needs the env config's ``pad_to``."""
+    encoder = getattr(policy, "encoder", None)
+    if encoder is None:
+        return
+    spec = env.observation_spec
+    widths = {"proprio": getattr(encoder, "proprio_dim", 0), "task_state": getattr(encoder, "task_state_dim", 0)}
+    for key, width in widths.items():
+        if not width:
+            continue
+        if key not in spec:
+            raise ValueError(f"the policy reads {key!r} (width {width}) but the env does not observe it "
+                             "(obs_mode 'state' or 'rgb+state' gives task_state)")
+        have = spec[key].shape[-1]
+        if have != width:
+            hint = f"; set the env config's pad_to: {{{key}: {width}}}" if have < width else ""
+            raise ValueError(f"the policy expects {key} of width {width}, the env observes width {have}{hint}")
 
 
 def require_policy_chunk_size(cfg: EnvConfig, policy: Any) -> None:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs.transforms import MultiAction, StepCounter
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms import MultiAction, StepCounter, Transform
 
 from recast_rl import keys
 
@@ -83,3 +84,38 @@ class ChunkStepCounter(StepCounter):
             mask = keep.reshape(*keep.shape, *([1] * (new.ndim - keep.ndim)))
             next_tensordict.set(key, torch.where(mask, old, new))
         return next_tensordict
+
+
+class PadFeatures(Transform):
+    """Zero-pad low-dim observations (``proprio``, ``task_state``) ``[*B, d]`` to ``[*B, width]``.
+
+    The env side of ``collect_demos pad_to=...``: tasks of one multi-task store share a schema by
+    zero-padding, so a policy trained on it needs the same padding in every env. Refuses an
+    observation wider than its target (nothing is cut).
+    """
+
+    def __init__(self, widths: dict[str, int]) -> None:
+        super().__init__(in_keys=list(widths), out_keys=list(widths))
+        self.widths = dict(widths)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        for key, width in self.widths.items():
+            value = next_tensordict.get(key, None)
+            if value is not None:
+                next_tensordict.set(key, torch.nn.functional.pad(value, (0, width - value.shape[-1])))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for key, width in self.widths.items():
+            if key not in observation_spec:
+                raise KeyError(f"pad_to names {key!r}, which this env does not observe "
+                               f"(observations: {sorted(map(str, observation_spec.keys()))})")
+            spec = observation_spec[key]
+            if spec.shape[-1] > width:
+                raise ValueError(f"pad_to[{key!r}]={width} but the env's {key} has width {spec.shape[-1]}: "
+                                 "padding never cuts an observation")
+            observation_spec[key] = Unbounded(shape=(*spec.shape[:-1], width), dtype=spec.dtype, device=spec.device)
+        return observation_spec

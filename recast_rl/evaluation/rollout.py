@@ -69,7 +69,9 @@ class CallTrace:
     """Per-call data kept for the probe and the drift plot (only when asked for)."""
 
     states: list[torch.Tensor] = field(default_factory=list)  # flattened W_t read by each call [S]
-    progress: list[int] = field(default_factory=list)  # ("eval", "progress") before each call
+    progress: list[int] = field(default_factory=list)  # ("eval", "progress") before each call (-1: none)
+    call: list[int] = field(default_factory=list)  # call index within its episode
+    episode: list[int] = field(default_factory=list)  # the call's episode seed
     task: list[str] = field(default_factory=list)
 
 
@@ -100,6 +102,8 @@ def evaluate_episodes(
     train_seed: int | None = None,
     checkpoint: str | None = None,
     trace: CallTrace | None = None,
+    frames: dict[int, torch.Tensor] | None = None,
+    final_states: dict[int, TensorDict] | None = None,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
 ) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes (seeds ``seed .. seed + episodes - 1``) and return their records in seed order.
@@ -110,6 +114,10 @@ def evaluate_episodes(
         num_workers: simulator processes (0: one env in this process).
         condition / imported_state: the state condition (:mod:`recast_rl.evaluation.conditions`).
         trace: when given, each counted call's W_t (flattened) and task progress are appended to it.
+        frames: when given (and the env has a camera), ``frames[episode_seed]`` receives each counted
+            episode's frames, uint8 [calls + 1, 3, H, W] (the first camera; one frame per policy call).
+        final_states: when given, ``final_states[episode_seed]`` receives each counted episode's last
+            ``("next", "fast_state")`` (W after its last call; the source state of the state studies).
         on_episode: called with each counted record as it finishes (progress bars).
     """
     if not isinstance(episodes, int) or episodes < 1:
@@ -147,6 +155,10 @@ def evaluate_episodes(
                     records.append(record)
                     if trace is not None:
                         _append_trace(trace, episode, task)
+                    if frames is not None:
+                        _keep_frames(frames, episode, record.episode_seed)
+                    if final_states is not None:
+                        final_states[record.episode_seed] = episode[-1].get(keys.NEXT_FAST_STATE).clone()
                     if on_episode is not None:
                         on_episode(record)
             if all(c >= q for c, q in zip(counted, quotas, strict=True)):
@@ -197,8 +209,19 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
 
 def _append_trace(trace: CallTrace, calls: list[TensorDictBase], task: str) -> None:
     progress_key = (keys.EVAL_FLAGS, "progress")
-    for c in calls:
-        if keys.FAST_STATE in c:
-            trace.states.append(_flat_state(c.get(keys.FAST_STATE)).float())
+    for index, c in enumerate(calls):
+        if keys.FAST_STATE not in c:
+            raise ValueError("a call trace needs a policy with a fast state (Matched Base has none)")
+        trace.states.append(_flat_state(c.get(keys.FAST_STATE)).float())
         trace.progress.append(int(c.get(progress_key)) if progress_key in c.keys(True) else -1)
+        trace.call.append(index)
+        trace.episode.append(int(c.get(keys.EPISODE_SEED)))
         trace.task.append(task)
+
+
+def _keep_frames(frames: dict[int, torch.Tensor], calls: list[TensorDictBase], episode_seed: int) -> None:
+    if keys.IMAGES not in calls[0]:
+        raise ValueError("frames were asked for but the env has no camera: use obs_mode 'rgb' or 'rgb+state'")
+    camera = sorted(calls[0].get(keys.IMAGES).keys())[0]
+    key = keys.camera_key(camera)
+    frames[episode_seed] = torch.stack([calls[0].get(key)] + [c.get(("next", *key)) for c in calls])

@@ -1,0 +1,176 @@
+"""An evaluation suite: several checkpoints (policies, each with one or more training seeds) on
+several env configs under several state conditions, then the results folder.
+
+    results/<name>/
+      results.md        the tables (Markdown; also printed)
+      episodes.json     every episode record
+      summary.json      every (policy, condition, task) summary
+      success.png       success per task per policy, Wilson 95% bars, memoryless ceilings
+      drift.png         mean ‖W_t - W_0‖ over policy calls
+      videos/*.mp4      the first episodes of each (policy, task), one frame per policy call
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from recast_rl.atomic import write_text_atomic
+from recast_rl.checkpoint import load_policy, read_checkpoint_metadata
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.tasks.config_ceiling import memoryless_ceiling_for
+from recast_rl.envs.video import write_mp4
+from recast_rl.evaluation.conditions import FULL, RESET_EACH_CALL
+from recast_rl.evaluation.metrics import EpisodeRecord, Summary, summarize_all
+from recast_rl.evaluation.probe import ProbeResult
+from recast_rl.evaluation.report import (
+    details_table,
+    observation_leak_warnings,
+    plot_drift,
+    plot_success,
+    results_table,
+    write_json,
+)
+from recast_rl.evaluation.rollout import evaluate_episodes
+from recast_rl.policy import RecastPolicy
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """One compared policy: a label and its checkpoints (one per training seed)."""
+
+    label: str
+    checkpoints: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if not self.checkpoints:
+            raise ValueError(f"policy {self.label!r} has no checkpoint")
+
+
+@dataclass(frozen=True)
+class LoadedPolicy:
+    label: str
+    checkpoint: str
+    policy: RecastPolicy
+    train_seed: int | None
+    metadata: dict[str, Any]
+
+    @property
+    def has_state(self) -> bool:
+        return bool(self.policy.state_keys)
+
+
+def load_policies(specs: Sequence[PolicySpec], *, use_ema: bool = True) -> list[LoadedPolicy]:
+    """Every checkpoint of every spec, on the CPU."""
+    loaded = []
+    for spec in specs:
+        for path in spec.checkpoints:
+            meta = read_checkpoint_metadata(path)
+            seed = (meta.get("train_config") or {}).get("seed")
+            loaded.append(LoadedPolicy(spec.label, str(path), load_policy(path, use_ema=use_ema), seed, meta))
+    return loaded
+
+
+def conditions_for(policy: LoadedPolicy, conditions: Sequence[str]) -> list[str]:
+    """The requested conditions that apply to ``policy`` (Matched Base has no state: ``full`` only)."""
+    return [c for c in conditions if c == FULL or policy.has_state]
+
+
+def run_suite(
+    policies: Sequence[LoadedPolicy],
+    tasks: Mapping[str, EnvConfig],
+    *,
+    episodes: int,
+    seed: int,
+    noise_seed: int = 0,
+    num_workers: int = 0,
+    conditions: Sequence[str] = (FULL,),
+    on_episode: Callable[[EpisodeRecord], None] | None = None,
+) -> list[EpisodeRecord]:
+    """Every policy x applicable condition x task on the same seeds and noise."""
+    records: list[EpisodeRecord] = []
+    for p in policies:
+        for condition in conditions_for(p, conditions):
+            for task, cfg in tasks.items():
+                logger.info("evaluating %s (%s) under %s on %s: %d episodes", p.label, p.checkpoint, condition,
+                            task, episodes)
+                records += evaluate_episodes(
+                    p.policy, cfg, task=task, policy_label=p.label, episodes=episodes, seed=seed,
+                    noise_seed=noise_seed, num_workers=num_workers, condition=condition, train_seed=p.train_seed,
+                    checkpoint=p.checkpoint, on_episode=on_episode,
+                )
+    return records
+
+
+def record_videos(policies: Sequence[LoadedPolicy], tasks: Mapping[str, EnvConfig], out_dir: Path, *, count: int,
+                  seed: int, noise_seed: int = 0, fps: int = 4) -> list[Path]:
+    """mp4s of the first ``count`` evaluation episodes of each (policy, task), one frame per call.
+
+    The same seeds and noise as the evaluation, so each video shows an episode of the table. A policy
+    without cameras is rolled out in ``rgb+state`` at 128x128 (it ignores the images: same episode).
+    """
+    paths = []
+    for p in policies:
+        for task, cfg in tasks.items():
+            video_cfg = cfg
+            if not p.policy.encoder.cameras:
+                video_cfg = dataclasses.replace(cfg, obs_mode="rgb+state", camera_size=(128, 128))
+            frames: dict = {}
+            records = evaluate_episodes(p.policy, video_cfg, task=task, policy_label=p.label, episodes=count,
+                                        seed=seed, noise_seed=noise_seed, frames=frames)
+            for r in records:
+                outcome = "success" if r.success else r.failure
+                name = f"{p.label}_seed{p.train_seed}_{task}_ep{r.episode_seed}_{outcome}.mp4"
+                paths.append(write_mp4(frames[r.episode_seed], out_dir / name, fps=fps))
+    return paths
+
+
+def write_results(
+    out_dir: Path,
+    records: Sequence[EpisodeRecord],
+    tasks: Mapping[str, EnvConfig],
+    *,
+    memoryless: Sequence[str],
+    title: str,
+    command: str,
+    probes: Mapping[str, ProbeResult] | None = None,
+) -> tuple[str, list[Summary]]:
+    """Write the results folder (module doc); returns the Markdown text and the summaries."""
+    ceilings = {task: memoryless_ceiling_for(cfg) for task, cfg in tasks.items()}
+    summaries = summarize_all(records, ceilings)
+    conditions = list(dict.fromkeys(s.condition for s in summaries))
+    parts = [f"# {title}", "", f"Command: `{command}`", ""]
+    for condition in conditions:
+        table = results_table(summaries, records, condition=condition)
+        parts += [f"## Success, condition `{condition}`", "", table, ""]
+    if FULL in conditions and RESET_EACH_CALL in conditions:
+        parts += ["Full vs Reset each call: the same checkpoints; `reset_each_call` restores W_0 before every call.",
+                  ""]
+    parts += ["## Details (NCS: first successful env step / limit, failures 1)", "", details_table(summaries), ""]
+    warnings = observation_leak_warnings(summaries, memoryless)
+    if warnings:
+        parts += ["## Warnings", ""] + [f"- {w}" for w in warnings] + [""]
+    if probes:
+        parts += ["## Linear probe of task progress from W_t (test accuracy)", "",
+                  "| policy | calls train / test | from W_t | from the call index | majority count |",
+                  "|---|---|---|---|---|"]
+        for label, pr in probes.items():
+            parts.append(f"| {label} | {pr.calls_train} / {pr.calls_test} | {pr.accuracy_state:.3f} | "
+                         f"{pr.accuracy_call_index:.3f} | {pr.accuracy_majority:.3f} |")
+        parts.append("")
+    text = "\n".join(parts)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out_dir / "results.md", text + "\n")
+    write_json(out_dir / "episodes.json", [r.to_dict() for r in records])
+    write_json(out_dir / "summary.json", {"summaries": [s.to_dict() for s in summaries],
+                                          "probes": {k: v.to_dict() for k, v in (probes or {}).items()},
+                                          "warnings": warnings})
+    plot_success(summaries, out_dir / "success.png")
+    plot_drift(records, out_dir / "drift.png")
+    return text, summaries

@@ -1,0 +1,118 @@
+"""Evaluate checkpoints through TorchRL collectors and write the results folder (docs/evaluation.md).
+
+    python recipes/evaluate.py '+policies.base=[runs/base/checkpoints/best]' \
+        '+policies.recast=[runs/recast_s0/checkpoints/best,runs/recast_s1/checkpoints/best]' \
+        'tasks=[ButtonSequence-T1,ButtonCount,PushCube]' episodes=50 'conditions=[full,reset_each_call]' \
+        probe=true out_dir=results/eval
+
+Every policy meets the same scene seeds (``seed .. seed + episodes - 1``) and the same generation
+noise; several checkpoints under one label (training seeds) are pooled. ``held_out=true`` adds
+``held_out_tasks`` after checking that none of their programs is in any policy's training store.
+"""
+
+from __future__ import annotations
+
+import logging
+import shlex
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from recast_rl.data import DemoStore
+from recast_rl.envs.config import EnvConfig, load_env_config
+from recast_rl.envs.tasks.config_ceiling import episode_program_probabilities
+from recast_rl.envs.tasks.programs import instruction_text
+from recast_rl.evaluation.conditions import CONDITIONS
+from recast_rl.evaluation.probe import progress_probe
+from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes
+from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, record_videos, run_suite, write_results
+
+logger = logging.getLogger("evaluate")
+
+
+def task_configs(names, overrides: dict) -> dict[str, EnvConfig]:
+    return {str(name): load_env_config(str(name), overrides) for name in names}
+
+
+def training_instructions(policy: LoadedPolicy) -> set[str]:
+    """The instruction table of the store a checkpoint trained on (refuses when it cannot be read)."""
+    store = ((policy.metadata.get("extra") or {}).get("store") or {}).get("path")
+    if store is None or not Path(store).exists():
+        raise FileNotFoundError(f"held_out=true needs the training store of {policy.checkpoint} to check the programs; "
+                                f"its record names {store!r}, which does not exist here")
+    with DemoStore.open(store) as s:
+        return set(s.instructions)
+
+
+def check_held_out(policies: list[LoadedPolicy], tasks: dict[str, EnvConfig]) -> None:
+    """Refuse a held-out task any of whose programs some policy trained on."""
+    for task, cfg in tasks.items():
+        texts = {instruction_text(program) for program in episode_program_probabilities(cfg)}
+        for p in policies:
+            seen = texts & training_instructions(p)
+            if seen:
+                raise ValueError(f"held-out task {task}: programs {sorted(seen)} are in the training store of "
+                                 f"{p.checkpoint}; they are not held out")
+
+
+def policy_specs(cfg: DictConfig) -> list[PolicySpec]:
+    if not cfg.policies:
+        raise ValueError("policies={} names no checkpoint: pass '+policies.LABEL=[path, ...]'")
+    return [PolicySpec(str(label), tuple(str(p) for p in paths)) for label, paths in cfg.policies.items()]
+
+
+def probe_traces(policies: list[LoadedPolicy], tasks: dict[str, EnvConfig], cfg: DictConfig) -> dict:
+    """One progress probe per memory policy label, over the tasks that publish progress."""
+    probes = {}
+    memory_tasks = {t: c for t, c in tasks.items() if c.task_id.startswith(("ButtonSequence", "ButtonCount"))}
+    for p in policies:
+        if not p.has_state or not memory_tasks:
+            continue
+        trace = CallTrace()
+        for task, env_cfg in memory_tasks.items():
+            evaluate_episodes(p.policy, env_cfg, task=task, policy_label=p.label, episodes=cfg.episodes,
+                              seed=cfg.seed, noise_seed=cfg.noise_seed, num_workers=cfg.num_workers, trace=trace)
+        probes[f"{p.label} (seed {p.train_seed})"] = progress_probe(trace)
+    return probes
+
+
+def run(cfg: DictConfig, command: str) -> str:
+    unknown = [c for c in cfg.conditions if c not in CONDITIONS or c in ("similar_task", "other_task")]
+    if unknown:
+        raise ValueError(f"conditions {unknown}: evaluate.py runs 'full' and 'reset_each_call' "
+                         "(the imported states are recipes/state_interventions.py's)")
+    overrides = OmegaConf.to_container(cfg.env_overrides, resolve=True)
+    tasks = task_configs(cfg.tasks, overrides)
+    policies = load_policies(policy_specs(cfg), use_ema=cfg.use_ema)
+    if cfg.held_out:
+        held = task_configs(cfg.held_out_tasks, overrides)
+        check_held_out(policies, held)
+        tasks.update({f"{name} (held out)": c for name, c in held.items()})
+    total = sum(len(tasks) * cfg.episodes * (len(cfg.conditions) if p.has_state else 1) for p in policies)
+    bar = tqdm(total=total, desc="evaluate", unit="episode")
+    records = run_suite(policies, tasks, episodes=cfg.episodes, seed=cfg.seed, noise_seed=cfg.noise_seed,
+                        num_workers=cfg.num_workers, conditions=list(cfg.conditions),
+                        on_episode=lambda r: bar.update(1))
+    bar.close()
+    probes = probe_traces(policies, tasks, cfg) if cfg.probe else None
+    out_dir = Path(cfg.out_dir)
+    memoryless = sorted({p.label for p in policies if not p.has_state})
+    text, _ = write_results(out_dir, records, tasks, memoryless=memoryless, title=cfg.title, command=command,
+                            probes=probes)
+    if cfg.videos:
+        record_videos(policies, tasks, out_dir / "videos", count=cfg.videos, seed=cfg.seed, noise_seed=cfg.noise_seed)
+    return text
+
+
+@hydra.main(config_path="configs", config_name="evaluate", version_base=None)
+def main(cfg: DictConfig) -> None:
+    logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    text = run(cfg, "python recipes/evaluate.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    print(text)  # the results table is this recipe's output
+
+
+if __name__ == "__main__":
+    main()
