@@ -20,7 +20,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from tqdm import tqdm
 
 from recast_rl.data.collect import CollectStats, collect_demos
-from recast_rl.envs.config import EnvConfig, load_env_config
+from recast_rl.envs.config import EnvConfig, load_env_configs
 
 logger = logging.getLogger("collect_demos")
 
@@ -30,7 +30,7 @@ def make_env_configs(cfg: DictConfig) -> list[EnvConfig]:
     overrides = OmegaConf.to_container(cfg.env_overrides, resolve=True)
     if cfg.obs_mode is not None:
         overrides["obs_mode"] = cfg.obs_mode
-    return [load_env_config(str(name), overrides) for name in names]
+    return list(load_env_configs(names, overrides, OmegaConf.to_container(cfg.task_overrides, resolve=True)).values())
 
 
 def make_progress(env_cfgs: list[EnvConfig], episodes: int):

@@ -22,7 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from recast_rl.data import DemoStore
-from recast_rl.envs.config import EnvConfig, load_env_config
+from recast_rl.envs.config import EnvConfig, load_env_configs
 from recast_rl.envs.tasks.config_ceiling import episode_program_probabilities
 from recast_rl.envs.tasks.programs import instruction_text
 from recast_rl.evaluation.conditions import CONDITIONS
@@ -33,8 +33,9 @@ from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, 
 logger = logging.getLogger("evaluate")
 
 
-def task_configs(names, overrides: dict) -> dict[str, EnvConfig]:
-    return {str(name): load_env_config(str(name), overrides) for name in names}
+def task_configs(names, cfg: DictConfig) -> dict[str, EnvConfig]:
+    return load_env_configs(names, OmegaConf.to_container(cfg.env_overrides, resolve=True),
+                            OmegaConf.to_container(cfg.task_overrides, resolve=True))
 
 
 def training_instructions(policy: LoadedPolicy) -> set[str]:
@@ -84,11 +85,10 @@ def run(cfg: DictConfig, command: str) -> str:
     if unknown:
         raise ValueError(f"conditions {unknown}: evaluate.py runs 'full' and 'reset_each_call' "
                          "(the imported states are recipes/state_interventions.py's)")
-    overrides = OmegaConf.to_container(cfg.env_overrides, resolve=True)
-    tasks = task_configs(cfg.tasks, overrides)
+    tasks = task_configs(cfg.tasks, cfg)
     policies = load_policies(policy_specs(cfg), use_ema=cfg.use_ema)
     if cfg.held_out:
-        held = task_configs(cfg.held_out_tasks, overrides)
+        held = task_configs(cfg.held_out_tasks, cfg)
         check_held_out(policies, held)
         tasks.update({f"{name} (held out)": c for name, c in held.items()})
     total = sum(len(tasks) * cfg.episodes * (len(cfg.conditions) if p.has_state else 1) for p in policies)

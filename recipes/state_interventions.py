@@ -22,7 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from recast_rl.atomic import write_text_atomic
-from recast_rl.envs.config import EnvConfig, load_env_config
+from recast_rl.envs.config import EnvConfig, load_env_configs
 from recast_rl.envs.tasks.config_ceiling import memoryless_ceiling_for
 from recast_rl.evaluation.conditions import FULL, IMPORTED_CONDITIONS, OTHER_TASK, RESET_EACH_CALL, SIMILAR_TASK
 from recast_rl.evaluation.metrics import EpisodeRecord, summarize_all
@@ -98,8 +98,8 @@ def run(cfg: DictConfig, command: str) -> str:
     if len(groups) < 2:
         raise ValueError(f"groups={groups}: the state studies need at least two tasks")
     sources = resolve_sources(groups, OmegaConf.to_container(cfg.sources, resolve=True))
-    overrides = OmegaConf.to_container(cfg.env_overrides, resolve=True)
-    tasks = {t: load_env_config(t, overrides) for t in groups}
+    tasks = load_env_configs(groups, OmegaConf.to_container(cfg.env_overrides, resolve=True),
+                             OmegaConf.to_container(cfg.task_overrides, resolve=True))
     (policy,) = load_policies([PolicySpec("policy", (str(cfg.checkpoint),))], use_ema=cfg.use_ema)
     if not policy.has_state:
         raise ValueError(f"checkpoint {cfg.checkpoint} is a Matched Base (no fast state): nothing to intervene on")

@@ -139,14 +139,20 @@ def run_expert_episode(env: TransformedEnv, expert: Any, seed: int, max_steps: i
     return Episode(frames, instruction, success, seed)
 
 
-def pad_fields(frames: TensorDict, pad_to: Mapping[NestedKey, int]) -> TensorDict:
-    """Zero-pad low-dim fields ``[T, d]`` to ``[T, pad_to[key]]`` (tasks of one store must agree)."""
+def pad_fields(frames: TensorDict, pad_to: Mapping[NestedKey, int],
+               offsets: Mapping[NestedKey, int] | None = None) -> TensorDict:
+    """Zero-pad low-dim fields ``[T, d]`` to ``[T, pad_to[key]]``, the values at columns
+    ``offsets[key] .. offsets[key] + d`` (default 0): tasks of one store must agree on the width, and
+    tasks whose fields mean different things can take disjoint columns."""
+    offsets = {unravel_key(k): v for k, v in (offsets or {}).items()}
     for key, width in pad_to.items():
         key = unravel_key(key)
         value = frames.get(key)  # [T, d]
-        if value.ndim != 2 or value.shape[1] > width:
-            raise ValueError(f"pad_to[{key_str(key)}]={width}: field has shape {list(value.shape[1:])} per frame")
-        frames.set(key, torch.nn.functional.pad(value, (0, width - value.shape[1])))
+        offset = offsets.get(key, 0)
+        if value.ndim != 2 or offset + value.shape[1] > width:
+            raise ValueError(f"pad_to[{key_str(key)}]={width} with offset {offset}: field has shape "
+                             f"{list(value.shape[1:])} per frame")
+        frames.set(key, torch.nn.functional.pad(value, (offset, width - offset - value.shape[1])))
     return frames
 
 
@@ -207,7 +213,7 @@ def collect_demos(
         for cfg in env_cfgs:
             stats = CollectStats(cfg.name)
             results.append(stats)
-            task_info = _task_info(cfg, pad_to)
+            task_info = _task_info(cfg, {**cfg.pad_to, **pad_to})
             done_before, next_seed = 0, seed
             if store is not None and cfg.name in [t.name for t in store.tasks]:
                 task = store.tasks[store.task_id(cfg.name)]
@@ -240,7 +246,7 @@ def collect_demos(
                         stats.failures_dropped += 1
                         logger.debug("env %s seed %d failed; dropped", cfg.name, ep.seed)
                         continue
-                    frames = pad_fields(ep.frames, pad_to)
+                    frames = pad_fields(ep.frames, {**cfg.pad_to, **pad_to}, cfg.pad_offset)
                     if store is None:
                         store = DemoStore.create(out, chunk_size, schema_from_episode(frames))
                     store.add_episode(

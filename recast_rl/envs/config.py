@@ -11,6 +11,7 @@ Every length is in env steps (one ManiSkill control step); a policy call runs ``
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,10 @@ class EnvConfig:
     pad_to: dict[str, int] = field(default_factory=dict)
     """Zero-pad low-dim observations to these widths, e.g. ``{"task_state": 32}``: what
     ``collect_demos pad_to=...`` did to a multi-task store, so a policy trained on it sees the same widths."""
+    pad_offset: dict[str, int] = field(default_factory=dict)
+    """First padded column of each ``pad_to`` field (default 0). Tasks whose ``task_state`` means different
+    things (PushCube's poses, the button tasks' layout) take disjoint columns, so no column mixes meanings
+    and the normalisation statistics of one task do not squash another's."""
 
     def __post_init__(self) -> None:
         self.camera_size = tuple(self.camera_size)
@@ -101,6 +106,14 @@ class EnvConfig:
             "pad_to",
             self.pad_to,
             f"a mapping from {list(PADDABLE)} to ints >= 1",
+        )
+        self.pad_offset = dict(self.pad_offset)
+        _expect(
+            set(self.pad_offset) <= set(self.pad_to)
+            and all(isinstance(o, int) and 0 <= o < self.pad_to[k] for k, o in self.pad_offset.items()),
+            "pad_offset",
+            self.pad_offset,
+            f"a mapping from fields of pad_to ({sorted(self.pad_to)}) to ints in [0, width)",
         )
         if self.backend == SO101_SIM:
             for name, fixed in SO101_SIM_FIXED.items():
@@ -146,3 +159,15 @@ def load_env_config(name: str | Path, overrides: dict[str, Any] | None = None, e
     data.setdefault("name", path.stem)
     data.update(overrides or {})
     return EnvConfig.from_dict(data)
+
+
+def load_env_configs(names: Iterable[str], overrides: Mapping[str, Any] | None = None,
+                     task_overrides: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, EnvConfig]:
+    """``{name: config}``: each ``envs/<name>.yaml`` with ``overrides`` (every task), then
+    ``task_overrides[name]`` (that task only, e.g. its ``pad_offset``) on top."""
+    names = [str(n) for n in names]
+    task_overrides = dict(task_overrides or {})
+    unknown = sorted(set(task_overrides) - set(names))
+    if unknown:
+        raise ValueError(f"task_overrides names {unknown}, which are not among the tasks {names}")
+    return {n: load_env_config(n, {**dict(overrides or {}), **dict(task_overrides.get(n) or {})}) for n in names}

@@ -110,7 +110,7 @@ def make_so101_sim_env(
 def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:
     """Base env [+ PadFeatures(cfg.pad_to)] + ChunkStepCounter (env steps) + ChunkedActions (H per call):
     one process's part."""
-    pad = [PadFeatures(cfg.pad_to)] if cfg.pad_to else []
+    pad = [PadFeatures(cfg.pad_to, cfg.pad_offset)] if cfg.pad_to else []
     return TransformedEnv(
         make_base_env(cfg),
         Compose(

@@ -87,22 +87,25 @@ class ChunkStepCounter(StepCounter):
 
 
 class PadFeatures(Transform):
-    """Zero-pad low-dim observations (``proprio``, ``task_state``) ``[*B, d]`` to ``[*B, width]``.
+    """Zero-pad low-dim observations (``proprio``, ``task_state``) ``[*B, d]`` to ``[*B, width]``, the
+    values at columns ``offset .. offset + d`` (``EnvConfig.pad_to`` / ``pad_offset``).
 
     The env side of ``collect_demos pad_to=...``: tasks of one multi-task store share a schema by
     zero-padding, so a policy trained on it needs the same padding in every env. Refuses an
     observation wider than its target (nothing is cut).
     """
 
-    def __init__(self, widths: dict[str, int]) -> None:
+    def __init__(self, widths: dict[str, int], offsets: dict[str, int] | None = None) -> None:
         super().__init__(in_keys=list(widths), out_keys=list(widths))
         self.widths = dict(widths)
+        self.offsets = {key: int((offsets or {}).get(key, 0)) for key in widths}
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         for key, width in self.widths.items():
             value = next_tensordict.get(key, None)
             if value is not None:
-                next_tensordict.set(key, torch.nn.functional.pad(value, (0, width - value.shape[-1])))
+                offset = self.offsets[key]
+                next_tensordict.set(key, torch.nn.functional.pad(value, (offset, width - offset - value.shape[-1])))
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -114,8 +117,8 @@ class PadFeatures(Transform):
                 raise KeyError(f"pad_to names {key!r}, which this env does not observe "
                                f"(observations: {sorted(map(str, observation_spec.keys()))})")
             spec = observation_spec[key]
-            if spec.shape[-1] > width:
-                raise ValueError(f"pad_to[{key!r}]={width} but the env's {key} has width {spec.shape[-1]}: "
-                                 "padding never cuts an observation")
+            if self.offsets[key] + spec.shape[-1] > width:
+                raise ValueError(f"pad_to[{key!r}]={width} with offset {self.offsets[key]} but the env's {key} has "
+                                 f"width {spec.shape[-1]}: padding never cuts an observation")
             observation_spec[key] = Unbounded(shape=(*spec.shape[:-1], width), dtype=spec.dtype, device=spec.device)
         return observation_spec

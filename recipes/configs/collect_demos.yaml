@@ -12,6 +12,7 @@ max_attempts: null     # per env and call; null: 10 x episodes
 pad_to: {}             # zero-pad low-dim fields so several tasks share a schema, e.g. {task_state: 32}
 expert: null           # "module:Class" overriding recast_rl.envs.experts.make_expert(task_id)
 env_overrides: {}      # extra EnvConfig fields for every env, e.g. {max_episode_steps: 200}
+task_overrides: {}     # {env name: EnvConfig fields} for one env only, e.g. {PushCube: {pad_offset: {task_state: 18}}}
 log_level: INFO
 
 defaults:

@@ -6,6 +6,7 @@ tasks: ???             # env config names (envs/NAME.yaml) evaluated
 held_out: false        # also evaluate held_out_tasks, checking their programs are absent from every policy's training store
 held_out_tasks: [ButtonSequence]
 env_overrides: {}      # EnvConfig fields for every task, e.g. {obs_mode: state, pad_to: {task_state: 32}}
+task_overrides: {}     # {env name: EnvConfig fields} for one task only, e.g. {PushCube: {pad_offset: {task_state: 18}}}
 episodes: 20           # per policy, condition and task
 seed: 100000           # scene seeds seed .. seed + episodes - 1 (demos are collected from seed 0 upwards)
 noise_seed: 0          # generation noise: a function of (noise_seed, episode seed, call), the same for every policy

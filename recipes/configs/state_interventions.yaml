@@ -7,6 +7,7 @@ sources: {}            # optional {target: {similar_task: SOURCE, other_task: SO
                        #   the target's group (similar) and the first task of the next group (other), in `groups` order
 source_seed: 900000    # each source rollout's scene seed (fixed before any target episode; kept whatever its outcome)
 env_overrides: {}      # EnvConfig fields for every task, e.g. {obs_mode: state, pad_to: {task_state: 32}}
+task_overrides: {}     # {env name: EnvConfig fields} for one task only, e.g. {PushCube: {pad_offset: {task_state: 18}}}
 episodes: 20
 seed: 100000
 noise_seed: 0
