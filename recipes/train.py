@@ -41,6 +41,7 @@ from recast_rl.train.optim import make_ema, make_optimizer, make_scheduler
 from recast_rl.train.rng import capture_rng, restore_rng
 from recast_rl.train.run_dir import RunDir
 from recast_rl.train.setup import (
+    episode_groups,
     freeze_unused_parameters,
     install_normalization,
     policy_for_store,
@@ -108,14 +109,14 @@ class Validator:
     """Mean ``loss_flow`` of the EMA policy on fixed held-out windows and noise (reseeded per call)."""
 
     def __init__(self, cfg: DictConfig, store: DemoStore, ema_policy, episodes: torch.Tensor,
-                 stride: int, device: torch.device) -> None:
+                 stride: int, device: torch.device, balance_by: dict[int, str] | None) -> None:
         self.seed = cfg.seed + VAL_SEED_OFFSET
         self.batches = cfg.val_batches
         self.data_gen = torch.Generator()
         self.noise_gen = torch.Generator(device=device)
         self.data = window_data(store, ema_policy, window=cfg.recipe.window, batch_size=cfg.batch_size,
                                 stride=stride, anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
-                                episodes=episodes, generator=self.data_gen, balance_tasks=cfg.balance_tasks)
+                                episodes=episodes, generator=self.data_gen, balance_by=balance_by)
         self.loss = SequentialFlowMatchingLoss(ema_policy, replicas=cfg.recipe.replicas,
                                                write_source=cfg.recipe.write_source, burn_in=cfg.recipe.burn_in,
                                                generator=self.noise_gen)
@@ -154,6 +155,7 @@ def main(cfg: DictConfig) -> None:
     task_map = resolve_tasks(store, configured_tasks(cfg))
     split = store.split_episodes(cfg.val_fraction, cfg.split_seed)
     train_episodes = task_episodes(store, task_map, split.train)
+    balance_by = episode_groups(store, task_map, cfg.balance)
     val_episodes = task_episodes(store, task_map, split.val)
     if cfg.val_fraction > 0 and val_episodes.numel() == 0:
         raise ValueError(f"val_fraction={cfg.val_fraction} holds out no episode (each task needs >= 2 episodes); "
@@ -177,7 +179,7 @@ def main(cfg: DictConfig) -> None:
                   "noise": torch.Generator(device=device).manual_seed(info.seed(cfg.seed) + 1)}
     train_data = window_data(store, policy, window=cfg.recipe.window, batch_size=cfg.batch_size, stride=stride,
                              anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
-                             episodes=train_episodes, generator=generators["data"], balance_tasks=cfg.balance_tasks)
+                             episodes=train_episodes, generator=generators["data"], balance_by=balance_by)
 
     # loss; parameters the loss never reaches are frozen (a probe batch with its own RNGs), then optimiser
     def make_loss(generator: torch.Generator) -> SequentialFlowMatchingLoss:
@@ -196,7 +198,8 @@ def main(cfg: DictConfig) -> None:
                                betas=tuple(cfg.optim.betas))
     scheduler = make_scheduler(optimizer, warmup_steps=cfg.schedule.warmup_steps, total_steps=cfg.steps,
                                min_lr_ratio=cfg.schedule.min_lr_ratio)
-    validate = Validator(cfg, store, ema.module, val_episodes, stride, device) if val_episodes.numel() else None
+    validate = (Validator(cfg, store, ema.module, val_episodes, stride, device, balance_by)
+                if val_episodes.numel() else None)
 
     start_step, history, best_val = 0, LossHistory(), math.inf
     if cfg.resume:

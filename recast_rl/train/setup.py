@@ -117,13 +117,27 @@ def observation_fields(policy: RecastPolicy) -> list:
 
 
 def window_data(store: DemoStore, policy: RecastPolicy, *, window: int, batch_size: int, stride: int,
-                anchor: str, strict_length: bool, episodes: torch.Tensor,
-                generator: torch.Generator, balance_tasks: bool = False) -> TensorDictReplayBuffer:
-    """The store's [B, T] window buffer over ``episodes``, drawing with ``generator``; with
-    ``balance_tasks`` every task gets the same share of windows (``EpisodeWindowSampler.balance_by``)."""
+                anchor: str, strict_length: bool, episodes: torch.Tensor, generator: torch.Generator,
+                balance_by: Mapping[int, str] | None = None) -> TensorDictReplayBuffer:
+    """The store's [B, T] window buffer over ``episodes``, drawing with ``generator``; ``balance_by``
+    (episode -> group, :func:`episode_groups`) gives every group the same share of windows."""
     return store.window_sampler(window, batch_size, stride=stride, anchor=anchor, strict_length=strict_length,
                                 episodes=episodes, fields=observation_fields(policy), generator=generator,
-                                balance_by=store.episode_tasks() if balance_tasks else None)
+                                balance_by=balance_by)
+
+
+BALANCE_MODES: tuple[str, ...] = ("none", "task", "group")
+
+
+def episode_groups(store: DemoStore, task_map: Mapping[str, Mapping[str, Any]], balance: str) -> dict[int, str] | None:
+    """``{episode: key}`` for ``balance="task"`` (the task's name) or ``"group"`` (its group in
+    ``task_map``); ``None`` for ``"none"`` (windows uniform over all frames)."""
+    if balance not in BALANCE_MODES:
+        raise ValueError(f"balance={balance!r} is unknown: expected one of {BALANCE_MODES}")
+    if balance == "none":
+        return None
+    by_id = {int(t["task_id"]): (name if balance == "task" else str(t["group"])) for name, t in task_map.items()}
+    return {episode: by_id[task] for episode, task in store.episode_tasks().items() if task in by_id}
 
 
 def freeze_unused_parameters(policy: RecastPolicy, loss_module: torch.nn.Module, windows) -> list[str]:

@@ -11,7 +11,7 @@ env: null              # env config name (envs/NAME.yaml): names the task (tasks
 tasks: null            # {task name in the store: group}; null: {env: env} if env is set, else every task of the store
 val_fraction: 0.1      # held-out episodes per task (DemoStore.split_episodes); 0 disables validation and the best checkpoint
 split_seed: 0
-balance_tasks: false   # true: every task gets the same share of windows (else uniform over all frames)
+balance: none          # none: windows uniform over all frames | task: each task an equal share | group: each group
 
 policy: small          # preset: tiny | small | paper
 memory: shared         # shared (RecastVLA) | layer_local (App. A.2 control) | none (Matched Base)
