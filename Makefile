@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.recast-installed
 
-.PHONY: install demo test test-slow lint format clean-venv
+.PHONY: install demo demo-full test test-slow lint format clean-venv
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -34,8 +34,13 @@ export VK_ICD_FILENAMES ?= $(VULKAN_ICD)
 export LD_LIBRARY_PATH := $(VULKAN_DIR)/root/usr/lib/x86_64-linux-gnu$(if $(LD_LIBRARY_PATH),:$(LD_LIBRARY_PATH))
 endif
 
+# The main job (docs/demo.md): demos -> Matched Base, layer-local, RecastVLA (paper and memory recipes) on equal
+# budgets -> one evaluation on the same seeds -> the results table and each stage's wall time. Resumes on a rerun.
 demo: install
-	$(PY) recipes/policy_smoke.py
+	$(PY) recipes/demo.py
+
+demo-full: install
+	$(PY) recipes/demo.py budget=full out_dir=runs/demo-full
 
 test: install
 	$(PY) -m ruff check .

@@ -1,0 +1,10 @@
+# @package _global_
+# `make demo-full`: larger budgets, the Full vs Reset diagnostic, the state studies and the progress probe.
+budget_name: full
+demos_per_task: 200
+steps: 4000
+episodes: 50
+conditions: [full, reset_each_call]
+state_studies: true
+probe: true
+videos: 2

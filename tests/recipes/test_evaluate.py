@@ -1,0 +1,162 @@
+"""recipes/evaluate.py, recipes/state_interventions.py and recipes/demo.py on real demos, real training
+runs and real ManiSkill rollouts (tiny preset, a few steps: the numbers are not the point, the plumbing is)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from recast_rl.checkpoint import load_policy
+from recast_rl.evaluation.metrics import EpisodeRecord
+from recast_rl.evaluation.snapshot import load_fast_state
+from tests.support.recipes import load_recipe, run_recipe
+
+PAD = "{obs_mode: state, pad_to: {task_state: 32}}"
+TASKS = "{PushCube: manipulation, ButtonSequence-T1: sequence}"
+TINY_TRAIN = ["policy=tiny", "steps=3", "batch_size=2", "val_fraction=0", "schedule.warmup_steps=1", "progress=false",
+              "logger=null", "balance=group", f"++tasks={TASKS}"]
+
+
+@pytest.fixture(scope="session")
+def two_task_store(tmp_path_factory) -> Path:
+    """PushCube and ButtonSequence-T1 demos (state obs, task_state padded to 32) in one store."""
+    from recast_rl.data.collect import collect_demos
+    from recast_rl.envs.config import load_env_config
+
+    path = tmp_path_factory.mktemp("eval") / "store"
+    configs = [load_env_config(name, {"obs_mode": "state"}) for name in ("PushCube", "ButtonSequence-T1")]
+    collect_demos(path, configs, 2, pad_to={"task_state": 32}, durable=False)
+    return path
+
+
+@pytest.fixture(scope="session")
+def checkpoints(two_task_store, tmp_path_factory) -> dict[str, Path]:
+    """Tiny Matched Base and shared-memory checkpoints, 3 steps each."""
+    out = {}
+    for memory in ("none", "shared"):
+        run_dir = tmp_path_factory.mktemp(f"run_{memory}")
+        run_recipe("train", [f"data={two_task_store}", f"memory={memory}", f"out_dir={run_dir}", *TINY_TRAIN])
+        out[memory] = run_dir / "checkpoints" / "last"
+    return out
+
+
+def test_evaluate_writes_the_table_records_and_videos(checkpoints, tmp_path, capsys):
+    out = tmp_path / "eval"
+    run_recipe("evaluate", [f"++policies={{base: [{checkpoints['none']}], recast: [{checkpoints['shared']}]}}",
+                            "tasks=[PushCube]", "episodes=2", "seed=500", "num_workers=0", f"++env_overrides={PAD}",
+                            "conditions=[full,reset_each_call]", "videos=1", f"out_dir={out}"])
+    records = [EpisodeRecord.from_dict(r) for r in json.loads((out / "episodes.json").read_text())]
+    runs = sorted({(r.policy, r.condition) for r in records})
+    assert runs == [("base", "full"), ("recast", "full"), ("recast", "reset_each_call")]  # base: full only
+    for key in runs:
+        assert [r.episode_seed for r in records if (r.policy, r.condition) == key] == [500, 501]
+    assert all(r.drift for r in records if r.policy == "recast") and not any(r.drift for r in records
+                                                                            if r.policy == "base")
+    text = (out / "results.md").read_text()
+    assert "| task | program | memoryless ceiling | base | recast |" in text
+    assert "## Success, condition `reset_each_call`" in text
+    assert text.split("\n")[0] == "# Evaluation" and text.strip() in capsys.readouterr().out
+    for name in ("success.png", "drift.png", "summary.json"):
+        assert (out / name).stat().st_size > 1000
+    videos = sorted(p.name for p in (out / "videos").glob("*.mp4"))
+    assert len(videos) == 2 and all("PushCube_ep500" in v for v in videos)
+
+
+def test_reset_each_call_reads_w0_at_every_call(checkpoints, tmp_path):
+    """Under reset_each_call every call's update starts from W_0, so the drift after each call is the
+    size of one update from W_0; under full the state accumulates and later calls differ."""
+    out = tmp_path / "eval"
+    run_recipe("evaluate", [f"++policies={{recast: [{checkpoints['shared']}]}}", "tasks=[ButtonSequence-T1]",
+                            "episodes=1", "num_workers=0", f"++env_overrides={PAD}", "videos=0",
+                            "conditions=[full,reset_each_call]", f"out_dir={out}"])
+    records = {r["condition"]: r for r in json.loads((out / "episodes.json").read_text())}
+    full, reset = records["full"]["drift"], records["reset_each_call"]["drift"]
+    assert full[0] == pytest.approx(reset[0], rel=1e-5)  # the same first call: W_0, same scene and noise
+    assert len(full) > 3 and abs(full[3] - full[0]) > 1e-3 * full[0]  # the state moved on
+    spread = max(reset) - min(reset)
+    assert spread < 0.5 * (max(full) - min(full))  # each reset call moves W_0 by one step only
+
+
+def test_held_out_refuses_trained_programs(checkpoints, tmp_path):
+    with pytest.raises(ValueError, match="are in the training store"):
+        run_recipe("evaluate", [f"++policies={{base: [{checkpoints['none']}]}}", "tasks=[PushCube]", "episodes=1",
+                                "num_workers=0", f"++env_overrides={PAD}", "held_out=true",
+                                "held_out_tasks=[ButtonSequence-T1]", f"out_dir={tmp_path}"])
+
+
+def test_held_out_programs_are_checked_against_the_store(checkpoints, two_task_store):
+    evaluate = load_recipe("evaluate")
+    from recast_rl.envs.config import load_env_config
+    from recast_rl.evaluation.suite import PolicySpec, load_policies
+
+    policies = load_policies([PolicySpec("base", (str(checkpoints["none"]),))])
+    # ButtonSequence.yaml samples programs with T1-T3 excluded: none is in this store (T1 and PushCube only)
+    evaluate.check_held_out(policies, {"ButtonSequence": load_env_config("ButtonSequence", {"obs_mode": "state"})})
+    assert "press orange once, then blue twice" in evaluate.training_instructions(policies[0])
+
+
+def test_state_interventions_import_the_source_state(checkpoints, tmp_path, capsys):
+    out = tmp_path / "studies"
+    run_recipe("state_interventions", [f"checkpoint={checkpoints['shared']}", f"++groups={TASKS}", "episodes=2",
+                                       "num_workers=0", f"++env_overrides={PAD}", f"out_dir={out}"])
+    text = (out / "results.md").read_text()
+    assert "| task | full | reset_each_call | other_task |" in text  # no similar task in a one-task group
+    assert "(from ButtonSequence-T1)" in text and "(from PushCube)" in text
+    records = json.loads((out / "episodes.json").read_text())
+    assert {(r["task"], r["condition"]) for r in records} == {
+        (t, c) for t in ("PushCube", "ButtonSequence-T1") for c in ("full", "reset_each_call", "other_task")}
+    policy = load_policy(checkpoints["shared"])
+    for task in ("PushCube", "ButtonSequence-T1"):
+        snapshot = load_fast_state(out / "states" / task, policy=policy)
+        assert snapshot.meta["source_task"] == task
+        assert not torch.equal(snapshot.state["w1"], policy.memory.init_state["w1"].detach())  # it moved off W_0
+    # the imported state is what the target's first call reads: its first update starts elsewhere than W_0
+    first = {(r["task"], r["condition"]): r["drift"][0] for r in records if r["episode_seed"] == 100000}
+    assert first["PushCube", "other_task"] != pytest.approx(first["PushCube", "full"], rel=1e-4)
+
+
+def test_state_interventions_refuse_bad_sources(checkpoints, tmp_path):
+    studies = load_recipe("state_interventions")
+    groups = {"A": "g1", "B": "g1", "C": "g2"}
+    assert studies.default_sources(groups) == {"A": {"similar_task": "B", "other_task": "C"},
+                                               "B": {"similar_task": "A", "other_task": "C"},
+                                               "C": {"similar_task": None, "other_task": "A"}}
+    with pytest.raises(ValueError, match="must differ from the target"):
+        studies.resolve_sources(groups, {"A": {"similar_task": "A"}})
+    with pytest.raises(ValueError, match="needs the same group"):
+        studies.resolve_sources(groups, {"A": {"similar_task": "C"}})
+    with pytest.raises(ValueError, match="needs another group"):
+        studies.resolve_sources(groups, {"A": {"other_task": "B"}})
+    with pytest.raises(ValueError, match="Matched Base"):
+        run_recipe("state_interventions", [f"checkpoint={checkpoints['none']}", f"++groups={TASKS}", "episodes=1",
+                                           f"++env_overrides={PAD}", f"out_dir={tmp_path}"])
+
+
+def test_demo_windows_per_step_keep_the_frame_budget():
+    demo = load_recipe("demo")
+    assert demo.windows_per_step(32, "paper") == 8 and demo.windows_per_step(32, "memory") == 2
+    with pytest.raises(ValueError, match="not a multiple"):
+        demo.windows_per_step(30, "memory")
+
+
+@pytest.mark.slow
+def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
+    """The main job with a tiny budget: every stage runs as its own process, then a rerun skips the
+    finished arms and prints the same table."""
+    out = tmp_path / "demo"
+    overrides = [f"out_dir={out}", f"++tasks={TASKS}", "policy=tiny", "demos_per_task=2", "steps=2",
+                 "frames_per_step=16", "episodes=2", "videos=0", "num_workers=0"]
+    run_recipe("demo", overrides)
+    first = capsys.readouterr().out
+    assert "| PushCube | - | - |" in first and "| matched_base | layer_local | recast_paper | recast_memory |" in first
+    for arm in ("matched_base", "layer_local", "recast_paper", "recast_memory"):
+        assert (out / "runs" / arm / "checkpoints" / "last").exists()
+    assert "| train recast_memory |" in first and "| total |" in first
+    run_recipe("demo", overrides)
+    second = capsys.readouterr().out
+    assert "skipped (finished at step 2)" in second
+    table = lambda text: text.split("## Details")[0].split("Command:")[1].split("\n", 1)[1]  # noqa: E731
+    assert table(first) == table(second)
