@@ -27,6 +27,7 @@ arms:                         # label -> memory kind and training recipe (recipe
   recast_memory: {memory: shared, recipe: memory}
 frames_per_step: 32           # equal budgets: every arm trains `steps` steps on this many frames each
                               #   (windows per step = frames_per_step / T: 8 for the paper recipe, 2 for memory)
+balance: task                 # every task the same share of training windows (train.py balance=)
 train_seed: 0
 eval_seed: 100000             # evaluation scene seeds eval_seed .. eval_seed + episodes - 1 (demos use 0, 1, ...)
 num_workers: 2                # simulator processes while evaluating
