@@ -39,7 +39,7 @@ RECIPES = Path(__file__).resolve().parent
 
 def flow(value: object) -> str:
     """A Hydra override value in YAML flow style (``{a: 1, b: [x, y]}``)."""
-    return yaml.safe_dump(value, default_flow_style=True, width=10_000).strip()
+    return yaml.safe_dump(value, default_flow_style=True, width=10_000, sort_keys=False).strip()
 
 
 def recipe_window(recipe: str) -> int:
