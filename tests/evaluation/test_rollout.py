@@ -233,6 +233,7 @@ def test_imported_state_is_read_at_the_first_call(runs):
         assert torch.equal(trace.states[i], flat) == (call == 0)
 
 
+@pytest.mark.slow  # the process's first camera env starts the renderer: 8-18 s on the shared CPUs
 def test_frames_one_per_call_plus_the_reset_frame():
     cfg = load_env_config("PushCube", {"obs_mode": "rgb+state", "max_episode_steps": 20})  # 3 calls
     torch.manual_seed(0)
@@ -289,4 +290,7 @@ def test_two_workers_give_the_records_of_one():
     one = _evaluate(policy, episodes=3, seed=20)
     two = _evaluate(policy, episodes=3, seed=20, num_workers=2)  # quotas [2, 1]
     assert [r.episode_seed for r in two] == [20, 21, 22]
-    assert [r.to_dict() for r in two] == [r.to_dict() for r in one]
+    # the policy batch is [2] instead of [1]: float reductions may differ in the last bits (seen: 3e-8 in drift)
+    for a, b in zip(one, two, strict=True):
+        assert {**a.to_dict(), "drift": None} == {**b.to_dict(), "drift": None}
+        assert b.drift == pytest.approx(a.drift, rel=1e-5)
