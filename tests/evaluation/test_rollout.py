@@ -4,6 +4,7 @@ across policies, final states, frames, call traces, worker-count independence (s
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -19,6 +20,8 @@ from recast_rl.evaluation.rollout import CallTrace, _flat_state, evaluate_episod
 from recast_rl.policy import RecastPolicy
 
 STATE_CFG = load_env_config("PushCube", {"obs_mode": "state"})  # 50 steps, chunk 8: <= 7 calls
+ONE_CALL_CFG = dataclasses.replace(STATE_CFG, max_episode_steps=8)  # for refusals found at an episode's end
+PUSHCUBE_SIZES = dict(action_dim=4, proprio_dim=12, task_state_dim=17)  # panda, pd_ee_delta_pos, state obs
 SEEDS = [4, 5, 6]
 SUCCESS_STEP = 12  # even seeds "succeed" at this env step (see _even_seeds_succeed)
 
@@ -40,6 +43,10 @@ class RecordingPolicy(RecastPolicy):
 
 def _policy(seed=0, memory="shared", cls=RecordingPolicy, cfg=STATE_CFG):
     torch.manual_seed(seed)
+    if cfg is STATE_CFG:
+        policy = cls.from_preset("tiny", memory, chunk_size=cfg.chunk_size, **PUSHCUBE_SIZES)
+        policy.seen = []
+        return policy
     env = make_chunked_env(cfg)
     try:
         policy = cls.from_env(env, "tiny", memory, chunk_size=cfg.chunk_size)
@@ -69,11 +76,15 @@ def _evaluate(policy, cfg=STATE_CFG, **kwargs):
     return evaluate_episodes(policy, cfg, **kwargs)
 
 
-def _reset_scene(seed: int, cfg=STATE_CFG):
+def _reset_scenes(seeds, cfg=STATE_CFG) -> dict:
+    """A raw env's first observation at each seed (one env, reseeded before each reset)."""
     env = make_chunked_env(cfg)
     try:
-        env.base_env.set_seed(seed)
-        return env.reset()
+        out = {}
+        for seed in seeds:
+            env.base_env.set_seed(seed)
+            out[seed] = env.reset()
+        return out
     finally:
         env.close()
 
@@ -169,9 +180,10 @@ def test_policies_meet_the_same_scenes_and_noise(runs):
     starts_a = {s["seed"]: s["task_state"] for s in seen_a if s["is_init"] and s["seed"] in SEEDS}
     starts_b = {s["seed"]: s["task_state"] for s in seen_b if s["is_init"] and s["seed"] in SEEDS}
     assert sorted(starts_a) == sorted(starts_b) == SEEDS
+    raw = _reset_scenes(SEEDS)
     for seed in SEEDS:
         assert torch.equal(starts_a[seed], starts_b[seed])
-        assert torch.equal(starts_a[seed], _reset_scene(seed).get(keys.TASK_STATE))  # the seed's own scene
+        assert torch.equal(starts_a[seed], raw[seed].get(keys.TASK_STATE))  # the seed's own scene
     assert not torch.equal(starts_a[SEEDS[0]], starts_a[SEEDS[1]])
     # common noise: the k-th call of an episode gets the same flow_noise under both policies
     noise_a = _noise_by_call(seen_a)
@@ -208,7 +220,7 @@ def test_matched_base_has_no_drift_and_no_trace():
     records = _evaluate(base, episodes=1)
     assert len(records) == 1 and records[0].drift == [] and records[0].calls == 7
     with pytest.raises(ValueError, match="fast state"):
-        _evaluate(base, episodes=1, trace=CallTrace())
+        _evaluate(base, ONE_CALL_CFG, episodes=1, trace=CallTrace())
 
 
 # BUG (rollout.evaluate_episodes): final_states with a Matched Base policy fails after the first episode with
@@ -219,7 +231,7 @@ def test_matched_base_has_no_drift_and_no_trace():
                    "AttributeError ('NoneType' has no 'clone') instead of a clear ValueError")
 def test_matched_base_refuses_final_states():
     with pytest.raises(ValueError, match="fast state"):
-        _evaluate(_policy(0, "none"), episodes=1, final_states={})
+        _evaluate(_policy(0, "none"), ONE_CALL_CFG, episodes=1, final_states={})
 
 
 def test_reset_each_call_reads_w0_at_every_call():
@@ -256,7 +268,7 @@ def test_frames_one_per_call_plus_the_reset_frame():
     video = frames[2]
     assert records[0].calls == 3
     assert video.dtype == torch.uint8 and video.shape == (records[0].calls + 1, 3, *cfg.camera_size)
-    reset = _reset_scene(2, cfg)
+    reset = _reset_scenes([2], cfg)[2]
     camera = sorted(reset.get(keys.IMAGES).keys())[0]
     assert torch.equal(video[0], reset.get((keys.IMAGES, camera)))  # the seed's first frame
     assert not torch.equal(video[0], video[-1])  # the arm moved
@@ -264,16 +276,16 @@ def test_frames_one_per_call_plus_the_reset_frame():
 
 def test_frames_need_a_camera():
     with pytest.raises(ValueError, match="no camera"):
-        _evaluate(_policy(0), episodes=1, frames={})
+        _evaluate(_policy(0), ONE_CALL_CFG, episodes=1, frames={})
 
 
 def test_trace_records_task_progress_on_button_sequence():
-    cfg = load_env_config("ButtonSequence-T1", {"obs_mode": "state"})
+    cfg = load_env_config("ButtonSequence-T1", {"obs_mode": "state", "max_episode_steps": 40})  # 5 calls
     policy = _policy(0, cfg=cfg, cls=RecastPolicy)
     trace = CallTrace()
     records = evaluate_episodes(policy, cfg, task="ButtonSequence-T1", policy_label="tiny", episodes=1, seed=0,
                                 trace=trace)
-    assert len(trace.progress) == records[0].calls == math.ceil(records[0].length / 8)
+    assert len(trace.progress) == records[0].calls == math.ceil(records[0].length / 8) == 5
     assert all(0 <= p <= 3 for p in trace.progress)  # T1 has three presses
     assert records[0].instruction == "press orange once, then blue twice"
 
