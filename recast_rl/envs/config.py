@@ -110,7 +110,7 @@ class EnvConfig:
         self.pad_offset = dict(self.pad_offset)
         _expect(
             set(self.pad_offset) <= set(self.pad_to)
-            and all(isinstance(o, int) and 0 <= o < self.pad_to[k] for k, o in self.pad_offset.items()),
+            and all(type(o) is int and 0 <= o < self.pad_to[k] for k, o in self.pad_offset.items()),
             "pad_offset",
             self.pad_offset,
             f"a mapping from fields of pad_to ({sorted(self.pad_to)}) to ints in [0, width)",

@@ -49,7 +49,7 @@ class StateConditionPolicy(TensorDictModuleBase):
             raise ValueError(f"condition={condition!r}: imported_state is required exactly for {IMPORTED_CONDITIONS}")
         if imported_state is not None:
             expected = policy.memory.state_shapes()
-            got = {name: tuple(imported_state.get(name).shape) for name in imported_state}
+            got = {name: tuple(imported_state.get(name).shape) for name in sorted(imported_state.keys())}
             if got != expected:
                 raise ValueError(f"imported_state has fields/shapes {got}; this policy expects {expected}")
         self.policy = policy
@@ -75,10 +75,11 @@ class StateConditionPolicy(TensorDictModuleBase):
         else:
             batch_shape = tensordict.batch_size
             state = tensordict.get(keys.FAST_STATE)
-            imported = self.imported_state.to(state.device).expand(*batch_shape)
-            where = is_init.reshape(*batch_shape)
+            imported = self.imported_state.to(state.device)
+            imported = imported.expand(batch_shape) if len(batch_shape) else imported
+            where = is_init.reshape(batch_shape)
             fields = {}
-            for name in imported:
+            for name in sorted(imported.keys()):  # iterating a TensorDict walks its batch dim, not its keys
                 current = state.get(name)
                 mask = where.reshape(*batch_shape, *([1] * (current.dim() - len(batch_shape))))
                 fields[name] = torch.where(mask, imported.get(name).to(current.dtype), current)

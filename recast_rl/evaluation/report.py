@@ -24,7 +24,8 @@ def success_cell(s: Summary) -> str:
 
 
 def task_programs(records: Sequence[EpisodeRecord]) -> dict[str, str]:
-    """The program column: the instruction when a task's episodes share one, else ``sampled (k programs)``."""
+    """The program column of a memory task: the instruction when its episodes share one, else
+    ``sampled (k programs)``."""
     texts: dict[str, set[str]] = {}
     for r in records:
         texts.setdefault(r.task, set()).add(r.instruction)
@@ -43,8 +44,9 @@ def results_table(summaries: Sequence[Summary], records: Sequence[EpisodeRecord]
     for task in tasks:
         first = next(s for s in rows if s.task == task)
         ceiling = "-" if first.ceiling is None else _pct(first.ceiling)
+        program = "all tasks pooled" if task == "all" else programs[task] if first.ceiling is not None else "-"
         cells = [success_cell(cell[task, p]) if (task, p) in cell else "-" for p in policies]
-        lines.append(f"| {task} | {programs.get(task, 'all tasks pooled')} | {ceiling} | " + " | ".join(cells) + " |")
+        lines.append(f"| {task} | {program} | {ceiling} | " + " | ".join(cells) + " |")
     episodes = {s.episodes for s in rows if s.task != "all"}
     lines.append("")
     lines.append(f"Success % [Wilson 95% interval] over {', '.join(map(str, sorted(episodes)))} episodes per task "

@@ -123,6 +123,11 @@ def evaluate_episodes(
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes={episodes!r}: expected an int >= 1")
     policy = policy.cpu().eval()
+    if (trace is not None or final_states is not None) and not policy.state_keys:
+        raise ValueError("trace / final_states need a policy with a fast state; this one has "
+                         f"memory_kind={policy.config.memory_kind!r}")
+    if frames is not None and cfg.obs_mode == "state":
+        raise ValueError("frames were asked for but obs_mode='state' has no camera: use 'rgb' or 'rgb+state'")
     workers = max(num_workers, 1)
     quotas = worker_quotas(episodes, workers)
     if num_workers > episodes:
@@ -200,7 +205,7 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
         first_success_step=length if success else None,
         failure=failure_kind(success=success, truncated=bool(last.get(("next", keys.TRUNCATED))), flags=flags),
         calls=len(calls),
-        instruction=str(first.get(keys.INSTRUCTION)),
+        instruction=_text(first.get(keys.INSTRUCTION)),
         drift=drift,
         train_seed=train_seed,
         checkpoint=checkpoint,
@@ -225,3 +230,11 @@ def _keep_frames(frames: dict[int, torch.Tensor], calls: list[TensorDictBase], e
     camera = sorted(calls[0].get(keys.IMAGES).keys())[0]
     key = keys.camera_key(camera)
     frames[episode_seed] = torch.stack([calls[0].get(key)] + [c.get(("next", *key)) for c in calls])
+
+
+def _text(value: object) -> str:
+    """A NonTensorData instruction (one call of a collector batch) -> its str."""
+    data = getattr(value, "data", value)
+    if not isinstance(data, str):
+        raise TypeError(f"instruction is {type(data).__name__}: expected one str per call")
+    return data

@@ -25,11 +25,6 @@ from tests.support.toy_env import ToyEnv
 OBS = dict(action_dim=3, proprio_dim=5, task_state_dim=4)  # ToyEnv's sizes
 EPISODE_LENS = (5, 9)  # chunk 4: env 0 resets after 2 calls, env 1 after 3
 CALLS = 7
-# BUG (recast_rl/evaluation/conditions.py): `for name in imported_state` (in __init__) and `for name in imported`
-# (in forward) iterate a TensorDict, which in tensordict 0.15 iterates its batch dim (a 0-d one raises
-# TypeError), not its keys: every imported condition fails. Fix: iterate `.keys()` in both places.
-IMPORTED_BUG = pytest.mark.xfail(strict=True, raises=TypeError, reason="BUG: StateConditionPolicy iterates a "
-                                 "TensorDict instead of its keys(): every imported-state condition raises TypeError")
 
 
 @pytest.fixture(autouse=True)
@@ -115,7 +110,6 @@ def test_reset_each_call_reads_w0_at_every_call_and_leaves_is_init_alone():
 
 
 @pytest.mark.parametrize("condition", [SIMILAR_TASK, OTHER_TASK])
-@IMPORTED_BUG
 def test_imported_state_is_read_at_each_episode_start_then_updated(condition):
     policy = _policy()
     imported = _imported(policy)
@@ -135,7 +129,6 @@ def test_imported_state_is_read_at_each_episode_start_then_updated(condition):
     assert starts == int(_expected_is_init().sum()) >= 4  # both envs began a second episode
 
 
-@IMPORTED_BUG
 @torch.no_grad()
 def test_imported_state_changes_the_first_chunk():
     policy = _policy()
@@ -184,7 +177,6 @@ def test_imported_state_is_required_exactly_for_imported_conditions(condition, g
         StateConditionPolicy(policy, condition, _imported(policy) if give else None)
 
 
-@IMPORTED_BUG
 def test_imported_state_of_wrong_shape_or_fields_is_refused():
     policy = _policy()
     good = _imported(policy)

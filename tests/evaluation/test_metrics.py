@@ -67,12 +67,6 @@ def test_wilson_interval_narrows_with_n_and_widens_with_z():
     assert np.diff(wilson_interval(5, 10, z=2.576)) > np.diff(wilson_interval(5, 10))
 
 
-# BUG (metrics.wilson_interval): rounding puts the ends just inside [0, 1] at the extremes, e.g.
-# wilson_interval(10, 10)[1] == 0.9999999999999999 < 1.0 and wilson_interval(0, 7)[0] == 5.6e-17 > 0.0: the
-# interval no longer contains its estimate (and plot_success gets a negative error bar). Fix: the lower end is
-# 0.0 when successes == 0 and the upper end 1.0 when successes == n (or clamp with min(p, .) / max(p, .)).
-@pytest.mark.xfail(strict=True, reason="BUG: wilson_interval(n, n) upper end < 1 and (0, n) lower end > 0 "
-                   "by rounding for some n (10, 30 / 7, 50, 100): the interval excludes the estimate")
 def test_wilson_interval_contains_the_estimate_at_the_extremes():
     for n in range(1, 101):
         assert wilson_interval(0, n)[0] == 0.0, n

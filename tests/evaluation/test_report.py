@@ -165,13 +165,6 @@ def test_plot_success_and_drift_write_pngs(tmp_path):
     _assert_png(tmp_path / "drift.png")
 
 
-# BUG (recast_rl/evaluation/metrics.py wilson_interval): at successes == n the upper end comes out as
-# 0.9999999999999999 for n = 10, 30, ... (and at 0 successes the lower end as ~1e-17 for n = 7, 50, 100), so the
-# interval excludes its own estimate; plot_success then passes a negative error bar and matplotlib raises
-# "'yerr' must not contain negative values". Fix: return (0.0 if successes == 0 else low, 1.0 if successes == n
-# else high), or min(p, low) / max(p, high).
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="BUG: wilson_interval(10, 10) has upper end "
-                   "0.9999999999999999 < 1.0, plot_success then draws a negative error bar and matplotlib raises")
 def test_plot_success_with_a_perfect_task(tmp_path):
     summaries = summarize_all(_suite_records(push=(10, 0)), {T1: 1 / 3})
     _assert_png(plot_success(summaries, tmp_path / "success.png"))

@@ -223,12 +223,6 @@ def test_matched_base_has_no_drift_and_no_trace():
         _evaluate(base, ONE_CALL_CFG, episodes=1, trace=CallTrace())
 
 
-# BUG (rollout.evaluate_episodes): final_states with a Matched Base policy fails after the first episode with
-# "AttributeError: 'NoneType' object has no attribute 'clone'" (episode[-1].get(("next", "fast_state")) is None);
-# the trace path refuses the same case clearly. Fix: refuse final_states up front when not policy.state_keys,
-# e.g. raise ValueError("final_states need a policy with a fast state (Matched Base has none)").
-@pytest.mark.xfail(strict=True, raises=AttributeError, reason="BUG: final_states with Matched Base raises "
-                   "AttributeError ('NoneType' has no 'clone') instead of a clear ValueError")
 def test_matched_base_refuses_final_states():
     with pytest.raises(ValueError, match="fast state"):
         _evaluate(_policy(0, "none"), ONE_CALL_CFG, episodes=1, final_states={})
@@ -244,8 +238,6 @@ def test_reset_each_call_reads_w0_at_every_call():
     assert len(records[0].drift) == 7 and all(d > 0 for d in records[0].drift)
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason="BUG: StateConditionPolicy iterates a TensorDict "
-                   "instead of its keys(): every imported-state condition raises TypeError")
 def test_imported_state_is_read_at_the_first_call(runs):
     policy = _policy(0)
     imported = runs["final_states"][SEEDS[1]]
