@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from recast_rl.checkpoint import load_policy
+from recast_rl.checkpoint import load_policy, read_checkpoint_metadata
 from recast_rl.evaluation.metrics import EpisodeRecord
 from recast_rl.evaluation.snapshot import load_fast_state
 from tests.support.recipes import load_recipe, run_recipe
@@ -147,16 +147,27 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
     """The main job with a tiny budget: every stage runs as its own process, then a rerun skips the
     finished arms and prints the same table."""
     out = tmp_path / "demo"
-    overrides = [f"out_dir={out}", f"++tasks={TASKS}", "policy=tiny", "demos_per_task=2", "steps=2",
-                 "frames_per_step=16", "episodes=2", "videos=0", "num_workers=0"]
+    overrides = [f"out_dir={out}", "~training_sets.memory.tasks", "+training_sets.memory.tasks={ButtonSequence-T1: s}",
+                 "training_sets.memory.steps=2", "training_sets.manipulation.steps=3", "policy=tiny",
+                 "demos_per_task=2", "frames_per_step=16", "episodes=2", "videos=1", "num_workers=0",
+                 "train_overrides=['schedule.warmup_steps=1','val_fraction=0','progress=false']"]
     run_recipe("demo", overrides)
     first = capsys.readouterr().out
-    assert "| PushCube | - | - |" in first and "| matched_base | layer_local | recast_paper | recast_memory |" in first
-    for arm in ("matched_base", "layer_local", "recast_paper", "recast_memory"):
-        assert (out / "runs" / arm / "checkpoints" / "last").exists()
-    assert "| train recast_memory |" in first and "| total |" in first
+    assert "| matched_base | layer_local | recast_paper | recast_memory |" in first
+    assert "| PushCube | - | - |" in first
+    assert "| ButtonSequence-T1 | press orange once, then blue twice | 10 |" in first
+    for training_set, steps in (("memory", 2), ("manipulation", 3)):
+        for arm in ("matched_base", "layer_local", "recast_paper", "recast_memory"):
+            meta = read_checkpoint_metadata(out / "runs" / training_set / arm / "checkpoints" / "last")
+            assert meta["step"] == steps
+            assert set(meta["extra"]["tasks"]) == {"memory": {"ButtonSequence-T1"},
+                                                   "manipulation": {"PushCube"}}[training_set]
+    records = json.loads((out / "results" / "episodes.json").read_text())
+    assert len(records) == 4 * 2 * 2  # arms x tasks x episodes, each task from its own set's checkpoints
+    assert len(list((out / "results" / "videos").glob("*.mp4"))) == 8
+    assert "| train manipulation/recast_memory |" in first and "| total |" in first
     run_recipe("demo", overrides)
     second = capsys.readouterr().out
-    assert "skipped (finished at step 2)" in second
+    assert "skipped (finished at step 3)" in second and "skipped (finished at step 2)" in second
     table = lambda text: text.split("## Details")[0].split("Command:")[1].split("\n", 1)[1]  # noqa: E731
     assert table(first) == table(second)
