@@ -12,17 +12,11 @@ from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.factory import attach_policy, make_chunked_env, make_env, require_policy_observation_widths
 from recast_rl.envs.transforms import PadFeatures
 from recast_rl.policy import RecastPolicy
+from tests.support.threads import one_torch_thread  # noqa: F401 (autouse fixture)
 from tests.support.toy_env import ToyEnv
 
 TASK_STATE, PROPRIO = 17, 12  # PushCube state widths (panda, pd_ee_delta_pos)
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _cfg(pad_to=None, pad_offset=None):

@@ -27,13 +27,6 @@ EPISODE_LENS = (5, 9)  # chunk 4: env 0 resets after 2 calls, env 1 after 3
 CALLS = 7
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 def _policy(memory="shared", seed=0):
     torch.manual_seed(seed)

@@ -19,14 +19,6 @@ from tests.support.toy_env import ToyEnv
 H, D_A = 4, 3  # chunk size and action dim of the synthetic noise tests
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Two shared CPU cores: torch's intra-op threads only add contention for these tiny models."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 # --- worker quotas ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("num_workers", [1, 2, 3, 4])

@@ -63,7 +63,8 @@ def test_evaluate_writes_the_table_records_and_videos(checkpoints, tmp_path, cap
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / name).stat().st_size > 1000
     summary = json.loads((out / "summary.json").read_text())["summaries"]
     assert {(s["policy"], s["condition"], s["task"], s["episodes"]) for s in summary} == {
-        ("base", "full", "PushCube", 2), ("recast", "full", "PushCube", 2), ("recast", "reset_each_call", "PushCube", 2)}
+        ("base", "full", "PushCube", 2), ("recast", "full", "PushCube", 2),
+        ("recast", "reset_each_call", "PushCube", 2)}
     videos = sorted(p.name for p in (out / "videos").glob("*.mp4"))
     assert len(videos) == 2 and all("PushCube_ep500" in v for v in videos)
 
