@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import uuid
 from pathlib import Path
+from typing import Any
 
 
 def fsync_path(path: str | os.PathLike) -> None:
@@ -46,3 +49,37 @@ def read_json_record(file: Path, *, record_format: str, version: int, error: typ
     if meta.get("version") != version:
         raise error(f"{file}: version {meta.get('version')!r}, this code reads version {version}")
     return meta
+
+
+def replace_directory(tmp: Path, path: Path) -> None:
+    """Move the finished, fsync'ed directory ``tmp`` to ``path``, replacing what is there.
+
+    A directory cannot be renamed over a non-empty one, so an existing ``path`` is moved aside first;
+    if the second rename fails it is put back. Only a process killed between the two renames leaves
+    the old one as ``.<name>.old-*`` next to it.
+    """
+    if path.exists():
+        aside = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
+        os.replace(path, aside)
+        try:
+            os.replace(tmp, path)
+        except BaseException:
+            os.replace(aside, path)
+            raise
+        shutil.rmtree(aside)
+    else:
+        os.replace(tmp, path)
+    fsync_path(path.parent)
+
+
+def json_differences(prefix: str, saved: Any, current: Any, *, saved_label: str, current_label: str) -> list[str]:
+    """``"<dotted key>: <saved_label> <value>, <current_label> <value>"`` for every leaf where a saved JSON
+    record and a current value differ (the current one compared as JSON: tuples as lists)."""
+    if isinstance(saved, dict) and isinstance(current, dict):
+        out = []
+        for key in sorted(set(saved) | set(current)):
+            out += json_differences(f"{prefix}.{key}", saved.get(key), current.get(key), saved_label=saved_label,
+                                    current_label=current_label)
+        return out
+    current = json.loads(json.dumps(current))
+    return [] if saved == current else [f"{prefix}: {saved_label} {saved!r}, {current_label} {current!r}"]

@@ -36,7 +36,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from recast_rl.atomic import fsync_path, read_json_record
+from recast_rl.atomic import fsync_path, json_differences, read_json_record, replace_directory
 from recast_rl.config import PolicyConfig
 from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder
 from recast_rl.policy import RecastPolicy
@@ -125,14 +125,7 @@ def save_checkpoint(
             f.flush()
             os.fsync(f.fileno())
         fsync_path(tmp)
-        if path.exists():
-            aside = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(path, aside)
-            os.replace(tmp, path)
-            shutil.rmtree(aside)
-        else:
-            os.replace(tmp, path)
-        fsync_path(path.parent)
+        replace_directory(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -315,10 +308,4 @@ def _check_architecture(meta: Mapping[str, Any], policy: RecastPolicy, path: Pat
 
 
 def _diff(prefix: str, saved: Any, current: Any) -> list[str]:
-    if isinstance(saved, dict) and isinstance(current, dict):
-        out = []
-        for k in sorted(set(saved) | set(current)):
-            out += _diff(f"{prefix}.{k}", saved.get(k), current.get(k))
-        return out
-    current = json.loads(json.dumps(current))  # tuples -> lists, as saved
-    return [] if saved == current else [f"{prefix}: checkpoint {saved!r}, policy {current!r}"]
+    return json_differences(prefix, saved, current, saved_label="checkpoint", current_label="policy")

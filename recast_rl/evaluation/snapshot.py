@@ -41,7 +41,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 
 from recast_rl import keys
-from recast_rl.atomic import fsync_path, read_json_record, write_text_atomic
+from recast_rl.atomic import fsync_path, json_differences, read_json_record, replace_directory, write_text_atomic
 from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger(__name__)
@@ -242,32 +242,12 @@ def save_fast_state(path: str | os.PathLike, snapshot: FastStateSnapshot) -> Pat
             os.fsync(f.fileno())
         write_text_atomic(tmp / RECORD, json.dumps(record, indent=1))
         fsync_path(tmp)
-        _move_into_place(tmp, path)
+        replace_directory(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     logger.info("saved fast-state snapshot %s (%s memory)", path, snapshot.memory_kind)
     return path
-
-
-def _move_into_place(tmp: Path, path: Path) -> None:
-    """Rename the finished directory ``tmp`` to ``path``; an existing ``path`` is moved aside first.
-
-    A directory cannot be renamed over a non-empty one, hence two renames; if the second fails the
-    previous snapshot is put back. Only a process killed between the two leaves it as ``.<name>.old-*``.
-    """
-    if path.exists():
-        aside = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
-        os.replace(path, aside)
-        try:
-            os.replace(tmp, path)
-        except BaseException:
-            os.replace(aside, path)
-            raise
-        shutil.rmtree(aside)
-    else:
-        os.replace(tmp, path)
-    fsync_path(path.parent)
 
 
 # --- loading ----------------------------------------------------------------------------------------
@@ -342,12 +322,4 @@ def _read_state(path: Path, sha256: str) -> dict[str, Tensor]:
 
 
 def _config_differences(prefix: str, saved: Any, current: Any) -> list[str]:
-    """``"<dotted key>: snapshot <value>, policy <value>"`` for every leaf where two JSON dicts differ."""
-    if isinstance(saved, dict) and isinstance(current, dict):
-        out = []
-        for key in sorted(set(saved) | set(current)):
-            out += _config_differences(f"{prefix}.{key}", saved.get(key), current.get(key))
-        return out
-    return [] if saved == current else [f"{prefix}: snapshot {saved!r}, policy {current!r}"]
-
-
+    return json_differences(prefix, saved, current, saved_label="snapshot", current_label="policy")
