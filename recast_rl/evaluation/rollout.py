@@ -58,8 +58,10 @@ def make_eval_env(cfg: EnvConfig, policy: RecastPolicy, *, seed: int, num_worker
     if num_workers == 0:
         env = _SeededWorker(cfg, seed, 1)()
     else:
+        # consolidate=False: with it torchrl 0.15's worker failed mid-evaluation ("Cannot modify locked
+        # TensorDict" in next_td.consolidate, make demo's memory-task evaluation after 84 episodes)
         env = TransformedEnv(ParallelEnv(num_workers, [_SeededWorker(cfg, seed + w, num_workers)
-                                                       for w in range(num_workers)]))
+                                                       for w in range(num_workers)], consolidate=False))
     env.append_transform(InitTracker())
     return attach_policy(env, cfg, policy)
 
