@@ -1,7 +1,7 @@
 """The main job (``make demo``): collect demos, train four policies on equal budgets, evaluate them on
 the same seeds, print the results table and the wall time of every stage (docs/demo.md).
 
-    python recipes/demo.py                  # budget=small: the default, about 30 min on 2 CPU cores
+    python recipes/demo.py                  # budget=small: the default (measured ~66 min on 2 CPU cores)
     python recipes/demo.py budget=full      # make demo-full: larger budgets + state studies + probe
 
 Every stage is one of the project's recipes, run as its own process with the overrides printed

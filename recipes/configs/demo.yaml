@@ -1,6 +1,6 @@
 # recipes/demo.py: the main job (`make demo`): demos -> four policies on equal budgets -> one evaluation
 # (docs/demo.md). `make demo-full` runs budget=full.
-#   python recipes/demo.py                      # the default budget (about 30 min on 2 CPU cores)
+#   python recipes/demo.py                      # the default budget (measured ~66 min on 2 CPU cores)
 #   python recipes/demo.py budget=full          # larger budgets (hours on a CPU)
 defaults:
   - budget: small

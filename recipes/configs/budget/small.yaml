@@ -1,5 +1,5 @@
 # @package _global_
-# The default budget of `make demo`: about 30 min on a 2-core CPU (docs/demo.md has the measured stage times).
+# The default budget of `make demo`: measured about 66 min on the 2-core dev machine (target 30; docs/results.md).
 budget_name: small
 demos_per_task: 60
 training_sets:
