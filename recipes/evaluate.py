@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from recast_rl.data import DemoStore
 from recast_rl.envs.config import EnvConfig, load_env_configs
-from recast_rl.envs.tasks.config_ceiling import episode_program_probabilities
+from recast_rl.envs.tasks.config_ceiling import episode_program_probabilities, memoryless_ceiling_for
 from recast_rl.envs.tasks.programs import instruction_text
 from recast_rl.evaluation.conditions import CONDITIONS
 from recast_rl.evaluation.probe import progress_probe
@@ -68,7 +68,7 @@ def policy_specs(cfg: DictConfig) -> list[PolicySpec]:
 def probe_traces(policies: list[LoadedPolicy], tasks: dict[str, EnvConfig], cfg: DictConfig) -> dict:
     """One progress probe per memory policy label, over the tasks that publish progress."""
     probes = {}
-    memory_tasks = {t: c for t, c in tasks.items() if c.task_id.startswith(("ButtonSequence", "ButtonCount"))}
+    memory_tasks = {t: c for t, c in tasks.items() if memoryless_ceiling_for(c) is not None}  # they publish progress
     for p in policies:
         if not p.has_state or not memory_tasks:
             continue

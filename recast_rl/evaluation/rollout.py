@@ -82,10 +82,9 @@ def _flat_state(state: TensorDictBase) -> torch.Tensor:
     return torch.cat([state.get(k).flatten(len(state.batch_size)) for k in sorted(state.keys())], dim=-1)
 
 
-def _drift(policy: RecastPolicy, state: TensorDictBase) -> torch.Tensor:
-    """‖W - W_0‖ of each env's state [*B]."""
-    init = TensorDict({k: v.detach() for k, v in policy.memory.init_state.items()}, batch_size=[])
-    return (_flat_state(state) - _flat_state(init.expand(*state.batch_size))).norm(dim=-1)
+def _flat_init_state(policy: RecastPolicy) -> torch.Tensor:
+    """W_0 flattened like :func:`_flat_state` [S]."""
+    return _flat_state(TensorDict({k: v.detach() for k, v in policy.memory.init_state.items()}, batch_size=[]))
 
 
 @torch.no_grad()
@@ -195,7 +194,8 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
         flags = {k: bool(v) for k, v in last.get(("next", keys.EVAL_FLAGS)).items() if v.dtype == torch.bool}
     drift: list[float] = []
     if policy.state_keys:
-        drift = [float(_drift(policy, c.get(keys.NEXT_FAST_STATE))) for c in calls]
+        init = _flat_init_state(policy)  # [S]
+        drift = [float((_flat_state(c.get(keys.NEXT_FAST_STATE)) - init).norm()) for c in calls]
     return EpisodeRecord(
         policy=policy_label,
         condition=condition,
