@@ -8,6 +8,7 @@ naming the field, the value received and what is expected.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -16,6 +17,9 @@ from recast_rl.validation import is_positive_int, require
 MemoryKind = Literal["shared", "layer_local", "none"]
 MEMORY_KINDS: tuple[str, ...] = ("shared", "layer_local", "none")
 DIVERGENCE_POLICIES: tuple[str, ...] = ("raise", "reset")
+KEY_NORMS: tuple[str, ...] = ("none", "l2", "rms")
+STEP_SIZE_FORMS: tuple[str, ...] = ("exp", "bounded")
+OUT_PROJ_INITS: tuple[str, ...] = ("default", "zero")
 
 
 def _positive_int(name: str, value: Any) -> None:
@@ -24,7 +28,13 @@ def _positive_int(name: str, value: Any) -> None:
 
 @dataclass
 class MemoryConfig:
-    """Fast-weight execution memory (paper Sec. 3.2-3.3)."""
+    """Fast-weight execution memory (paper Sec. 3.2-3.3).
+
+    The fields from ``inner_norm`` to ``weight_norm`` are the learning options of docs/policy.md
+    ("Memory options"); their defaults are the paper's equations, and each non-default value is a
+    named deviation (docs/paper_map.md). ``MEMORY_FLAVOURS`` bundles the combination the CPU main
+    job uses.
+    """
 
     width: int = 128
     """D: width of the slot features the memory reads and writes."""
@@ -44,14 +54,38 @@ class MemoryConfig:
     """Guard: ‖W_t - W_0‖ may not exceed this multiple of ‖W_0‖."""
     on_divergence: str = "raise"
     """What the guard does on a non-finite or drifting state: "raise" or "reset" (to W_0, counted)."""
+    inner_norm: bool = False
+    """f_W(x) = x + LN(MLP_W(x)) (the TTT-MLP form) instead of the paper's f_W(x) = MLP_W(x)."""
+    key_norm: str = "none"
+    """Keys and queries before f_W: "none" (paper), "l2" (unit norm) or "rms" (norm √M)."""
+    step_size: str = "exp"
+    """η = η_0·exp(ρ) ("exp", the paper; η_0 = ``base_lr``) or η = η_max·sigmoid(ρ) ("bounded")."""
+    max_lr: float = 1.0
+    """η_max of ``step_size="bounded"`` (η = η_max / 2 at init); unused by "exp"."""
+    w0_init: float = 1.0
+    """Scale of W_0's initial weights, in units of 1/√fan_in (1.0: unit gain, the default)."""
+    out_proj_init: str = "default"
+    """P^O's initial weights: "default" (nn.Linear's) or "zero" (the read adds nothing at init)."""
+    weight_norm: bool = False
+    """After each step, rescale every column of w1 and w2 (one hidden/output unit's incoming weights)
+    to the norm of the same column of W_0 (LaCT's weight norm)."""
 
     def __post_init__(self) -> None:
         for name in ("width", "num_sites", "memory_dim", "memory_hidden", "flow_gate_hidden"):
             _positive_int(f"memory.{name}", getattr(self, name))
-        require(self.base_lr > 0, "memory.base_lr", self.base_lr, "a positive float")
         require(self.max_drift_ratio > 0, "memory.max_drift_ratio", self.max_drift_ratio, "a positive float")
         require(self.on_divergence in DIVERGENCE_POLICIES, "memory.on_divergence", self.on_divergence,
                  f"one of {DIVERGENCE_POLICIES}")
+        for name in ("inner_norm", "weight_norm"):
+            require(isinstance(getattr(self, name), bool), f"memory.{name}", getattr(self, name), "true or false")
+        require(self.key_norm in KEY_NORMS, "memory.key_norm", self.key_norm, f"one of {KEY_NORMS}")
+        require(self.step_size in STEP_SIZE_FORMS, "memory.step_size", self.step_size, f"one of {STEP_SIZE_FORMS}")
+        require(self.out_proj_init in OUT_PROJ_INITS, "memory.out_proj_init", self.out_proj_init,
+                 f"one of {OUT_PROJ_INITS}")
+        for name in ("base_lr", "max_lr", "w0_init"):
+            value = getattr(self, name)
+            require(isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+                    and value > 0, f"memory.{name}", value, "a finite positive float")
 
 
 @dataclass
@@ -141,14 +175,25 @@ _PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 PRESETS: tuple[str, ...] = tuple(_PRESETS)
 
+# Memory flavours: named bundles of MemoryConfig options (docs/policy.md "Memory options"). "paper" is
+# the paper's equations; "fast" is the combination that learns the hard recall task at the CPU widths
+# (chosen by scripts/memory_sweep.py, table in docs/results.md).
+MEMORY_FLAVOURS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "fast": {"inner_norm": True},
+}
 
-def preset(name: str, memory_kind: str = "shared", **overrides: Any) -> PolicyConfig:
-    """Build a preset's config. ``overrides`` may name ``num_flow_steps`` or any field of
-    ``ExpertConfig`` / ``MemoryConfig`` (``width`` and the site count are set on both)."""
+
+def preset(name: str, memory_kind: str = "shared", memory_flavour: str = "paper", **overrides: Any) -> PolicyConfig:
+    """Build a preset's config. ``memory_flavour`` names a bundle of memory options
+    (``MEMORY_FLAVOURS``); ``overrides`` may name ``num_flow_steps`` or any field of ``ExpertConfig`` /
+    ``MemoryConfig`` (``width`` and the site count are set on both) and win over the flavour's."""
     if name not in _PRESETS:
         raise ValueError(f"preset={name!r} is unknown: expected one of {PRESETS}")
+    if memory_flavour not in MEMORY_FLAVOURS:
+        raise ValueError(f"memory_flavour={memory_flavour!r} is unknown: expected one of {tuple(MEMORY_FLAVOURS)}")
     expert = dict(_PRESETS[name]["expert"])
-    memory = dict(_PRESETS[name]["memory"])
+    memory = {**_PRESETS[name]["memory"], **MEMORY_FLAVOURS[memory_flavour]}
     top: dict[str, Any] = {}
     expert_fields = {f.name for f in dataclasses.fields(ExpertConfig)}
     memory_fields = {f.name for f in dataclasses.fields(MemoryConfig)}

@@ -98,18 +98,36 @@ class _FastWeightMemory(nn.Module):
         self.config = config
         d, j, m, hd = config.width, config.num_sites, config.memory_dim, config.memory_hidden
         self.state_prefix = state_prefix
+        scale = config.w0_init
         self.init_state = nn.ParameterDict({
-            "w1": nn.Parameter(torch.randn(*state_prefix, m, hd) / math.sqrt(m)),
+            "w1": nn.Parameter(torch.randn(*state_prefix, m, hd) * (scale / math.sqrt(m))),
             "b1": nn.Parameter(torch.zeros(*state_prefix, hd)),
-            "w2": nn.Parameter(torch.randn(*state_prefix, hd, m) / math.sqrt(hd)),
+            "w2": nn.Parameter(torch.randn(*state_prefix, hd, m) * (scale / math.sqrt(hd))),
             "b2": nn.Parameter(torch.zeros(*state_prefix, m)),
         })
         self.query_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.out_proj = nn.ModuleList(nn.Linear(m, d) for _ in range(j))
+        if config.out_proj_init == "zero":
+            for proj in self.out_proj:
+                nn.init.zeros_(proj.weight)
+                nn.init.zeros_(proj.bias)
         self.key_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.value_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.read_gate = nn.Parameter(torch.full((j,), float(config.read_gate_init)))
         self.num_guard_resets = 0
+        self._step_scale = 1.0
+
+    @property
+    def step_scale(self) -> float:
+        """Multiplies η; the training recipe's inner-lr warmup ramps it to 1 (deployment: always 1)."""
+        return self._step_scale
+
+    @step_scale.setter
+    def step_scale(self, value: float) -> None:
+        if not (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+                and value > 0):
+            raise ValueError(f"memory step_scale={value!r} is invalid: expected a finite positive float")
+        self._step_scale = float(value)
 
     # --- state -----------------------------------------------------------------------------------
     def state_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -144,8 +162,8 @@ class _FastWeightMemory(nn.Module):
     def read(self, h: Tensor, state: TensorDict, site: int) -> Tensor:
         """h~ = h + tanh(γ_j)·P^O_j f_W(P^Q_j LN(h)); h [*C, B, N, D], state [B]."""
         w1, b1, w2, b2 = self._site_state(state, site)
-        query = self.query_proj[site](_layer_norm(h))  # [*C, B, N, M]
-        recalled = fast_mlp(w1, b1, w2, b2, query.to(w1.dtype))  # [*C, B, N, M]
+        query = self._normalise_key(self.query_proj[site](_layer_norm(h)))  # [*C, B, N, M]
+        recalled = fast_mlp(w1, b1, w2, b2, query.to(w1.dtype), self.config.inner_norm)  # [*C, B, N, M]
         return h + torch.tanh(self.read_gate[site]) * self.out_proj[site](recalled.to(h.dtype))
 
     # --- write: Eq. 3 ----------------------------------------------------------------------------
@@ -158,7 +176,15 @@ class _FastWeightMemory(nn.Module):
         z = _layer_norm(write_features.detach().to(self.state_dtype))
         keys = torch.stack([self.key_proj[j](z[:, j]) for j in range(self.config.num_sites)], dim=1)
         values = torch.stack([self.value_proj[j](z[:, j]) for j in range(self.config.num_sites)], dim=1)
-        return keys, values
+        return self._normalise_key(keys), values
+
+    def _normalise_key(self, x: Tensor) -> Tensor:
+        """``memory.key_norm`` on keys and queries [..., M]: none, unit L2 norm, or RMS 1 (norm √M)."""
+        if self.config.key_norm == "l2":
+            return F.normalize(x, dim=-1)
+        if self.config.key_norm == "rms":
+            return F.rms_norm(x, x.shape[-1:])
+        return x
 
     @property
     def state_dtype(self) -> torch.dtype:
@@ -167,19 +193,39 @@ class _FastWeightMemory(nn.Module):
 
     @property
     def step_size(self) -> Tensor:
-        """η = η_0·exp(ρ)."""
-        return self.config.base_lr * torch.exp(self.log_lr)
+        """η = η_0·exp(ρ) (``step_size="exp"``) or η_max·sigmoid(ρ) ("bounded"), times ``step_scale``."""
+        if self.config.step_size == "bounded":
+            eta = self.config.max_lr * torch.sigmoid(self.log_lr)
+        else:
+            eta = self.config.base_lr * torch.exp(self.log_lr)
+        return eta if self.step_scale == 1.0 else eta * self.step_scale
 
     def update(self, state: TensorDict, write_features: Tensor, tau: Tensor) -> TensorDict:
         """One gradient step on the write loss, evaluated at the incoming state (Eq. 5)."""
         with torch.autocast(device_type=write_features.device.type, enabled=False):
             keys, values, weights = self._write_terms(write_features, tau)
             state32 = [state.get(name).to(self.state_dtype) for name in FAST_STATE_FIELDS]
-            grads = write_loss_grad(*state32, keys, values, weights)
+            grads = write_loss_grad(*state32, keys, values, weights, self.config.inner_norm)
             fields = {name: w - self._step_size_like(w) * g
                       for name, w, g in zip(FAST_STATE_FIELDS, state32, grads, strict=True)}
+            if self.config.weight_norm:
+                fields = self._project_to_init_norms(fields)
             next_state = TensorDict(fields, batch_size=state.batch_size, device=state.device)
         return self._guard(next_state)
+
+    def _project_to_init_norms(self, fields: dict[str, Tensor]) -> dict[str, Tensor]:
+        """``memory.weight_norm``: each column of w1 [B, *P, M, Hd] and w2 [B, *P, Hd, M] (one unit's
+        incoming weights) rescaled to the norm of the same column of W_0; biases unchanged."""
+        projected = dict(fields)
+        for name in ("w1", "w2"):
+            target = self.init_state[name].norm(dim=-2, keepdim=True)  # [*P, 1, F]
+            if bool((target == 0).any()):
+                raise ValueError(
+                    f"memory.weight_norm=True needs every column of W_0's {name} to have a non-zero norm: "
+                    f"{int((target == 0).sum())} column(s) of init_state[{name!r}] are all zero")
+            current = fields[name].norm(dim=-2, keepdim=True)  # [B, *P, 1, F]
+            projected[name] = fields[name] * (target / current)
+        return projected
 
     def write_loss(self, state: TensorDict, write_features: Tensor, tau: Tensor) -> Tensor:
         """L^write per env [B] (per env and site [B, J] for the layer-local memory), by autograd-able ops.
@@ -188,7 +234,7 @@ class _FastWeightMemory(nn.Module):
         """
         keys, values, weights = self._write_terms(write_features, tau)
         fields = (state.get(name).to(self.state_dtype) for name in FAST_STATE_FIELDS)
-        return write_loss(*fields, keys, values, weights)
+        return write_loss(*fields, keys, values, weights, self.config.inner_norm)
 
     def _write_terms(self, write_features: Tensor, tau: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         raise NotImplementedError

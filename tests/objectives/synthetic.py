@@ -11,6 +11,7 @@ import torch
 from tensordict import NonTensorStack, TensorDict
 
 from recast_rl import keys
+from recast_rl.model import flow
 
 ACTION_DIM = 2
 TASK_STATE_DIM = 1
@@ -59,3 +60,19 @@ def cue_windows(batch: int, window: int, horizon: int, generator: torch.Generato
     if window == 1 and every_frame:
         chunk.zero_()
     return make_windows(task_state, chunk), cue
+
+
+def cue_blind_floor(num_entries: int, samples: int = 400_000) -> float:
+    """E‖A - E[A | A^τ, τ]‖² / ((1-τ)²·num_entries) for A = ±1 (all entries), the best a cue-blind v can do.
+
+    With u* = (A - A^τ)/(1 - τ), the best cue-blind velocity is (E[A | A^τ] - A^τ)/(1 - τ); E[A | A^τ]
+    follows from the two Gaussians A^τ ~ N(±τ, (1 - τ)²).
+    """
+    gen = torch.Generator().manual_seed(0)
+    tau = flow.sample_flow_time((samples,), generator=gen).double()  # [S]
+    cue = torch.randint(0, 2, (samples,), generator=gen).double() * 2 - 1  # [S]
+    noise = torch.randn(samples, num_entries, generator=gen, dtype=torch.float64)  # [S, E]
+    x = (1 - tau[:, None]) * noise + tau[:, None] * cue[:, None]  # A^τ [S, E]
+    var = (1 - tau).pow(2).clamp(min=1e-12)  # [S]
+    posterior_mean = torch.tanh(tau * x.sum(-1) / var)  # E[cue | A^τ] [S]
+    return float(((cue - posterior_mean).pow(2) / var).mean())

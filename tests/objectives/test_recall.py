@@ -21,10 +21,9 @@ import logging
 import pytest
 import torch
 
-from recast_rl.model import flow
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy
-from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_windows
+from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_floor, cue_windows
 
 logger = logging.getLogger(__name__)
 
@@ -48,22 +47,6 @@ def _train(memory: str, seed: int = 0) -> RecastPolicy:
     return policy
 
 
-def cue_blind_floor(num_entries: int = H * ACTION_DIM, samples: int = 400_000) -> float:
-    """E‖A - E[A | A^τ, τ]‖² / ((1-τ)²·num_entries) for A = ±1 (all entries), the best a cue-blind v can do.
-
-    With u* = (A - A^τ)/(1 - τ), the best cue-blind velocity is (E[A | A^τ] - A^τ)/(1 - τ); E[A | A^τ]
-    follows from the two Gaussians A^τ ~ N(±τ, (1 - τ)²).
-    """
-    gen = torch.Generator().manual_seed(0)
-    tau = flow.sample_flow_time((samples,), generator=gen).double()  # [S]
-    cue = torch.randint(0, 2, (samples,), generator=gen).double() * 2 - 1  # [S]
-    noise = torch.randn(samples, num_entries, generator=gen, dtype=torch.float64)  # [S, E]
-    x = (1 - tau[:, None]) * noise + tau[:, None] * cue[:, None]  # A^τ [S, E]
-    var = (1 - tau).pow(2).clamp(min=1e-12)  # [S]
-    posterior_mean = torch.tanh(tau * x.sum(-1) / var)  # E[cue | A^τ] [S]
-    return float(((cue - posterior_mean).pow(2) / var).mean())
-
-
 @torch.no_grad()
 def _last_frame_loss(policy: RecastPolicy, gap: int, write_source: str = "noised") -> float:
     """Last-frame loss on 128 held-out windows whose decision frame lies ``gap`` frames after the cue."""
@@ -85,7 +68,7 @@ def shared_policy():
 
 @pytest.mark.slow
 def test_shared_memory_recalls_the_frame_zero_cue_at_the_last_frame(shared_policy, record_property):
-    shared, floor = _last_frame_loss(shared_policy, WINDOW - 1), cue_blind_floor()
+    shared, floor = _last_frame_loss(shared_policy, WINDOW - 1), cue_blind_floor(H * ACTION_DIM)
     logger.info("last-frame loss at T=%d: shared %.4f, cue-blind floor %.4f (ratio %.3f)", WINDOW, shared, floor,
                 shared / floor)
     record_property("last_frame_loss", {"shared": shared, "cue_blind_floor": floor})
@@ -95,7 +78,7 @@ def test_shared_memory_recalls_the_frame_zero_cue_at_the_last_frame(shared_polic
 @pytest.mark.slow
 def test_recall_is_retained_beyond_the_training_window(shared_policy, record_property):
     """Trained on T=4 windows, evaluated with 4, 8 and 16 frames between cue and decision."""
-    floor = cue_blind_floor()
+    floor = cue_blind_floor(H * ACTION_DIM)
     figures = {}
     for gap in GAPS:
         figures[("noised", gap)] = _last_frame_loss(shared_policy, gap)

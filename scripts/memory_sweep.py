@@ -1,0 +1,180 @@
+"""Memory options on the synthetic recall task: one table of option sets x seeds (issue 11).
+
+    python scripts/memory_sweep.py --sets paper,inner_norm --seeds 0,1,2 --window 4 --steps 1500 \
+        --preset small --out runs/sweep/small_T4.jsonl       # appends one JSON line per run (resumable)
+    python scripts/memory_sweep.py --table runs/sweep/small_T4.jsonl   # the Markdown table of a results file
+
+The task (``tests/objectives/synthetic.py``, ``cue_windows(every_frame=False)``): frame 0's task state
+shows a ±1 cue, later frames show 0, and only the last frame's action chunk (the cue everywhere)
+depends on it; earlier chunks are 0. A cue-blind predictor cannot beat the Bayes floor
+(``cue_blind_floor``); Matched Base is trained as the control (set ``none``).
+
+Per run: the held-out last-frame loss every ``--eval-every`` steps (128 windows, fixed noise), the
+final loss as a fraction of the floor, the first step at which it fell below 10 % of the floor,
+the largest ‖W_t − W_0‖/‖W_0‖ seen at evaluation, the guard's trips (``on_divergence="reset"``, so a
+trip is counted instead of raised) and the wall time. Models trained on T = 4 are also evaluated
+with 4, 8 and 16 frames between cue and decision (``--retention``). One thread per process: run two
+processes side by side on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the synthetic data
+from recast_rl.config import MEMORY_FLAVOURS
+from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.policy import RecastPolicy
+from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_floor, cue_windows
+
+logger = logging.getLogger("memory_sweep")
+
+# name -> (memory kind, MemoryConfig overrides, schedule). Schedules: "window" curriculum T = 2 -> 4 -> T
+# over the first 600 steps; "warmup": inner-lr warmup from 0.1 over 300 steps.
+OPTION_SETS: dict[str, tuple[str, dict, dict]] = {
+    "none": ("none", {}, {}),
+    "paper": ("shared", {}, {}),
+    "paper_lr1": ("shared", {"base_lr": 1.0}, {}),
+    "inner_norm": ("shared", {"inner_norm": True}, {}),
+    "inner_norm_rms": ("shared", {"inner_norm": True, "key_norm": "rms"}, {}),
+    "inner_norm_bounded": ("shared", {"inner_norm": True, "step_size": "bounded", "max_lr": 1.0}, {}),
+    "inner_norm_rms_bounded": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded",
+                                          "max_lr": 1.0}, {}),
+    "inner_norm_gate": ("shared", {"inner_norm": True, "read_gate_init": 0.5, "out_proj_init": "zero"}, {}),
+    "rms_bounded_wn": ("shared", {"key_norm": "rms", "step_size": "bounded", "max_lr": 1.0, "weight_norm": True,
+                                  "out_proj_init": "zero", "read_gate_init": 0.5}, {}),
+    "inner_norm_curriculum": ("shared", {"inner_norm": True}, {"window": True, "warmup": True}),
+    **{f"flavour_{name}": ("shared", dict(options), {}) for name, options in MEMORY_FLAVOURS.items()},
+}
+
+
+def window_at(step: int, final: int, curriculum: bool) -> int:
+    """T of the windows at ``step``: the final T, or 2 -> 4 -> final over the first 600 steps."""
+    if not curriculum:
+        return final
+    return min(final, 2 if step <= 300 else 4 if step <= 600 else final)
+
+
+@torch.no_grad()
+def evaluate(policy: RecastPolicy, window: int, horizon: int) -> tuple[float, float]:
+    """Held-out last-frame loss and the largest drift ratio over the windows' states."""
+    windows, _ = cue_windows(128, window, horizon, torch.Generator().manual_seed(12345))
+    loss = SequentialFlowMatchingLoss(policy, replicas=4, generator=torch.Generator().manual_seed(99))
+    steps = loss.unroll(windows)
+    drift_ratio = 0.0
+    if policy.memory.has_state:
+        init_norm = float(torch.sqrt(sum(w.pow(2).sum() for w in policy.memory.init_state.values())))
+        drift_ratio = max(float(policy.memory.drift(step.state).max()) / init_norm for step in steps)
+    from recast_rl.objectives import reduce_frame_losses
+    return float(reduce_frame_losses(steps, windows)["loss_last_frame"]), drift_ratio
+
+
+def run(name: str, seed: int, args: argparse.Namespace) -> dict:
+    kind, overrides, schedule = OPTION_SETS[name]
+    torch.manual_seed(seed)
+    policy = RecastPolicy.from_preset(args.preset, kind, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
+                                      on_divergence="reset", **overrides)
+    horizon = policy.config.expert.chunk_size
+    floor = cue_blind_floor(horizon * ACTION_DIM)
+    data = torch.Generator().manual_seed(seed)
+    loss = SequentialFlowMatchingLoss(policy, replicas=2, generator=torch.Generator().manual_seed(seed))
+    optimizer = torch.optim.Adam(policy.parameters(), lr=args.lr)
+    start, first_below, max_drift, curve = time.time(), None, 0.0, []
+    for step in range(1, args.steps + 1):
+        if schedule.get("warmup") and policy.memory.has_state:
+            policy.memory.step_scale = min(1.0, 0.1 + 0.9 * step / 300)
+        windows, _ = cue_windows(args.batch, window_at(step, args.window, schedule.get("window", False)), horizon,
+                                 data)
+        optimizer.zero_grad()
+        loss(windows)["loss_flow"].backward()
+        optimizer.step()
+        if step % args.eval_every == 0 or step == args.steps:
+            value, drift = evaluate(policy, args.window, horizon)
+            max_drift = max(max_drift, drift)
+            curve.append((step, value / floor))
+            if first_below is None and value < 0.1 * floor:
+                first_below = step
+            logger.info("%s seed %d T=%d step %d: last-frame %.4f (%.3f of floor), drift %.2f, trips %d, %.0fs",
+                        name, seed, args.window, step, value, value / floor, drift,
+                        getattr(policy.memory, "num_guard_resets", 0), time.time() - start)
+    record = {"set": name, "seed": seed, "preset": args.preset, "window": args.window, "steps": args.steps,
+              "floor": floor, "final_ratio": curve[-1][1], "first_below_10pct": first_below,
+              "max_drift_ratio": max_drift, "guard_trips": getattr(policy.memory, "num_guard_resets", 0),
+              "seconds": round(time.time() - start, 1), "curve": curve}
+    if args.retention:
+        record["retention"] = {gap: evaluate(policy, gap + 1, horizon)[0] / floor for gap in (4, 8, 16)}
+    return record
+
+
+def table(path: Path) -> str:
+    """Markdown: one row per (set, T), seeds side by side."""
+    rows: dict[tuple, list[dict]] = {}
+    for line in path.read_text().splitlines():
+        record = json.loads(line)
+        rows.setdefault((record["set"], record["preset"], record["window"], record["steps"]), []).append(record)
+    out = ["| option set | preset | T | steps | last-frame loss / floor (per seed) | first step < 10 % | "
+           "max drift ratio | guard trips | retention @4/8/16 (seed 0) | s per run |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for (name, preset_name, window, steps), records in rows.items():
+        records.sort(key=lambda r: r["seed"])
+        ratios = " / ".join(f"{r['final_ratio']:.3f}" for r in records)
+        firsts = " / ".join(str(r["first_below_10pct"] or "-") for r in records)
+        drift = max(r["max_drift_ratio"] for r in records)
+        trips = sum(r["guard_trips"] for r in records)
+        retention = records[0].get("retention")
+        ret = " / ".join(f"{retention[g]:.3f}" for g in ("4", "8", "16")) if retention else "-"
+        secs = sum(r["seconds"] for r in records) / len(records)
+        out.append(f"| {name} | {preset_name} | {window} | {steps} | {ratios} | {firsts} | {drift:.2f} | {trips} | "
+                   f"{ret} | {secs:.0f} |")
+    return "\n".join(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sets", default="paper,inner_norm", help=f"comma list of {sorted(OPTION_SETS)}")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--preset", default="small")
+    parser.add_argument("--window", type=int, default=4)
+    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--lr", type=float, default=3e-3)
+    parser.add_argument("--eval-every", type=int, default=100)
+    parser.add_argument("--retention", action="store_true", help="also evaluate gaps 4/8/16 at the end")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path)
+    parser.add_argument("--table", type=Path, help="print the table of a results file and exit")
+    args = parser.parse_args()
+    if args.table:
+        print(table(args.table))
+        return
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    torch.set_num_threads(args.threads)
+    unknown = [s for s in args.sets.split(",") if s not in OPTION_SETS]
+    if unknown:
+        parser.error(f"--sets: unknown option sets {unknown}: expected names from {sorted(OPTION_SETS)}")
+    done = set()
+    if args.out and args.out.exists():
+        done = {(r["set"], r["seed"], r["preset"], r["window"], r["steps"])
+                for r in map(json.loads, args.out.read_text().splitlines())}
+    for name in args.sets.split(","):
+        for seed in map(int, args.seeds.split(",")):
+            if (name, seed, args.preset, args.window, args.steps) in done:
+                continue
+            record = run(name, seed, args)
+            if args.out:
+                args.out.parent.mkdir(parents=True, exist_ok=True)
+                with args.out.open("a") as f:
+                    f.write(json.dumps(record) + "\n")
+    if args.out:
+        print(table(args.out))
+
+
+if __name__ == "__main__":
+    main()
