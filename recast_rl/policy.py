@@ -83,12 +83,15 @@ class RecastPolicy(TensorDictModuleBase):
     @classmethod
     def from_preset(cls, name: str, memory: str = "shared", *, action_dim: int,
                     cameras: tuple[str, ...] = (), image_size: tuple[int, int] = (64, 64),
-                    proprio_dim: int = 0, task_state_dim: int = 0, **overrides: Any) -> RecastPolicy:
-        """Build offline with the small default encoder; observation sizes as given."""
+                    proprio_dim: int = 0, task_state_dim: int = 0, encoder_overrides: Mapping[str, Any] | None = None,
+                    **overrides: Any) -> RecastPolicy:
+        """Build offline with the small default encoder; observation sizes as given.
+
+        ``encoder_overrides`` sets other ``SmallEncoderConfig`` fields (e.g. ``{"state_token": "joint"}``)."""
         config = preset(name, memory_kind=memory, action_dim=action_dim, **overrides)
         encoder = SmallVisionLanguageEncoder(SmallEncoderConfig(
             token_dim=config.expert.context_dim, cameras=tuple(cameras), image_size=tuple(image_size),
-            proprio_dim=proprio_dim, task_state_dim=task_state_dim))
+            proprio_dim=proprio_dim, task_state_dim=task_state_dim, **dict(encoder_overrides or {})))
         return cls(config, encoder)
 
     @classmethod

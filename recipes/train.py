@@ -40,6 +40,7 @@ from recast_rl.train.distributed import (
 from recast_rl.train.optim import make_ema, make_optimizer, make_scheduler
 from recast_rl.train.rng import capture_rng, restore_rng
 from recast_rl.train.run_dir import RunDir
+from recast_rl.train.schedules import InnerLrWarmup, WindowSchedule
 from recast_rl.train.setup import (
     episode_groups,
     freeze_unused_parameters,
@@ -54,7 +55,7 @@ from recast_rl.train.setup import (
 logger = logging.getLogger("train")
 
 #: config entries a resumed run may change (everything else must equal the saved config)
-RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval")
+RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval", "threads")
 VAL_SEED_OFFSET = 7_777
 
 
@@ -138,6 +139,7 @@ class Validator:
 def main(cfg: DictConfig) -> None:
     if cfg.precision not in ("fp32", "bf16"):
         raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
+    set_threads(cfg.threads)
     info = init_distributed(cfg.device)
     logging.basicConfig(level=cfg.log_level if info.is_main else logging.WARNING, force=True,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -163,7 +165,10 @@ def main(cfg: DictConfig) -> None:
 
     # policy sized from the store, EMA copy
     overrides = OmegaConf.to_container(cfg.policy_overrides, resolve=True)
-    policy = policy_for_store(store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size, **overrides)
+    policy = policy_for_store(store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size,
+                              memory_flavour=cfg.memory_flavour,
+                              encoder_overrides=OmegaConf.to_container(cfg.encoder_overrides, resolve=True),
+                              **overrides)
     norm = install_normalization(policy, store, train_episodes)
     policy.to(device)
     ema = make_ema(policy, cfg.ema.decay, warmup=cfg.ema.warmup)
@@ -177,9 +182,14 @@ def main(cfg: DictConfig) -> None:
     # data and noise RNGs: rank-offset seeds (each rank samples its own windows)
     generators = {"data": torch.Generator().manual_seed(info.seed(cfg.seed)),
                   "noise": torch.Generator(device=device).manual_seed(info.seed(cfg.seed) + 1)}
-    train_data = window_data(store, policy, window=cfg.recipe.window, batch_size=cfg.batch_size, stride=stride,
-                             anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
-                             episodes=train_episodes, generator=generators["data"], balance_by=balance_by)
+    window_schedule = WindowSchedule.parse(OmegaConf.to_container(cfg.window_schedule, resolve=True)
+                                           if cfg.window_schedule is not None else None, cfg.recipe.window)
+    inner_lr_warmup = InnerLrWarmup(cfg.memory_schedule.inner_lr_warmup_steps,
+                                    cfg.memory_schedule.inner_lr_warmup_start)
+    train_data = {t: window_data(store, policy, window=t, batch_size=cfg.batch_size, stride=stride,
+                                 anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
+                                 episodes=train_episodes, generator=generators["data"], balance_by=balance_by)
+                  for t in window_schedule.windows}  # one window buffer per T of the curriculum
 
     # loss; parameters the loss never reaches are frozen (a probe batch with its own RNGs), then optimiser
     def make_loss(generator: torch.Generator) -> SequentialFlowMatchingLoss:
@@ -247,10 +257,12 @@ def main(cfg: DictConfig) -> None:
 
     bar = tqdm(total=cfg.steps, initial=start_step, desc="train", unit="step",
                disable=not (cfg.progress and info.is_main))
-    frames_per_step = cfg.batch_size * cfg.recipe.window * info.world_size  # all ranks
     tick, tick_step = time.perf_counter(), start_step
     for step in range(start_step + 1, cfg.steps + 1):
-        windows = train_data.sample().to(device)  # [B, T]
+        window = window_schedule.window_at(step)
+        if policy.memory.has_state:
+            policy.memory.step_scale = inner_lr_warmup.scale_at(step)
+        windows = train_data[window].sample().to(device)  # [B, T]
         with autocast():
             loss = train_loss(windows)["loss_flow"]
         optimizer.zero_grad(set_to_none=True)
@@ -265,6 +277,7 @@ def main(cfg: DictConfig) -> None:
             value = float(mean_over_ranks(info, loss.detach()))
             if info.is_main:
                 history.train.append((step, value))
+                frames_per_step = cfg.batch_size * window * info.world_size  # all ranks
                 rate = frames_per_step * (step - tick_step) / max(time.perf_counter() - tick, 1e-9)
                 if log is not None:
                     log.log_scalar("train/loss", value, step=step)
@@ -311,6 +324,15 @@ def closed_loop(cfg: DictConfig, policy, log, step: int) -> None:
                 cfg.eval.episodes, cfg.env)
     if log is not None:
         log.log_scalar("eval/success_rate", result["success_rate"], step=step)
+
+
+def set_threads(threads: int | None) -> None:
+    """``threads=``: torch's intra-op threads for this process (null keeps torch's default)."""
+    if threads is None:
+        return
+    if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
+        raise ValueError(f"threads={threads!r} is invalid: expected an int >= 1 or null")
+    torch.set_num_threads(threads)
 
 
 def run_label(cfg: DictConfig) -> str:

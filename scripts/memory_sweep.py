@@ -51,6 +51,15 @@ OPTION_SETS: dict[str, tuple[str, dict, dict]] = {
     "rms_bounded_wn": ("shared", {"key_norm": "rms", "step_size": "bounded", "max_lr": 1.0, "weight_norm": True,
                                   "out_proj_init": "zero", "read_gate_init": 0.5}, {}),
     "inner_norm_curriculum": ("shared", {"inner_norm": True}, {"window": True, "warmup": True}),
+    # a strong read path at init: tanh(γ) = 0.76 and η = 1.5 (measured cue -> last velocity 6e-2 of ‖v‖ at
+    # init at the small widths, vs 2e-5 for the paper's equations)
+    "strong": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 3.0,
+                          "read_gate_init": 1.0}, {}),
+    "strong_no_inner_norm": ("shared", {"key_norm": "rms", "step_size": "bounded", "max_lr": 3.0,
+                                        "read_gate_init": 1.0}, {}),
+    "strong_wn": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 3.0,
+                             "read_gate_init": 1.0, "weight_norm": True}, {}),
+    "paper_gate1": ("shared", {"read_gate_init": 1.0}, {}),
     **{f"flavour_{name}": ("shared", dict(options), {}) for name, options in MEMORY_FLAVOURS.items()},
 }
 
@@ -105,6 +114,7 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
                         name, seed, args.window, step, value, value / floor, drift,
                         getattr(policy.memory, "num_guard_resets", 0), time.time() - start)
     record = {"set": name, "seed": seed, "preset": args.preset, "window": args.window, "steps": args.steps,
+              "lr": args.lr, "batch": args.batch,
               "floor": floor, "final_ratio": curve[-1][1], "first_below_10pct": first_below,
               "max_drift_ratio": max_drift, "guard_trips": getattr(policy.memory, "num_guard_resets", 0),
               "seconds": round(time.time() - start, 1), "curve": curve}
@@ -118,11 +128,12 @@ def table(path: Path) -> str:
     rows: dict[tuple, list[dict]] = {}
     for line in path.read_text().splitlines():
         record = json.loads(line)
-        rows.setdefault((record["set"], record["preset"], record["window"], record["steps"]), []).append(record)
-    out = ["| option set | preset | T | steps | last-frame loss / floor (per seed) | first step < 10 % | "
+        key = (record["set"], record["preset"], record["window"], record["steps"], record.get("lr", 3e-3))
+        rows.setdefault(key, []).append(record)
+    out = ["| option set | preset | T | steps | Adam lr | last-frame loss / floor (per seed) | first step < 10 % | "
            "max drift ratio | guard trips | retention @4/8/16 (seed 0) | s per run |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
-    for (name, preset_name, window, steps), records in rows.items():
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (name, preset_name, window, steps, lr), records in rows.items():
         records.sort(key=lambda r: r["seed"])
         ratios = " / ".join(f"{r['final_ratio']:.3f}" for r in records)
         firsts = " / ".join(str(r["first_below_10pct"] or "-") for r in records)
@@ -131,8 +142,8 @@ def table(path: Path) -> str:
         retention = records[0].get("retention")
         ret = " / ".join(f"{retention[g]:.3f}" for g in ("4", "8", "16")) if retention else "-"
         secs = sum(r["seconds"] for r in records) / len(records)
-        out.append(f"| {name} | {preset_name} | {window} | {steps} | {ratios} | {firsts} | {drift:.2f} | {trips} | "
-                   f"{ret} | {secs:.0f} |")
+        out.append(f"| {name} | {preset_name} | {window} | {steps} | {lr:g} | {ratios} | {firsts} | {drift:.2f} | "
+                   f"{trips} | {ret} | {secs:.0f} |")
     return "\n".join(out)
 
 
@@ -161,11 +172,11 @@ def main() -> None:
         parser.error(f"--sets: unknown option sets {unknown}: expected names from {sorted(OPTION_SETS)}")
     done = set()
     if args.out and args.out.exists():
-        done = {(r["set"], r["seed"], r["preset"], r["window"], r["steps"])
+        done = {(r["set"], r["seed"], r["preset"], r["window"], r["steps"], r.get("lr", 3e-3))
                 for r in map(json.loads, args.out.read_text().splitlines())}
     for name in args.sets.split(","):
         for seed in map(int, args.seeds.split(",")):
-            if (name, seed, args.preset, args.window, args.steps) in done:
+            if (name, seed, args.preset, args.window, args.steps, args.lr) in done:
                 continue
             record = run(name, seed, args)
             if args.out:

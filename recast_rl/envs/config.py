@@ -66,6 +66,9 @@ class EnvConfig:
     pad_to: dict[str, int] = field(default_factory=dict)
     """Zero-pad low-dim observations to these widths, e.g. ``{"task_state": 32}``: what
     ``collect_demos pad_to=...`` did to a multi-task store, so a policy trained on it sees the same widths."""
+    privileged_progress: bool = False
+    """Button tasks only: the task state also holds the task's progress (one-hot of the correct presses
+    so far). The privileged "oracle" arm's env; a leak the whitelist forbids, so off everywhere else."""
     pad_offset: dict[str, int] = field(default_factory=dict)
     """First padded column of each ``pad_to`` field (default 0). Tasks whose ``task_state`` means different
     things (PushCube's poses, the button tasks' layout) take disjoint columns, so no column mixes meanings
@@ -100,6 +103,13 @@ class EnvConfig:
         )
         _expect(isinstance(self.control_mode, str), "control_mode", self.control_mode, "a str")
         _expect(isinstance(self.task_kwargs, dict), "task_kwargs", self.task_kwargs, "a mapping")
+        _expect(isinstance(self.privileged_progress, bool), "privileged_progress", self.privileged_progress,
+                "true or false")
+        if self.privileged_progress:
+            _expect("privileged_progress" not in self.task_kwargs, "task_kwargs", self.task_kwargs,
+                    "no 'privileged_progress' key (set EnvConfig.privileged_progress instead)")
+            _expect(self.backend != SO101_SIM, "privileged_progress", self.privileged_progress,
+                    f"false with backend {SO101_SIM!r} (the oracle arm runs the Panda button tasks)")
         self.pad_to = dict(self.pad_to)
         _expect(
             set(self.pad_to) <= set(PADDABLE) and all(is_positive_int(w) for w in self.pad_to.values()),
@@ -125,6 +135,10 @@ class EnvConfig:
                 self.instructions,
                 f"one text with backend {SO101_SIM!r} (SO101Env's fallback; the SO-101 tasks write their own)",
             )
+
+    def make_kwargs(self) -> dict[str, Any]:
+        """The task constructor's keyword arguments: ``task_kwargs``, plus ``privileged_progress`` when set."""
+        return {**self.task_kwargs, **({"privileged_progress": True} if self.privileged_progress else {})}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvConfig:

@@ -16,9 +16,15 @@ balance: none          # none: windows uniform over all frames | task: each task
 policy: small          # preset: tiny | small | paper
 memory: shared         # shared (RecastVLA) | layer_local (App. A.2 control) | none (Matched Base)
 chunk_size: null       # H; null: the store's H (another value than the store's is refused)
+memory_flavour: paper  # paper: the paper's memory equations | fast: the CPU flavour (config.MEMORY_FLAVOURS, docs/policy.md)
 policy_overrides: {}   # extra preset fields, e.g. +policy_overrides.num_blocks=2 on the command line
+encoder_overrides: {}  # SmallEncoderConfig fields, e.g. +encoder_overrides.state_token=joint (docs/backbone.md)
 
 # window, stride, anchor, strict_length, replicas, write_source, burn_in: set by the recipe group
+window_schedule: null  # window-length curriculum [[first_step, T], ...], e.g. [[0,2],[300,4]]; null: the recipe's T
+memory_schedule:
+  inner_lr_warmup_steps: 0    # ramp the memory's step size eta from start x eta to eta over these steps; 0: off
+  inner_lr_warmup_start: 0.1
 batch_size: 8          # windows per optimiser step (per rank under torchrun)
 steps: 1000            # optimiser steps
 optim:
@@ -35,6 +41,7 @@ ema:
 precision: fp32        # fp32 | bf16 (autocast; the memory update stays fp32)
 seed: 0
 device: cpu            # cpu | cuda (cuda:LOCAL_RANK under torchrun)
+threads: 1             # torch intra-op threads of this process (null: torch's default; 1 lets two runs share 2 cores)
 find_unused_parameters: false  # DDP option
 
 out_dir: ???           # run directory: config.yaml, logs/, checkpoints/{last,best}, curves.json, curves.png

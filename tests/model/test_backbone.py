@@ -190,11 +190,32 @@ def test_small_rejects_undeclared_inputs():
         ({"cameras": ["a", "a"]}, "cameras"),
         ({"proprio_dim": -1}, "proprio_dim"),
         ({"vocab_size": 2}, "vocab_size"),
+        ({"state_token": "concat"}, "state_token='concat' is invalid: expected one of"),
     ],
 )
 def test_small_config_rejects_bad_values(kwargs, field):
     with pytest.raises(ValueError, match=field):
         SmallEncoderConfig(**kwargs)
+
+
+def test_joint_state_token_is_one_token_from_both_vectors():
+    torch.manual_seed(0)
+    kwargs = dict(token_dim=32, cameras=(), proprio_dim=5, task_state_dim=3, vocab_size=512, text_heads=4)
+    separate = SmallVisionLanguageEncoder(SmallEncoderConfig(**kwargs)).eval()
+    joint = SmallVisionLanguageEncoder(SmallEncoderConfig(**kwargs, state_token="joint")).eval()
+    assert joint.proprio_token is None and joint.task_state_token is None
+    ids, mask = joint.tokenize([SHORT, LONG])
+    g = torch.Generator().manual_seed(1)
+    proprio, task_state = torch.randn(2, 5, generator=g), torch.randn(2, 3, generator=g)
+    tokens, out_mask = joint(None, proprio, task_state, ids, mask)
+    assert tokens.shape[1] == joint.num_tokens(ids.shape[1]) == separate.num_tokens(ids.shape[1]) - 1
+    assert out_mask[:, 0].all()
+    # the one state token depends on both vectors; the text tokens on neither
+    other, _ = joint(None, proprio, task_state + 1.0, ids, mask)
+    assert not torch.allclose(other[:, 0], tokens[:, 0])
+    torch.testing.assert_close(other[:, 1:], tokens[:, 1:])
+    other, _ = joint(None, proprio + 1.0, task_state, ids, mask)
+    assert not torch.allclose(other[:, 0], tokens[:, 0])
 
 
 def test_small_config_is_plain_values():

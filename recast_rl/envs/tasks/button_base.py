@@ -57,6 +57,8 @@ HIDDEN_Z = -1.0  # z where objects not in the scene right now are parked (under 
 CAMERA_EYE = (0.25, 0.0, 0.22)  # base camera: in front of the row, looking back at the buttons and the arm
 CAMERA_TARGET = (-0.02, 0.0, 0.03)
 
+PRIVILEGED_PROGRESS_FIELD = "privileged_progress"  # task_state field of the oracle arm's env only
+
 DEFAULT_COLORS = ("orange", "blue")  # the buttons of ButtonSequence / ButtonCount unless ``colors=`` says otherwise
 
 # --- timing (policy calls of H env steps) --------------------------------------------------------
@@ -96,6 +98,8 @@ class ButtonTaskEnv(BaseEnv):
 
     Args:
         colors: button colours, one button each (2 or 3 of ``PALETTE``).
+        privileged_progress: append the one-hot of the correct presses so far to the task state (the
+            oracle arm's upper bound, ``EnvConfig.privileged_progress``); a leak, so off everywhere else.
         chunk_size: the policy's action-chunk length H; the success hold is ``HOLD_CALLS * H`` steps.
         robot_init_qpos_noise: std of the rest-pose joint noise (ManiSkill's table scene).
     """
@@ -119,8 +123,14 @@ class ButtonTaskEnv(BaseEnv):
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         robot_uids: str = "panda",
         robot_init_qpos_noise: float = 0.02,
+        privileged_progress: bool = False,
         **kwargs: Any,
     ) -> None:
+        if not isinstance(privileged_progress, bool):
+            raise ValueError(f"privileged_progress={privileged_progress!r} is invalid: expected true or false")
+        self.privileged_progress = privileged_progress
+        if privileged_progress:  # the oracle arm's env: progress is a leak the whitelist forbids everywhere else
+            self.TASK_STATE_FIELDS = (*self.TASK_STATE_FIELDS, PRIVILEGED_PROGRESS_FIELD)
         self.colors = validate_colors(colors)
         if not 2 <= len(self.colors) <= 3:
             raise ValueError(f"colors must name 2 or 3 buttons, got {len(self.colors)}: {self.colors}")
@@ -379,6 +389,9 @@ class ButtonTaskEnv(BaseEnv):
             "button_pos": self._button_pos[..., :2].reshape(e, -1),  # [E, N*2]
             "button_color": self._button_color_onehot.expand(e, -1, -1).reshape(e, -1),  # [E, N*P]
             "program": program_onehot.reshape(e, -1),  # [E, L*N]
+            # privileged (``privileged_progress=True`` only): correct presses so far, one-hot [E, L+1]
+            PRIVILEGED_PROGRESS_FIELD: torch.nn.functional.one_hot(
+                self._progress.clamp(max=MAX_PROGRAM_LENGTH).to(self.device), MAX_PROGRAM_LENGTH + 1).float(),
         }
 
     def _task_state_dict(self) -> dict[str, torch.Tensor]:

@@ -10,7 +10,9 @@ Token layout (T = n_cameras·grid² + [proprio] + [task_state] + L)::
 - Instruction: ``WordHashTokenizer`` ids -> embedding + learned position embedding -> a few
   pre-norm transformer layers whose attention ignores padding (so a valid token's output does not
   depend on how far its batch is padded).
-- Proprio / task state: one token each from a 2-layer MLP.
+- Proprio / task state: one token each from a 2-layer MLP (``state_token="separate"``), or one token
+  from a 2-layer MLP over their concatenation (``"joint"``: the MLP can form differences such as
+  button position minus TCP position directly, instead of through cross-attention over two tokens).
 - A final LayerNorm over all tokens; padded positions are set to zero and masked False.
 """
 
@@ -55,6 +57,8 @@ class SmallEncoderConfig:
     """Transformer layers over the instruction tokens (0 = embeddings only)."""
     text_heads: int = 4
     """Attention heads of those layers; must divide token_dim."""
+    state_token: str = "separate"
+    """"separate": one token for proprio and one for the task state; "joint": one token from both."""
 
     def __post_init__(self) -> None:
         # Configs arrive from YAML/JSON as lists: normalise to tuples before checking.
@@ -82,12 +86,17 @@ class SmallEncoderConfig:
             )
         if self.vocab_size <= 2:
             raise ValueError(f"vocab_size: expected > 2 (pad and start ids are reserved), got {self.vocab_size}")
+        if self.state_token not in STATE_TOKENS:
+            raise ValueError(f"state_token={self.state_token!r} is invalid: expected one of {STATE_TOKENS}")
         if self.token_dim % self.text_heads:
             raise ValueError(f"text_heads: expected a divisor of token_dim={self.token_dim}, got {self.text_heads}")
 
     def to_dict(self) -> dict:
         """Plain JSON-able values (tuples become lists)."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+STATE_TOKENS: tuple[str, ...] = ("separate", "joint")
 
 
 def _positive(name: str, value: object) -> None:
@@ -134,8 +143,10 @@ class SmallVisionLanguageEncoder(VisionLanguageEncoder):
         self.stem = ImageStem(config.image_channels, config.stem_channels, config.grid_size, d)
         self.image_pos = nn.Parameter(torch.zeros(num_cells, d))  # [g², D]
         self.camera_embed = nn.Parameter(torch.zeros(len(config.cameras), d))  # [n_cam, D]
-        self.proprio_token = VectorToken(config.proprio_dim, d) if config.proprio_dim else None
-        self.task_state_token = VectorToken(config.task_state_dim, d) if config.task_state_dim else None
+        joint = config.state_token == "joint" and config.proprio_dim and config.task_state_dim
+        self.joint_state_token = VectorToken(config.proprio_dim + config.task_state_dim, d) if joint else None
+        self.proprio_token = VectorToken(config.proprio_dim, d) if config.proprio_dim and not joint else None
+        self.task_state_token = VectorToken(config.task_state_dim, d) if config.task_state_dim and not joint else None
         self.word_embed = nn.Embedding(config.vocab_size, d, padding_idx=PAD_ID)
         self.word_pos = nn.Parameter(torch.zeros(config.max_instruction_len, d))  # [L_max, D]
         self.text = (
@@ -164,7 +175,8 @@ class SmallVisionLanguageEncoder(VisionLanguageEncoder):
         return self.tokenizer(instructions)
 
     def num_tokens(self, instruction_len: int) -> int:
-        states = int(self.proprio_token is not None) + int(self.task_state_token is not None)
+        states = (int(self.proprio_token is not None) + int(self.task_state_token is not None)
+                  + int(self.joint_state_token is not None))
         return len(self.cameras) * self.config.grid_size**2 + states + instruction_len
 
     def forward(
@@ -188,6 +200,8 @@ class SmallVisionLanguageEncoder(VisionLanguageEncoder):
             grid = self.stem(stacked).unflatten(0, (len(self.cameras), batch))  # [n_cam, B, g², D]
             grid = grid + self.image_pos + self.camera_embed[:, None, None, :]
             parts.append(grid.permute(1, 0, 2, 3).flatten(1, 2))  # [B, n_cam·g², D]
+        if self.joint_state_token is not None:
+            parts.append(self.joint_state_token(torch.cat([proprio, task_state], dim=-1)))  # [B, 1, D]
         if self.proprio_token is not None:
             parts.append(self.proprio_token(proprio))  # [B, 1, D]
         if self.task_state_token is not None:

@@ -152,3 +152,22 @@ def test_dense_reward_rises_with_progress_and_marks_failure(make_driver):
     assert r1.item() > r0.item() + 0.5  # one press earns REWARD_PER_PRESS
     d.press(idx(d, "blue"))
     assert d.info["fail"].item()
+
+
+def test_privileged_progress_is_the_only_extra_field_and_tracks_presses(make_driver):
+    """The oracle arm's env: the task state gains a progress one-hot, which the whitelist check refuses."""
+    d = make_driver(ENV, sequence="T1", privileged_progress=True)
+    layout = dict(d.base.task_state_layout())
+    assert layout == {"button_pos": 2 * 2, "button_color": 2 * 3, "program": 4 * 2, "privileged_progress": 5}
+    obs = d.base.get_obs(unflattened=True)
+    assert set(obs["extra"]) - {"tcp_pos", "button_pos", "button_color", "program"} == {"privileged_progress"}
+    assert d.base.memory_task_state()[0, -5:].tolist() == [1.0, 0.0, 0.0, 0.0, 0.0]
+    d.press(idx(d, "orange"))  # T1's first press
+    assert d.base.memory_task_state()[0, -5:].tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]
+    plain = make_driver(ENV, sequence="T1")  # off by default: the whitelist holds
+    assert "privileged_progress" not in dict(plain.base.task_state_layout())
+
+
+def test_privileged_progress_refuses_a_non_bool():
+    with pytest.raises(ValueError, match="privileged_progress='yes'"):
+        gym.make(ENV, sequence="T1", obs_mode="state", privileged_progress="yes")
