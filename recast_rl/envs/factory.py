@@ -6,7 +6,7 @@
         ManiSkillEnv(task, obs_mode, control_mode, ...),    # one env step = one ManiSkill control step
         Compose(
             ChunkStepCounter(max_episode_steps),            # inside the chunk: counts env steps
-            ChunkedActions(reward_aggregation="sum"),       # MultiAction: actions [.., H, d_a], reward summed
+            ChunkedActions(chunk_size=H),                   # MultiAction: actions [.., H, d_a] checked, reward summed
             InitTracker(),                                  # outside: once per policy call
             policy.make_tensordict_primer(),                # outside: fast state advances once per call
         ))
@@ -118,7 +118,9 @@ def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:
             ChunkStepCounter(max_steps=cfg.max_episode_steps),
             # one reward per policy call, the sum over its steps: a chunk that ends early (done) then has the
             # same shape as a full one, which ParallelEnv's shared buffers need
-            ChunkedActions(max_episode_steps=cfg.max_episode_steps, reward_aggregation="sum"),
+            ChunkedActions(
+                max_episode_steps=cfg.max_episode_steps, chunk_size=cfg.chunk_size, reward_aggregation="sum"
+            ),
         ),
     )
 

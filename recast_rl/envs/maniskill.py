@@ -20,6 +20,15 @@ Why not gymnasium's vector wrappers: they ignore TorchRL's ``"_step"`` mask, so
   flag ``("eval", <name>)`` bool ``[*B, 1]``, every integer tensor an entry ``("eval", <name>)`` int64
   ``[*B, 1]`` (e.g. the button tasks' ``progress``), at reset and under ``"next"`` on every step. They
   are for evaluators only: a policy reads images, proprio, task_state and instruction, never ``eval``.
+- Actions (:func:`~recast_rl.envs.checks.check_action`): an action of another shape than the action
+  spec's, or with a non-finite entry, is a ValueError before the simulator steps; actions are
+  detached (a policy called outside ``torch.no_grad()`` is fine). Entries outside the action
+  bounds are clipped to them (what ManiSkill's normalised controllers do anyway) and counted:
+  ``("safety", "clipped")`` int64 ``[*B, 1]`` holds the clipped entries since the episode began
+  (at reset and under ``"next"``), and the first clip of an episode is logged once.
+- Reset keywords: ``reset(options={...})`` passes the task's reset options on (e.g. a button
+  program, ``{"sequence": "T1"}``); ``reset(seed=...)`` is refused: seed with ``set_seed``
+  (:data:`~recast_rl.envs.checks.SEED_IN_RESET` says why).
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from recast_rl import keys
+from recast_rl.envs.checks import check_action, check_reset_kwargs
 from recast_rl.envs.hooks import TaskHooks, task_hooks
 
 logger = logging.getLogger(__name__)
@@ -47,6 +57,9 @@ OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
 #: info entries ManiSkill's ``get_info()`` adds itself (not the task's ``evaluate()``): never eval entries
 MANISKILL_INFO_KEYS: frozenset[str] = frozenset({"elapsed_steps"})
 SIM_BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda")
+SAFETY: str = "safety"
+#: int64 [*B, 1]: action entries clipped to the action bounds since the episode began
+CLIPPED_KEY: tuple[str, str] = (SAFETY, "clipped")
 
 
 def _index_state(state: Any, idx: torch.Tensor) -> Any:
@@ -149,6 +162,7 @@ class ManiSkillEnv(EnvBase):
         self._instruction_now: list[str] = [self.instructions[0]] * num_envs
         self._images: dict[str, torch.Tensor] = {}  # camera -> uint8 [N, C, H, W], last rendered
         self._last_out: TensorDictBase | None = None  # num_envs > 1: previous output (masked envs reuse it)
+        self._clipped = torch.zeros(num_envs, dtype=torch.int64, device=self.device)  # [N] this episode
         self.cameras: tuple[str, ...] = ()
         if self.use_images:
             self.cameras = tuple(self._sim.scene.sensors.keys())
@@ -222,6 +236,11 @@ class ManiSkillEnv(EnvBase):
             dtype=torch.float32,
             device=dev,
         )
+        obs_spec[SAFETY] = Composite(
+            {CLIPPED_KEY[1]: Unbounded(shape=(*B, 1), dtype=torch.int64, device=dev)}, shape=B, device=dev
+        )
+        self._action_low = self.action_spec.space.low.reshape(-1, space.shape[-1])[0]  # [d_a]
+        self._action_high = self.action_spec.space.high.reshape(-1, space.shape[-1])[0]  # [d_a]
         self.reward_spec = Unbounded(shape=(*B, 1), device=dev)
         self.done_spec = Composite(
             {k: flag.clone() for k in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)}, shape=B, device=dev
@@ -293,10 +312,46 @@ class ManiSkillEnv(EnvBase):
             out[keys.eval_flag_key(f)] = info[f].reshape(-1, 1)
         for n in self.eval_integers:
             out[keys.eval_flag_key(n)] = info[n].reshape(-1, 1).to(torch.int64)
+        out[CLIPPED_KEY] = self._clipped.reshape(-1, 1).clone()
         return out
+
+    def _clip(self, action: torch.Tensor, active: torch.Tensor | None) -> torch.Tensor:
+        """``action`` [N, d_a] clipped to the action bounds; entries clipped in envs that step (``active``
+        [N] bool, ``None``: all) are added to the episode's count, the first clip of an episode logged."""
+        low, high = self._action_low.to(action), self._action_high.to(action)  # [d_a]
+        outside = (action < low) | (action > high)  # [N, d_a]
+        if active is not None:
+            outside &= active.reshape(-1, 1)
+        if not outside.any():
+            return action
+        count = outside.sum(-1)  # [N]
+        first = (self._clipped == 0) & (count > 0)  # [N]
+        self._clipped += count
+        for i in first.nonzero().reshape(-1).tolist():
+            logger.warning(
+                "%s env %d: action %s is outside the action bounds low=%s high=%s: %d entries clipped (counted in "
+                "%s for the episode; logged once per episode)", self.task_id, i, action[i].tolist(),
+                low.tolist(), high.tolist(), int(count[i]), CLIPPED_KEY,
+            )
+        return torch.maximum(torch.minimum(action, high), low)
 
     # --- EnvBase API -------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        """Reset the envs ``"_reset"`` selects (all without it).
+
+        Keyword Args:
+            options: the task's reset options, passed to ManiSkill (e.g. ``{"sequence": "T1"}``).
+
+        ``seed=`` is refused (TypeError naming ``set_seed``), not honoured: in TorchRL seeding is
+        ``env.set_seed(seed)`` then ``env.reset()``; ``set_seed`` also seeds the transforms and gives
+        each ParallelEnv worker its own seed, where a reset keyword would reach every worker unchanged.
+        """
+        where = f"ManiSkillEnv({self.task_id})"
+        check_reset_kwargs(where, kwargs, accepted=("options",))
+        task_options = kwargs.get("options") or {}
+        if not isinstance(task_options, Mapping) or "env_idx" in task_options:
+            raise ValueError(f"{where}: reset(options={task_options!r}) is invalid: expected a dict of the task's "
+                             "reset options (env_idx comes from the '_reset' mask)")
         mask = None if tensordict is None else tensordict.get(keys.RESET_MASK, None)
         mask = None if mask is None else mask.reshape(self.num_envs)  # [N]
         if mask is not None and not mask.any():  # nothing to reset: observe the current state
@@ -304,11 +359,15 @@ class ManiSkillEnv(EnvBase):
             out = self._observe(self._sim.get_obs(info, unflattened=True), info, render=True)
             return self._out(out)
         env_idx = None if mask is None or mask.all() else mask.nonzero().squeeze(-1)
-        options = {} if env_idx is None else {"env_idx": env_idx}
+        options = {**task_options} if env_idx is None else {**task_options, "env_idx": env_idx}
         seed = None
         if env_idx is None:
             seed, self._pending_seed = self._pending_seed, None
         obs, info = self._sim.reset(seed=seed, options=options)
+        if env_idx is None:
+            self._clipped.zero_()
+        else:
+            self._clipped[env_idx] = 0
         self._draw_instructions(env_idx)
         out = self._observe(obs, info, render=True)
         false = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
@@ -320,8 +379,11 @@ class ManiSkillEnv(EnvBase):
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(keys.ACTION).reshape(self.num_envs, -1)  # [N, d_a]
+        action = check_action(tensordict.get(keys.ACTION, None), self.action_spec.shape,
+                              where=f"ManiSkillEnv({self.task_id})")  # [*B, d_a], detached, finite
+        action = action.reshape(self.num_envs, -1)  # [N, d_a]
         step_mask = tensordict.get(keys.STEP_MASK, None)  # bool [*B] or None (all step)
+        action = self._clip(action, None if step_mask is None else step_mask.reshape(self.num_envs))
         frozen = None
         if step_mask is not None and not step_mask.all():
             frozen = (~step_mask.reshape(self.num_envs)).nonzero().squeeze(-1)  # envs that must not move

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Composite, Unbounded
+from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import MultiAction, StepCounter, Transform
 
 from recast_rl import keys
+from recast_rl.envs.checks import check_action_chunk
+from recast_rl.validation import is_positive_int, require
 
 
 class ChunkedActions(MultiAction):
@@ -19,12 +21,19 @@ class ChunkedActions(MultiAction):
     but the last carries ``"_render" = False`` and :class:`~recast_rl.envs.maniskill.ManiSkillEnv`
     skips rendering there (done steps still render). At H=8 and a 64x64 camera this makes a policy
     call several times cheaper on CPU (``benchmarks/env_throughput.py``).
+
+    With ``chunk_size=H`` the action spec is ``[*B, H, d_a]`` and every chunk is checked whole before
+    its first step (:func:`~recast_rl.envs.checks.check_action_chunk`): another length, another
+    width or shape, or a non-finite entry is a ValueError with nothing stepped. Without it (``None``)
+    any length runs, as in torchrl's MultiAction (spec ``[*B, -1, d_a]``). The chunk is detached
+    before it reaches the base env: actions are data.
     """
 
-    def __init__(self, *, max_episode_steps: int | None = None, **kwargs) -> None:
+    def __init__(self, *, max_episode_steps: int | None = None, chunk_size: int | None = None, **kwargs) -> None:
         """``max_episode_steps``: the step limit of the ``StepCounter`` inside the chunk. The step it
         truncates is rendered too (the base env cannot see that limit), so the last observation of
-        a truncated episode is never a frame left over from an earlier step."""
+        a truncated episode is never a frame left over from an earlier step. ``chunk_size``: H, the
+        exact number of actions per policy call (``None``: any)."""
         if kwargs.get("stack_observations", False):
             raise ValueError(
                 "stack_observations=True keeps every step's observation, so every frame would have "
@@ -32,8 +41,13 @@ class ChunkedActions(MultiAction):
             )
         if max_episode_steps is not None and (not isinstance(max_episode_steps, int) or max_episode_steps <= 0):
             raise ValueError(f"max_episode_steps={max_episode_steps!r}; expected a positive int or None")
+        if kwargs.get("dim", 1) != 1:
+            raise ValueError(f"dim={kwargs['dim']!r} is invalid: expected 1 (chunks are [*batch, H, d_a])")
+        if chunk_size is not None:
+            require(is_positive_int(chunk_size), "chunk_size", chunk_size, "an int >= 1 (H actions per call) or None")
         super().__init__(stack_observations=False, **kwargs)
         self.max_episode_steps = max_episode_steps
+        self.chunk_size = chunk_size
 
     def _write_chunk_action(self, td, index, global_idx, active, *, actions):
         td = super()._write_chunk_action(td, index, global_idx, active, actions=actions)
@@ -47,8 +61,23 @@ class ChunkedActions(MultiAction):
             td.set(keys.RENDER_MASK, render)
         return td
 
+    def _check_chunks(self, tensordict: TensorDictBase) -> None:
+        """Check every chunk of ``tensordict`` (a shallow copy: ``Transform.inv`` clones) before any
+        step, and put it back detached."""
+        parent = self.parent
+        action_keys = self.in_keys_inv or parent.action_keys
+        chunk_keys = self.out_keys_inv or action_keys
+        for action_key, chunk_key in zip(action_keys, chunk_keys, strict=True):
+            chunk = tensordict.get(chunk_key, None)
+            if chunk is None:
+                continue  # MultiAction names the missing key
+            action_dim = parent.full_action_spec[action_key].shape[-1]
+            tensordict.set(chunk_key, check_action_chunk(chunk, tensordict.shape, self.chunk_size, action_dim,
+                                                         key=chunk_key))
+
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         preset = tensordict.get("next", None)  # what the policy wrote for next, e.g. ("next", fast_state)
+        self._check_chunks(tensordict)
         out = super()._inv_call(tensordict)
         out.pop(keys.RENDER_MASK, None)
         step = out.get(keys.STEP_MASK, None)
@@ -58,6 +87,24 @@ class ChunkedActions(MultiAction):
             # this call would be lost. Put it at the root so "next" carries it.
             out.update(preset)
         return out
+
+    def transform_input_spec(self, input_spec: TensorSpec) -> TensorSpec:
+        """MultiAction's chunk spec, with the chunk dimension ``H`` instead of ``-1`` when ``chunk_size`` is set."""
+        if self.chunk_size is None:
+            return super().transform_input_spec(input_spec)
+        action_spec = input_spec["full_action_spec"]
+        action_keys = self.in_keys_inv or list(action_spec.keys(True, True))
+        one_step = {key: action_spec[key].clone() for key in action_keys}  # [*B, d_a] each
+        input_spec = super().transform_input_spec(input_spec)
+        action_spec = input_spec["full_action_spec"]
+        chunk_keys = self.out_keys_inv or action_keys
+        ndim = input_spec.ndim
+        for action_key, chunk_key in zip(action_keys, chunk_keys, strict=True):
+            leaf = one_step[action_key].unsqueeze(ndim)  # [*B, 1, d_a]
+            shape = leaf.shape
+            action_spec[chunk_key] = leaf.expand((*shape[:ndim], self.chunk_size, *shape[ndim + 1:]))  # [*B, H, d_a]
+        input_spec["full_action_spec"] = action_spec
+        return input_spec
 
 
 class ChunkStepCounter(StepCounter):

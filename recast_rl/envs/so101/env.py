@@ -45,6 +45,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from recast_rl import keys
+from recast_rl.envs.checks import check_reset_kwargs
 from recast_rl.envs.so101.backend import BackendObservation, SO101Backend
 from recast_rl.envs.so101.joints import JointTable
 from recast_rl.envs.so101.safety import SafetyFilter, Watchdog
@@ -225,6 +226,9 @@ class SO101Env(EnvBase):
         self._present = joints
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        """Start an episode. ``reset(seed=...)`` and other keywords are refused (TypeError): seed with
+        ``set_seed`` then ``reset()``, TorchRL's API (:data:`~recast_rl.envs.checks.SEED_IN_RESET`)."""
+        check_reset_kwargs("SO101Env", kwargs)
         self._raise_watchdog_error()
         with self._lock:
             seed, self._pending_seed = self._pending_seed, None

@@ -71,6 +71,13 @@ class ButtonSequenceEnv(ButtonTaskEnv):
         self.program_distribution = program_distribution or ProgramDistribution()
         super().__init__(*args, colors=colors, chunk_size=chunk_size, **kwargs)
 
+    def reset(self, seed: Any = None, options: dict | None = None) -> Any:
+        """ManiSkill's reset; ``options["sequence"]`` (a named program or a list/tuple of colour names) is
+        checked first, so a bad one is a ValueError before anything is reset."""
+        if isinstance(options, Mapping) and "sequence" in options:
+            resolve_program(options["sequence"], self.colors)
+        return super().reset(seed=seed, options=options)
+
     def _choose_programs(self, env_idx: torch.Tensor, options: dict) -> list[tuple[str, ...]]:
         if "sequence" in options:
             return [resolve_program(options["sequence"], self.colors)] * len(env_idx)

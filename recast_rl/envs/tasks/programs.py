@@ -48,8 +48,16 @@ def validate_colors(colors: Sequence[str]) -> tuple[str, ...]:
 def resolve_program(program: str | Sequence[str], colors: Sequence[str]) -> tuple[str, ...]:
     """A program given as a named program ("T1") or a colour sequence, checked against ``colors``.
 
-    Raises ``ValueError`` naming the bad entry and the valid choices.
+    Raises ``ValueError`` naming the bad entry and the valid choices: only a name or a list/tuple of
+    colour names is a program (a dict would silently become its keys, an int is no sequence).
     """
+    expected = (f"a named program {sorted(NAMED_PROGRAMS)} or a list/tuple of colour names such as "
+                f"{list(NAMED_PROGRAMS['T1'])}")
+    if not isinstance(program, (str, list, tuple)):
+        raise ValueError(f"sequence={program!r} is invalid: a {type(program).__name__}; expected {expected}")
+    if not isinstance(program, str) and not all(isinstance(c, str) for c in program):
+        raise ValueError(f"sequence={program!r} is invalid: entries of types "
+                         f"{sorted({type(c).__name__ for c in program})}; expected {expected}")
     if isinstance(program, str):
         if program not in NAMED_PROGRAMS:
             raise ValueError(

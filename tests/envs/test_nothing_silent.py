@@ -1,0 +1,207 @@
+"""Issue 16, the env items: bad actions, reset keywords and reset options are refused before anything
+steps or resets, with a message naming the field, the value received and the form expected;
+out-of-range actions are clipped, counted and logged once per episode; actions needing grad are fine.
+
+Items: 1 (chunk length), 2 (non-finite), 3 (clip count), 19 (action shape), 26 (grad), 14 (reset
+seed), 7 + 18 (button programs in reset options).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import gymnasium as gym
+import pytest
+import torch
+
+from recast_rl import keys
+from recast_rl.envs.checks import check_action_chunk
+from recast_rl.envs.config import load_env_config
+from recast_rl.envs.factory import attach_policy, make_env
+from recast_rl.envs.maniskill import CLIPPED_KEY
+from recast_rl.envs.tasks.programs import resolve_program
+from recast_rl.envs.transforms import ChunkedActions
+
+H, D_A = 8, 4  # ButtonSequence-T1: chunk_size 8, pd_ee_delta_pos (xyz + gripper)
+INF, NAN = float("inf"), float("nan")
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = make_env(load_env_config("ButtonSequence-T1", {"obs_mode": "state"}))
+    yield env
+    env.close()
+
+
+def _sim_steps(env) -> int:
+    return int(env.base_env._sim.elapsed_steps.reshape(-1)[0])
+
+
+def _with(value: float, step: int = 5) -> torch.Tensor:
+    chunk = torch.zeros(H, D_A)
+    chunk[step, 0] = value
+    return chunk
+
+
+def test_the_chunked_env_spec_says_H_by_d_a(env):
+    assert env.action_spec.shape == (H, D_A)  # was [-1, d_a]: any length ran
+    assert env.rand_action(env.reset()).get(keys.ACTION).shape == (H, D_A)
+
+
+@pytest.mark.parametrize(("chunk", "message"), [
+    # item 1: another chunk length
+    (torch.zeros(12, D_A), r"'action' has shape \[12, 4\]; expected \[8, 4\]: a chunk of 12 actions, this env runs "
+                           r"exactly H=8"),
+    (torch.zeros(9, D_A), r"'action' has shape \[9, 4\]; expected \[8, 4\]: a chunk of 9 actions"),
+    # item 19: another action width, one action without the chunk dimension, an extra dimension
+    (torch.zeros(H, 3), r"'action' has shape \[8, 3\]; expected \[8, 4\]: actions of width 3, this env's actions "
+                        r"have d_a=4"),
+    (torch.zeros(D_A), r"'action' has shape \[4\]; expected \[8, 4\]: one action without the chunk dimension"),
+    (torch.zeros(1, H, D_A), r"'action' has shape \[1, 8, 4\]; expected \[8, 4\]"),
+    # item 2: a non-finite entry anywhere in the chunk, refused before its first step
+    (_with(INF), r"'action' holds 1 non-finite entries \(e\.g\. \[inf\]\) at chunk steps \[5\]; expected finite"),
+    (_with(-INF, step=0), r"non-finite entries \(e\.g\. \[-inf\]\) at chunk steps \[0\]"),
+    (_with(NAN, step=7), r"non-finite entries \(e\.g\. \[nan\]\) at chunk steps \[7\]"),
+], ids=["length-12", "length-9", "width-3", "no-chunk-dim", "extra-dim", "inf", "-inf", "nan"])
+def test_a_bad_chunk_is_refused_before_anything_steps(env, chunk, message):
+    td = env.reset()
+    td = env.step(td.set(keys.ACTION, torch.zeros(H, D_A)))["next"]  # one good call: 8 steps
+    steps = _sim_steps(env)
+    with pytest.raises(ValueError, match=message) as err:
+        env.step(td.clone().set(keys.ACTION, chunk))
+    assert "nothing was stepped" in str(err.value)
+    assert _sim_steps(env) == steps == H
+    assert env.step(td.set(keys.ACTION, torch.zeros(H, D_A)))["next", keys.STEP_COUNT].item() == 2 * H  # still usable
+
+
+@pytest.mark.parametrize(("action", "message"), [
+    (torch.zeros(3), r"action has shape \[3\]; expected \[4\]"),
+    (torch.zeros(1, 1), r"action has shape \[1, 1\]; expected \[4\]"),
+    (torch.tensor([0.0, INF, 0.0, 0.0]), r"action holds 1 non-finite entries \(e\.g\. \[inf\]\); expected finite"),
+    (torch.tensor([NAN, 0.0, 0.0, 0.0]), r"action holds 1 non-finite entries \(e\.g\. \[nan\]\)"),
+], ids=["width-3", "shape-1x1", "inf", "nan"])
+def test_the_base_env_refuses_a_bad_action_itself(env, action, message):
+    """ManiSkillEnv on its own (no ChunkedActions): the same refusals, naming ManiSkillEnv and the task."""
+    base = env.base_env
+    td = base.reset()
+    with pytest.raises(ValueError, match=r"ManiSkillEnv\(ButtonSequence-v1\): " + message) as err:
+        base.step(td.set(keys.ACTION, action))
+    assert "nothing was stepped" in str(err.value)
+    assert _sim_steps(env) == 0
+
+
+def test_out_of_range_actions_are_clipped_counted_and_logged_once_per_episode(env, caplog):
+    env.set_seed(3)
+    td = env.reset()
+    assert td.get(CLIPPED_KEY).tolist() == [0]
+    with caplog.at_level(logging.WARNING, logger="recast_rl.envs.maniskill"):
+        td = env.step(td.set(keys.ACTION, _with(1e3)))["next"]
+        assert td.get(CLIPPED_KEY).tolist() == [1]  # one entry of one step
+        big = _with(1e3)
+        big[2, 1] = -50.0
+        td = env.step(td.set(keys.ACTION, big))["next"]
+        assert td.get(CLIPPED_KEY).tolist() == [3]  # the episode's total
+    logged = [r for r in caplog.records if "clipped" in r.getMessage()]
+    assert len(logged) == 1  # once per episode, naming the action, the bounds and the entry
+    assert "1000.0" in logged[0].getMessage() and "low=[-1.0, -1.0, -1.0, -1.0]" in logged[0].getMessage()
+    clipped_proprio = td.get(keys.PROPRIO).clone()
+
+    caplog.clear()
+    env.set_seed(3)
+    td = env.reset()
+    assert td.get(CLIPPED_KEY).tolist() == [0]  # a new episode counts from 0
+    edge = _with(1.0)
+    td = env.step(td.set(keys.ACTION, edge))["next"]
+    edge[2, 1] = -1.0
+    td = env.step(td.set(keys.ACTION, edge))["next"]
+    assert td.get(CLIPPED_KEY).tolist() == [0] and not caplog.records  # in range: nothing counted or logged
+    assert torch.equal(td.get(keys.PROPRIO), clipped_proprio)  # 1e3 ran exactly as the bound 1.0
+
+
+def test_an_action_that_requires_grad_steps(env):
+    """Item 26: a policy called outside torch.no_grad() in a plain loop; the env detaches (actions are data)."""
+    from recast_rl.policy import RecastPolicy
+
+    cfg = load_env_config("ButtonSequence-T1", {"obs_mode": "state"})
+    policy = RecastPolicy.from_env(env, "tiny", "shared", chunk_size=H)
+    stack = make_env(cfg)
+    try:
+        attach_policy(stack, cfg, policy)
+        td = policy(stack.reset())
+        assert td.get(keys.ACTION).requires_grad  # what used to fail inside ManiSkill
+        out = stack.step(td)["next"]
+        assert out.get(keys.STEP_COUNT).item() == H
+    finally:
+        stack.close()
+
+
+def test_reset_seed_is_refused_pointing_to_set_seed(env):
+    """Item 14: TorchRL seeds with set_seed (every ParallelEnv worker its own seed); reset(seed=) is refused."""
+    td = env.step(env.reset().set(keys.ACTION, torch.zeros(H, D_A)))["next"]
+    with pytest.raises(TypeError, match=r"reset\(seed=1\) is not supported; expected env\.set_seed\(1\) then "
+                                        r"env\.reset\(\)"):
+        env.reset(seed=1)
+    with pytest.raises(TypeError, match=r"reset\(\) got keyword\(s\) \['sede'\] it would ignore; "
+                                        r"expected \['options'\]"):
+        env.reset(sede=1)
+    assert _sim_steps(env) == H  # not reset
+    assert env.step(td.set(keys.ACTION, torch.zeros(H, D_A)))["next", keys.STEP_COUNT].item() == 2 * H
+
+    env.set_seed(1)
+    a = env.reset().get(keys.TASK_STATE)
+    env.set_seed(1)
+    assert torch.equal(env.reset().get(keys.TASK_STATE), a)  # the documented way seeds
+
+
+BAD_SEQUENCES = [
+    ({"orange": 1, "blue": 2}, r"sequence=\{'orange': 1, 'blue': 2\} is invalid: a dict; expected a named program "
+                               r"\['T1', 'T2', 'T3'\] or a list/tuple of colour names"),
+    (5, r"sequence=5 is invalid: a int; expected a named program"),
+    (["orange", 1], r"sequence=\['orange', 1\] is invalid: entries of types \['int', 'str'\]; expected a named"),
+    ({"orange", "blue"}, r"is invalid: a set; expected"),
+]
+
+
+@pytest.mark.parametrize(("sequence", "message"), BAD_SEQUENCES, ids=["dict", "int", "list-with-int", "set"])
+def test_a_program_must_be_a_name_or_a_list_of_colours(sequence, message):
+    with pytest.raises(ValueError, match=message):
+        resolve_program(sequence, ("orange", "blue"))
+
+
+@pytest.mark.parametrize(("sequence", "message"), BAD_SEQUENCES[:2], ids=["dict", "int"])
+def test_reset_options_with_a_bad_sequence_are_refused_before_the_reset(env, sequence, message):
+    """Items 7 and 18, through the project's TorchRL env (options are passed to the task) and the gym env."""
+    td = env.step(env.reset(options={"sequence": "T3"}).set(keys.ACTION, torch.zeros(H, D_A)))["next"]
+    assert td[keys.INSTRUCTION] == "press blue three times"
+    with pytest.raises(ValueError, match=message):
+        env.reset(options={"sequence": sequence})
+    assert _sim_steps(env) == H  # nothing was reset
+    with pytest.raises(ValueError, match=r"reset\(options=\['T1'\]\) is invalid: expected a dict"):
+        env.reset(options=["T1"])
+
+    sim = gym.make("ButtonSequence-v1", obs_mode="state")
+    try:
+        sim.reset(seed=0, options={"sequence": ["orange", "blue"]})
+        sim.step(torch.zeros(1, D_A))
+        with pytest.raises(ValueError, match=message):
+            sim.reset(options={"sequence": sequence})
+        assert int(sim.unwrapped.elapsed_steps[0]) == 1  # the episode was not touched
+        assert sim.unwrapped.program_length.tolist() == [2]
+    finally:
+        sim.close()
+
+
+def test_chunk_checks_need_no_simulator():
+    """check_action_chunk on a batch [2] and ChunkedActions' own argument checks."""
+    ok = torch.zeros(2, H, D_A, requires_grad=True)
+    out = check_action_chunk(ok, (2,), H, D_A)
+    assert out.shape == (2, H, D_A) and not out.requires_grad
+    with pytest.raises(ValueError, match=r"'action' has shape \[3, 8, 4\]; expected \[2, 8, 4\]"):
+        check_action_chunk(torch.zeros(3, H, D_A), (2,), H, D_A)
+    assert check_action_chunk(torch.zeros(2, 5, D_A), (2,), None, D_A).shape == (2, 5, D_A)  # chunk_size=None: any H
+    with pytest.raises(ValueError, match=r"'action' is a list; expected a tensor of shape \[2, 8, 4\]"):
+        check_action_chunk([[0.0] * D_A] * H, (2,), H, D_A)
+    with pytest.raises(ValueError, match=r"chunk_size=0 is invalid: expected an int >= 1"):
+        ChunkedActions(chunk_size=0)
+    with pytest.raises(ValueError, match=r"dim=2 is invalid: expected 1"):
+        ChunkedActions(dim=2)
