@@ -4,10 +4,12 @@ Units are LeRobot's (``use_degrees=True``): body joints in degrees, the gripper 
 :class:`~recast_rl.envs.so101.env.SO101Env` speaks, so no conversion happens here.
 
 Calibration never blocks: LeRobot's ``SOFollower.calibrate()`` asks ``input()`` (use the file or
-recalibrate). This backend requires a calibration (LeRobot's JSON file, or ``calibration=``) before
-it opens a port, raises an error naming the file and the ``lerobot-calibrate`` command that writes
-it when there is none, and, when the motors hold another calibration, writes the file's to them
-(what pressing ENTER at LeRobot's prompt does).
+recalibrate). This backend first checks that every serial port exists (:func:`port_exists`; a
+missing one is a :class:`PortNotFoundError` naming it, before any calibration hint), then requires
+a calibration (LeRobot's JSON file, or ``calibration=``) before it opens a port, raises an error
+naming the file and the ``lerobot-calibrate`` command that writes it when there is none, and, when
+the motors hold another calibration, writes the file's to them (what pressing ENTER at LeRobot's
+prompt does).
 
 Safety (limits, ``max_relative_target``, watchdog, non-finite refusal) is the env's job; LeRobot's
 own ``max_relative_target`` stays off so each step costs one bus read, not two.
@@ -16,6 +18,7 @@ own ``max_relative_target`` stays off so each step costs one bus read, not two.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -34,6 +37,31 @@ DUAL_ROBOT_TYPE = "bi_so_follower"
 
 class CalibrationMissingError(FileNotFoundError):
     """No LeRobot calibration for an arm (run ``lerobot-calibrate`` once per arm)."""
+
+
+class PortNotFoundError(ConnectionError):
+    """An arm's serial port does not exist (the arm is unplugged, unpowered, or on another port)."""
+
+
+def port_exists(port: str) -> bool:
+    """Whether the serial device ``port`` is there. A path (``/dev/ttyACM0``) must exist; a pyserial
+    URL (``socket://...``, ``loop://``) or a Windows name (``COM3``) is left to the connection."""
+    if "://" in port or not os.path.isabs(port):
+        return True
+    return os.path.exists(port)
+
+
+def require_ports_exist(ports: Mapping[str, str]) -> None:
+    """Refuse a port that is not a non-empty str or does not exist (``{field: port}``), naming it."""
+    for field, port in ports.items():
+        if not isinstance(port, str) or not port:
+            raise ValueError(f"{field}={port!r} is invalid: expected the serial port of an SO-101 follower (a str "
+                             "such as '/dev/ttyACM0')")
+        if not port_exists(port):
+            raise PortNotFoundError(
+                f"{field}={port!r} does not exist: expected the serial port of a connected, powered SO-101 follower "
+                "(`lerobot-find-port` lists it); nothing was opened and no calibration was looked up"
+            )
 
 
 class LeRobotBackend:
@@ -80,6 +108,7 @@ class LeRobotBackend:
             raise ValueError(f"control_hz={control_hz!r}; expected a rate > 0")
         if not robot_id or not isinstance(robot_id, str):
             raise ValueError(f"robot_id={robot_id!r}; expected a non-empty str (LeRobot's --robot.id)")
+        require_ports_exist({"port": port} if ports is None else {f"ports[{arm!r}]": ports[arm] for arm in DUAL_ARM})
         self.arms = SINGLE_ARM if ports is None else DUAL_ARM
         self.control_hz = float(control_hz)
         self.table = JointTable.for_arms(self.arms)

@@ -139,7 +139,7 @@ class FakeFeetechLine:
 
 def install(monkeypatch, lines: dict[str, FakeFeetechLine]) -> None:
     """Make the Feetech SDK open ``lines[port]`` instead of a serial device (unknown ports fail as
-    pyserial fails on a missing device)."""
+    pyserial fails on a missing device) and make exactly those ports exist for the backend's check."""
     import scservo_sdk.port_handler as port_handler
 
     def open_line(port: str, **_: object) -> FakeFeetechLine:
@@ -149,3 +149,5 @@ def install(monkeypatch, lines: dict[str, FakeFeetechLine]) -> None:
         return lines[port]
 
     monkeypatch.setattr(port_handler, "serial", types.SimpleNamespace(Serial=open_line, EIGHTBITS=serial.EIGHTBITS))
+    # the backend checks a port exists before it looks up a calibration: only the fake lines exist
+    monkeypatch.setattr("recast_rl.envs.so101.lerobot_backend.port_exists", lambda port: port in lines)

@@ -57,7 +57,7 @@ def test_missing_calibration_names_the_file_and_the_command(monkeypatch, tmp_pat
 
 
 def test_dual_arm_missing_calibration_gives_the_bimanual_command(monkeypatch, tmp_path):
-    install(monkeypatch, {})
+    install(monkeypatch, {"/a": calibrated_line(), "/b": calibrated_line()})
     with pytest.raises(CalibrationMissingError, match=r"bi_so_follower --robot\.left_arm_config\.port=/a"):
         LeRobotBackend(ports={"left": "/a", "right": "/b"}, robot_id="bi", calibration_dir=tmp_path)
 
@@ -84,12 +84,14 @@ def test_motors_with_another_calibration_get_the_files_without_input(monkeypatch
     backend.disconnect()
 
 
-def test_unknown_port_fails_as_lerobot_does(monkeypatch, tmp_path):
+def test_a_port_that_vanishes_before_connect_fails_as_lerobot_does(monkeypatch, tmp_path):
     from tests.envs.so101.conftest import write_calibration
 
-    install(monkeypatch, {})
+    lines = {"/dev/ttyGONE": calibrated_line()}
+    install(monkeypatch, lines)
     write_calibration(tmp_path, "so101")
-    backend = LeRobotBackend("/dev/ttyNONE", calibration_dir=tmp_path)
+    backend = LeRobotBackend("/dev/ttyGONE", calibration_dir=tmp_path)
+    del lines["/dev/ttyGONE"]  # unplugged between construction and connect
     with pytest.raises(ConnectionError, match="lerobot-find-port"):
         backend.connect()
     backend.disconnect()  # safe after a failed connect
