@@ -44,6 +44,7 @@ from recast_rl.envs.experts import make_expert
 from recast_rl.envs.factory import make_base_env
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.so101.env import SO101Env
+from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger(__name__)
 
@@ -194,8 +195,8 @@ def collect_demos(
         durable: fsync every committed episode (leave on outside tests).
         progress: called as ``progress(env_name, committed_total, target, stats)`` after each episode.
     """
-    if episodes < 0:
-        raise ValueError(f"episodes must be >= 0, got {episodes}")
+    # 0 would log a store "holding 0/0 episodes" and write none: refused before anything is opened
+    require(is_positive_int(episodes), "episodes", episodes, "an int >= 1 (stored episodes per env config)")
     names = [c.name for c in env_cfgs]
     if len(set(names)) != len(names) or not all(names):
         raise ValueError(f"env configs need distinct non-empty names (task names in the store); got {names}")

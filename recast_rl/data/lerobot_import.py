@@ -73,13 +73,30 @@ def read_info(root: str | os.PathLike) -> dict:
     file = root / "meta" / "info.json"
     if not file.is_file():
         raise LeRobotFormatError(f"{file} does not exist: {root} is not a LeRobot dataset root")
-    info = json.loads(file.read_text())
+    try:
+        info = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise LeRobotFormatError(f"{file} is not valid JSON ({e}): expected LeRobot's info.json object "
+                                 "(truncated or damaged?)") from e
+    if not isinstance(info, dict):
+        raise LeRobotFormatError(f"{file} holds a JSON {type(info).__name__}; expected an object with "
+                                 "codebase_version, fps and features (LeRobot's info.json)")
     version = info.get("codebase_version")
     if version not in SUPPORTED_VERSIONS:
         raise LeRobotFormatError(
             f"{file}: codebase_version is {version!r}, this importer reads {list(SUPPORTED_VERSIONS)}; "
             "convert it with a LeRobot release that writes v3.0"
         )
+    features = info.get("features")
+    if not isinstance(features, dict) or not features:
+        raise LeRobotFormatError(
+            f"{file}: features={features!r} is invalid: expected a non-empty object {{feature name: {{dtype, shape, "
+            "...}}}} (LeRobot's info.json lists every recorded feature there)"
+        )
+    bad = sorted(name for name, feature in features.items() if not isinstance(feature, dict) or "dtype" not in feature)
+    if bad:
+        raise LeRobotFormatError(f"{file}: features {bad} are invalid: expected an object with a 'dtype' each, got "
+                                 f"{[features[n] for n in bad][:3]!r}")
     return info
 
 
