@@ -303,7 +303,37 @@ def _read_record(path: Path) -> dict[str, Any]:
     missing = [name for name in _RECORD_ENTRIES if name not in record]
     if missing:
         raise FastStateSnapshotError(f"{file}: entries {missing} are missing; expected all of {list(_RECORD_ENTRIES)}")
+    _check_record_types(file, record)
     return record
+
+
+def _is_sha256(value: Any) -> bool:
+    return isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value)
+
+
+def _is_shape_table(value: Any) -> bool:
+    return isinstance(value, dict) and all(
+        isinstance(shape, list) and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape)
+        for shape in value.values())
+
+
+#: record entry -> (check, the expected form named in the message)
+_RECORD_TYPES: dict[str, tuple[Any, str]] = {
+    "memory_kind": (lambda v: isinstance(v, str), f"a str, one of {list(STATEFUL_KINDS)}"),
+    "state_shapes": (_is_shape_table, "a dict {field: [int, ...]}"),
+    "policy_config": (lambda v: isinstance(v, dict), "a dict (PolicyConfig.to_dict())"),
+    "memory_fingerprint": (_is_sha256, "a sha256 hex digest (64 lowercase hex characters)"),
+    "state_sha256": (_is_sha256, "a sha256 hex digest (64 lowercase hex characters)"),
+    "meta": (lambda v: isinstance(v, dict), "a dict (free JSON)"),
+}
+
+
+def _check_record_types(file: Path, record: Mapping[str, Any]) -> None:
+    """Refuse record entries of the wrong type (an edited record), naming the entry, its value and the form."""
+    for name, (ok, expected) in _RECORD_TYPES.items():
+        if not ok(record[name]):
+            raise FastStateSnapshotError(
+                f"{file}: {name}={record[name]!r} is invalid ({type(record[name]).__name__}): expected {expected}")
 
 
 def _read_state(path: Path, sha256: str) -> dict[str, Tensor]:
