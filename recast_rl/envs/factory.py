@@ -17,8 +17,9 @@ transforms; proprio/action in LeRobot units, as on the real arm). Its ``obs_mode
 proprio + task_state, ``rgb`` = wrist camera + proprio, ``rgb+state`` = all three.
 
 With ``num_workers > 0`` (CPU simulator: one env per process) the first three layers run in each
-worker of a :class:`~torchrl.envs.ParallelEnv` and InitTracker + primer wrap the batch, so a chunk
-of H actions crosses the process boundary once per policy call.
+worker of a :class:`~torchrl.envs.ParallelEnv` and CheckActionChunks + InitTracker + primer wrap
+the batch, so a chunk of H actions crosses the process boundary once per policy call (checked, and
+detached, before it does).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, Transformed
 
 from recast_rl.envs.config import SO101_SIM, EnvConfig
 from recast_rl.envs.maniskill import ManiSkillEnv
-from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter, PadFeatures
+from recast_rl.envs.transforms import CheckActionChunks, ChunkedActions, ChunkStepCounter, PadFeatures
 
 if TYPE_CHECKING:
     from recast_rl.envs.so101.backend import SO101Backend
@@ -151,7 +152,8 @@ def make_env(cfg: EnvConfig, policy: Any | None = None, *, num_workers: int = 0)
         outer = env
     else:
         env = ParallelEnv(num_workers, _ChunkedEnvFactory(cfg))
-        outer = TransformedEnv(env)
+        # the workers check their chunks too, but only after ParallelEnv copied the batch into its buffers
+        outer = TransformedEnv(env, CheckActionChunks(cfg.chunk_size))
     outer.append_transform(InitTracker())
     if policy is not None:
         attach_policy(outer, cfg, policy)

@@ -107,6 +107,28 @@ class ChunkedActions(MultiAction):
         return input_spec
 
 
+class CheckActionChunks(Transform):
+    """The checks of :class:`ChunkedActions` on a batch of chunks ``[*B, H, d_a]`` that crosses a process
+    boundary (``make_env(num_workers=n)``: the outer env of a ParallelEnv, whose workers chunk): a bad
+    chunk is a ValueError naming its shape before it is copied into the workers' buffers, and the
+    chunk is detached. The action spec is left as it is (the workers' ``[*B, H, d_a]``)."""
+
+    def __init__(self, chunk_size: int) -> None:
+        require(is_positive_int(chunk_size), "chunk_size", chunk_size, "an int >= 1 (H actions per call)")
+        super().__init__(in_keys_inv=[keys.ACTION], out_keys_inv=[keys.ACTION])
+        self.chunk_size = chunk_size
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        chunk = tensordict.get(keys.ACTION, None)
+        if chunk is not None:
+            action_dim = self.parent.full_action_spec[keys.ACTION].shape[-1]
+            tensordict.set(keys.ACTION, check_action_chunk(chunk, tensordict.shape, self.chunk_size, action_dim))
+        return tensordict
+
+    def transform_input_spec(self, input_spec: TensorSpec) -> TensorSpec:
+        return input_spec
+
+
 class ChunkStepCounter(StepCounter):
     """:class:`StepCounter` that honours ``"_step"``: an env masked out of a step keeps its count.
 

@@ -135,6 +135,24 @@ def test_an_action_that_requires_grad_steps(env):
         stack.close()
 
 
+def test_a_parallel_env_checks_and_detaches_chunks_before_the_workers_see_them():
+    """``num_workers=1``: the batch [1] of chunks is checked before ParallelEnv copies it to its worker."""
+    stack = make_env(load_env_config("ButtonSequence-T1", {"obs_mode": "state"}), num_workers=1)
+    try:
+        td = stack.reset()
+        assert stack.action_spec.shape == (1, H, D_A)
+        with pytest.raises(ValueError, match=r"'action' has shape \[1, 12, 4\]; expected \[1, 8, 4\]: a chunk of 12 "
+                                             r"actions.*nothing was stepped"):
+            stack.step(td.clone().set(keys.ACTION, torch.zeros(1, 12, D_A)))
+        with pytest.raises(ValueError, match=r"non-finite entries \(e\.g\. \[inf\]\) at chunk steps \[5\]"):
+            stack.step(td.clone().set(keys.ACTION, _with(INF)[None]))
+        grad = torch.zeros(1, H, D_A, requires_grad=True)
+        out = stack.step(td.set(keys.ACTION, grad * 2))["next"]
+        assert out.get(keys.STEP_COUNT).tolist() == [[H]]  # the refused chunks stepped nothing
+    finally:
+        stack.close()
+
+
 def test_reset_seed_is_refused_pointing_to_set_seed(env):
     """Item 14: TorchRL seeds with set_seed (every ParallelEnv worker its own seed); reset(seed=) is refused."""
     td = env.step(env.reset().set(keys.ACTION, torch.zeros(H, D_A)))["next"]
