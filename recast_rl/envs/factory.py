@@ -69,7 +69,7 @@ def make_base_env(cfg: EnvConfig) -> EnvBase:
         camera_size=cfg.camera_size,
         instructions=cfg.instructions,
         reward_mode=cfg.reward_mode,
-        task_kwargs=cfg.task_kwargs,
+        task_kwargs=cfg.make_kwargs(),
     )
 
 

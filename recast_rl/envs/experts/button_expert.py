@@ -33,7 +33,8 @@ SETTLE_QVEL = 0.05  # rad/s: ... and every joint (fingers included) is slower th
 PRE_HOME_LIFT = 0.015  # every return to home ends with the same short descent from this height above it
 APPROACH_CLEARANCE = 0.015  # fingertip height above the cap top before descending
 APPROACH_TOLERANCE = 0.006
-PRESS_OVERSHOOT = 0.003  # push the fingertip this far past the press threshold
+PRESS_OVERSHOOT = 0.004  # aim this far past the press threshold: 8 + 4 mm = the cap's full travel (housing stop)
+PRESS_HOLD_STEPS = 2  # control steps held at the bottom after the press registers, before rising
 MOVE_GAIN = 1.5  # proportional gain of the TCP position servo
 DWELL_PROBABILITY = 0.5  # chance of a dwell of one policy call before a press
 
@@ -55,6 +56,11 @@ class ButtonExpert:
     one the expert chose its next press from (used by the memory tests).
     """
 
+    #: how far past the registration depth the press aims (m), and how long it stays down after the press
+    #: registers (control steps): a robust press, so an imitation that undershoots by a few mm still registers
+    press_overshoot: float = PRESS_OVERSHOOT
+    press_hold_steps: int = PRESS_HOLD_STEPS
+
     def __init__(self) -> None:
         self._rng = np.random.default_rng()
         self.decision_frame = torch.zeros(0, dtype=torch.bool)
@@ -68,6 +74,7 @@ class ButtonExpert:
         self._dwell_left = [0] * e
         self._target_button = [-1] * e
         self._presses_at_start = [0] * e
+        self._hold_left = [0] * e
         self.decision_frame = torch.zeros(e, dtype=torch.bool)
 
     def _check(self, env: Any) -> ButtonTaskEnv:
@@ -131,13 +138,17 @@ class ButtonExpert:
                         b = int(base.next_button()[i])
                         self._target_button[i] = b
                         self._presses_at_start[i] = int(presses[i])
+                        self._hold_left[i] = self.press_hold_steps
                         approach = buttons[i, b].copy()
                         approach[2] = CAP_REST_TOP + APPROACH_CLEARANCE + tip_offset
                         phase = Phase.APPROACH
             if phase == Phase.APPROACH and np.linalg.norm(tcp[i] - approach) < APPROACH_TOLERANCE:
                 phase = Phase.PRESS
             if phase == Phase.PRESS and presses[i] > self._presses_at_start[i]:
-                phase = Phase.RISE
+                if self._hold_left[i] > 0:
+                    self._hold_left[i] -= 1
+                else:
+                    phase = Phase.RISE
             if phase == Phase.RISE and tcp[i, 2] > approach[2] - APPROACH_TOLERANCE:
                 phase = Phase.PRE_HOME
                 self._home[i] = self._draw_home(base)
@@ -149,7 +160,7 @@ class ButtonExpert:
                 targets[i] = self._home[i]
             elif phase == Phase.PRESS:
                 targets[i] = approach
-                targets[i, 2] = CAP_REST_TOP - PRESS_THRESHOLD - PRESS_OVERSHOOT + tip_offset
+                targets[i, 2] = CAP_REST_TOP - PRESS_THRESHOLD - self.press_overshoot + tip_offset
             else:  # APPROACH, RISE
                 targets[i] = approach
         self.decision_frame = torch.from_numpy(decision)

@@ -93,7 +93,14 @@ class SO101PointingIK:
 
 
 class SO101ButtonExpert(ButtonExpert):
-    """:class:`ButtonExpert` for the SO-101 button tasks; :meth:`act` returns ``pd_joint_pos`` targets ``[E, 6]``."""
+    """:class:`ButtonExpert` for the SO-101 button tasks; :meth:`act` returns ``pd_joint_pos`` targets ``[E, 6]``.
+
+    Its presses keep the original shallow profile (3 mm past the threshold, no hold at the bottom): the
+    Panda expert's housing-stop press has not been measured through the SO-101's IK.
+    """
+
+    press_overshoot = 0.003
+    press_hold_steps = 0
 
     def reset(self, env: Any, seed: int | None = None) -> None:
         base = self._check(env)
