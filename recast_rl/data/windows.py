@@ -14,7 +14,7 @@ from torchrl.data.replay_buffers.storages import Storage
 
 from recast_rl import keys
 
-ANCHORS = ("random", "start")
+ANCHORS = ("random", "start", "call")
 
 
 class EpisodeWindowSampler(Sampler):
@@ -25,7 +25,9 @@ class EpisodeWindowSampler(Sampler):
 
     - ``stride`` s: window frames ``t, t + s, ..., t + (T - 1) s`` (a span of ``(T - 1) s + 1`` steps;
       ``s = H`` puts frames one policy call apart, as at deployment);
-    - ``anchor``: ``"random"`` (any start whose span fits) or ``"start"`` (t = 0, the episode start);
+    - ``anchor``: ``"random"`` (any start whose span fits), ``"start"`` (t = 0, the episode start) or
+      ``"call"`` (any start t = k·stride whose span fits: with ``stride = H`` every frame is a frame the
+      policy is called at, a decision frame, as at deployment);
     - ``episodes``: sample only those episode ids (a train or validation split);
     - windows drawn uniformly over all valid (episode, start) pairs, so every frame of a long
       episode weighs as much as a frame of a short one (``SliceSampler`` picks an episode first);
@@ -112,7 +114,12 @@ class EpisodeWindowSampler(Sampler):
                 )
             run_ids, starts, lengths = run_ids[fits], starts[fits], lengths[fits]
         # windows per episode: one from its start, or one per start whose span fits (>= 1 if short)
-        num_starts = torch.ones_like(lengths) if self.anchor == "start" else (lengths - self.span + 1).clamp_min(1)
+        if self.anchor == "start":
+            num_starts = torch.ones_like(lengths)
+        elif self.anchor == "call":
+            num_starts = ((lengths - self.span) // self.stride + 1).clamp_min(1)
+        else:
+            num_starts = (lengths - self.span + 1).clamp_min(1)
         runs = (starts, lengths, num_starts)
         self._cache = {"len": n, "runs": runs, "run_weights": self._run_weights(run_ids, num_starts)}
         return runs
@@ -155,6 +162,8 @@ class EpisodeWindowSampler(Sampler):
         else:  # a group first (equal shares), then uniform over its (episode, start) pairs
             run = torch.multinomial(run_weights, num_windows, replacement=True, generator=gen)  # [B]
             offset = (torch.rand(num_windows, generator=gen, dtype=torch.float64) * num_starts[run]).long()  # [B]
+        if self.anchor == "call":
+            offset = offset * self.stride  # the k-th call's frame
         steps = offset.unsqueeze(1) + torch.arange(self.window) * self.stride  # [B, T]
         length = lengths[run].unsqueeze(1)  # [B, 1]
         valid = steps < length  # [B, T]

@@ -57,6 +57,21 @@ def test_anchored_windows_start_at_the_episode_start(filled_store):
     _check_windows(s, 4, 3)
 
 
+@pytest.mark.parametrize("balance", [False, True])
+def test_call_anchored_windows_start_at_decision_frames(filled_store, balance):
+    """anchor="call": every start is a multiple of the stride, and every such start whose span fits is drawn."""
+    groups = {0: "a", 1: "a", 2: "b", 3: "b"} if balance else None
+    rb = filled_store.window_sampler(2, 512, stride=4, anchor="call", balance_by=groups,
+                                     generator=torch.Generator().manual_seed(3))
+    seen = set()
+    for _ in range(10):
+        s = rb.sample()
+        _check_windows(s, 2, 4)
+        seen |= set(zip(s[keys.EPISODE][:, 0].tolist(), s[keys.FRAME_INDEX][:, 0].tolist(), strict=True))
+    # span 5: episode 0 (5 frames) starts at 0; 1 (12) at 0, 4; 2 (3) none; 3 (30) at 0, 4, ..., 24
+    assert seen == {(0, 0), (1, 0), (1, 4)} | {(3, t) for t in range(0, 25, 4)}
+
+
 def test_short_episodes_are_padded_and_masked_when_not_strict(filled_store):
     rb = filled_store.window_sampler(6, 256, stride=2, anchor="start", strict_length=False)
     s = rb.sample()
