@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from recast_rl.data.collect import CollectStats, collect_demos
 from recast_rl.envs.config import EnvConfig, load_env_configs
+from recast_rl.threads import set_threads
 
 logger = logging.getLogger("collect_demos")
 
@@ -51,6 +52,7 @@ def make_progress(env_cfgs: list[EnvConfig], episodes: int):
 @hydra.main(config_path="configs", config_name="collect_demos", version_base=None)
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    set_threads(cfg.threads)
     env_cfgs = make_env_configs(cfg)
     results = collect_demos(
         cfg.out,

@@ -1,19 +1,24 @@
-"""The main job (``make demo``): collect demos, train four policies on equal budgets, evaluate them on
-the same seeds, print the results table and the wall time of every stage (docs/demo.md).
+"""The main job (``make demo``): collect demos, train five arms on equal budgets, evaluate them on the
+same seeds, print the results table and the wall time of every stage (docs/demo.md).
 
-    python recipes/demo.py                  # budget=small: the default (measured ~66 min on 2 CPU cores)
-    python recipes/demo.py budget=full      # make demo-full: larger budgets + state studies + probe
+    python recipes/demo.py                  # budget=small: the default
+    python recipes/demo.py budget=full      # make demo-full: larger budgets + PushCube + state studies + probe
 
 Every stage is one of the project's recipes, run as its own process with the overrides printed
 before it starts, so each step can be rerun by hand:
 
-1. ``collect_demos.py``: scripted-expert demos of every task (state observations) into one store;
-2. ``train.py`` once per arm (Matched Base, layer-local, RecastVLA with the paper recipe and with
-   the memory recipe): the same steps and frames per step, task-balanced windows, one seed;
-3. ``evaluate.py``: every arm on every task, the same scene seeds and generation noise;
+1. ``collect_demos.py``: scripted-expert demos of every task (state observations) into one store, and
+   the same episodes (same seeds) with the task's progress in the task state into a second store for
+   the privileged arm (``privileged: true``);
+2. ``train.py`` once per arm (Matched Base, the privileged oracle, RecastVLA and the layer-local
+   control with the CPU memory flavour and the memory recipe, RecastVLA with the paper's equations and
+   recipe): the same steps and frames per step, task-balanced windows, one seed, ``parallel_jobs``
+   processes at once with ``threads`` torch threads each;
+3. ``evaluate.py``: every arm on every task on the same scene seeds and generation noise (the
+   privileged arm in the privileged env), and Full vs Reset-each-call for ``reset_arms``;
 4. (``budget=full``) ``state_interventions.py`` on the RecastVLA checkpoint.
 
-A rerun resumes: the store continues to its target, a finished arm is skipped, a started one
+A rerun resumes: the stores continue to their target, a finished arm is skipped, a started one
 continues from its last checkpoint.
 """
 
@@ -61,7 +66,7 @@ def windows_per_step(frames_per_step: int, recipe: str) -> int:
 
 
 class Stages:
-    """Runs recipe processes and records each stage's wall time."""
+    """Runs recipe processes (one at a time or several at once) and records each stage's wall time."""
 
     def __init__(self, python: str, out_dir: Path) -> None:
         self.python = python
@@ -69,11 +74,36 @@ class Stages:
         self.times: list[dict] = []
 
     def run(self, name: str, recipe: str, overrides: list[str]) -> float:
-        argv = [self.python, str(RECIPES / recipe), *overrides]
-        logger.info("stage %s: %s", name, " ".join(shlex.quote(a) for a in argv))
-        start = time.perf_counter()
-        subprocess.run(argv, check=True)
-        return self.record(name, time.perf_counter() - start, "ran")
+        return self.run_parallel([(name, recipe, overrides)], max_jobs=1)[0]
+
+    def run_parallel(self, jobs: list[tuple[str, str, list[str]]], max_jobs: int) -> list[float]:
+        """Run ``(name, recipe, overrides)`` jobs, at most ``max_jobs`` at once; each job's wall time.
+
+        A failed job stops the others and raises ``CalledProcessError`` naming it."""
+        pending, running, seconds = list(enumerate(jobs)), {}, [0.0] * len(jobs)
+        started = time.perf_counter()
+        try:
+            while pending or running:
+                while pending and len(running) < max_jobs:
+                    index, (name, recipe, overrides) = pending.pop(0)
+                    argv = [self.python, str(RECIPES / recipe), *overrides]
+                    logger.info("stage %s: %s", name, " ".join(shlex.quote(a) for a in argv))
+                    running[index] = (subprocess.Popen(argv), time.perf_counter(), argv)
+                for index, (process, start, argv) in list(running.items()):
+                    if process.poll() is None:
+                        continue
+                    del running[index]
+                    if process.returncode != 0:
+                        raise subprocess.CalledProcessError(process.returncode, argv)
+                    seconds[index] = self.record(jobs[index][0], time.perf_counter() - start, "ran")
+                time.sleep(0.2)
+        finally:
+            for process, _, _ in running.values():
+                process.kill()
+        if len(jobs) > 1:
+            logger.info("%d stages in %.1f s wall time (%d at once)", len(jobs), time.perf_counter() - started,
+                        max_jobs)
+        return seconds
 
     def record(self, name: str, seconds: float, status: str) -> float:
         self.times.append({"stage": name, "seconds": round(seconds, 1), "status": status})
@@ -81,12 +111,15 @@ class Stages:
         write_text_atomic(self.out_dir / "stage_times.yaml", yaml.safe_dump(self.times, sort_keys=False))
         return seconds
 
-    def table(self) -> str:
+    def table(self, wall_seconds: float | None = None) -> str:
         lines = ["| stage | wall time | status |", "|---|---|---|"]
         lines += [f"| {t['stage']} | {t['seconds'] / 60:.1f} min ({t['seconds']:.0f} s) | {t['status']} |"
                   for t in self.times]
         total = sum(t["seconds"] for t in self.times)
-        lines.append(f"| total | {total / 60:.1f} min ({total:.0f} s) | |")
+        lines.append(f"| sum of stages | {total / 60:.1f} min ({total:.0f} s) | |")
+        if wall_seconds is not None:
+            lines.append(f"| total wall time (stages in parallel where they can be) | {wall_seconds / 60:.1f} min "
+                         f"({wall_seconds:.0f} s) | |")
         return "\n".join(lines)
 
 
@@ -101,10 +134,13 @@ def finished_step(run_dir: Path) -> int | None:
         raise CheckpointError(f"{last} cannot be read ({err}); remove {run_dir} to train this arm again") from err
 
 
-def all_tasks(cfg: DictConfig) -> dict[str, str]:
-    """Every task of every training set, ``{env config: group}``, in config order."""
+def all_tasks(cfg: DictConfig, privileged: bool = False) -> dict[str, str]:
+    """Every task of every training set (``privileged``: of the sets with ``privileged_arms: true``),
+    ``{env config: group}``, in config order."""
     tasks: dict[str, str] = {}
     for name, spec in cfg.training_sets.items():
+        if privileged and not spec.get("privileged_arms", False):
+            continue
         for task, group in spec.tasks.items():
             if task in tasks:
                 raise ValueError(f"task {task!r} is in two training sets (the second: {name!r})")
@@ -112,45 +148,112 @@ def all_tasks(cfg: DictConfig) -> dict[str, str]:
     return tasks
 
 
-def overrides_for_envs(cfg: DictConfig, tasks: list[str]) -> list[str]:
+def is_privileged(spec: DictConfig) -> bool:
+    return bool(spec.get("privileged", False))
+
+
+def env_overrides(cfg: DictConfig, privileged: bool) -> dict:
+    overrides = dict(OmegaConf.to_container(cfg.env_overrides))
+    return {**overrides, "privileged_progress": True} if privileged else overrides
+
+
+def overrides_for_envs(cfg: DictConfig, tasks: list[str], privileged: bool = False) -> list[str]:
     task_overrides = {t: v for t, v in OmegaConf.to_container(cfg.task_overrides).items() if t in tasks}
-    return [f"++env_overrides={flow(OmegaConf.to_container(cfg.env_overrides))}",
-            f"++task_overrides={flow(task_overrides)}"]
+    return [f"++env_overrides={flow(env_overrides(cfg, privileged))}", f"++task_overrides={flow(task_overrides)}"]
 
 
-def collect(stages: Stages, cfg: DictConfig, store: Path) -> None:
-    tasks = list(all_tasks(cfg))
-    stages.run("collect demos", "collect_demos.py", [
-        f"env=[{','.join(tasks)}]", f"episodes={cfg.demos_per_task}", f"out={store}", *overrides_for_envs(cfg, tasks)])
+def arms_for(cfg: DictConfig, training_set: str) -> dict[str, DictConfig]:
+    """The arms trained on ``training_set``: privileged ones only where the set has ``privileged_arms: true``
+    (the button tasks publish their progress; PushCube has none)."""
+    with_privileged = cfg.training_sets[training_set].get("privileged_arms", False)
+    return {arm: spec for arm, spec in cfg.arms.items() if with_privileged or not is_privileged(spec)}
 
 
-def train(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec: DictConfig, store: Path) -> Path:
+def stores(cfg: DictConfig) -> dict[bool, Path]:
+    """``{privileged: store}``: the plain store, and the privileged one when an arm needs it."""
+    out = {False: Path(cfg.out_dir) / "demos"}
+    if any(is_privileged(spec) for spec in cfg.arms.values()) and all_tasks(cfg, privileged=True):
+        out[True] = Path(cfg.out_dir) / "demos_privileged"
+    return out
+
+
+def collect(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> None:
+    """Both stores from the same seeds (the same expert episodes), side by side."""
+    jobs = []
+    for privileged, store in targets.items():
+        tasks = list(all_tasks(cfg, privileged))
+        jobs.append((f"collect demos{' (privileged)' if privileged else ''}", "collect_demos.py", [
+            f"env=[{','.join(tasks)}]", f"episodes={cfg.demos_per_task}", f"out={store}", f"threads={cfg.threads}",
+            *overrides_for_envs(cfg, tasks, privileged)]))
+    stages.run_parallel(jobs, cfg.parallel_jobs)
+
+
+def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec: DictConfig,
+              store: Path) -> tuple[Path, tuple[str, str, list[str]] | None]:
+    """The arm's run directory, and its train.py job (None when it already finished)."""
     run_dir = Path(cfg.out_dir) / "runs" / training_set / arm
     steps = cfg.training_sets[training_set].steps
     name = f"train {training_set}/{arm}"
     done = finished_step(run_dir)
     if done is not None and done >= steps:
         stages.record(name, 0.0, f"skipped (finished at step {done})")
-        return run_dir
+        return run_dir, None
     tasks = OmegaConf.to_container(cfg.training_sets[training_set].tasks)
-    stages.run(name, "train.py", [
+    return run_dir, (name, "train.py", [
         f"data={store}", f"policy={cfg.policy}", f"memory={spec.memory}", f"recipe={spec.recipe}",
+        f"memory_flavour={spec.get('memory_flavour', 'paper')}",
+        f"++encoder_overrides={flow(OmegaConf.to_container(cfg.encoder_overrides))}",
         f"steps={steps}", f"batch_size={windows_per_step(cfg.frames_per_step, spec.recipe)}",
-        f"balance={cfg.balance}", f"++tasks={flow(tasks)}", f"seed={cfg.train_seed}",
+        f"balance={cfg.balance}", f"++tasks={flow(tasks)}", f"seed={cfg.train_seed}", f"threads={cfg.threads}",
         f"out_dir={run_dir}", f"resume={str(done is not None).lower()}", *cfg.train_overrides,
     ])
-    return run_dir
 
 
-def evaluate(stages: Stages, cfg: DictConfig, training_set: str, runs: dict[str, Path], results: Path) -> None:
-    policies = {arm: [str(run / "checkpoints" / "last")] for arm, run in runs.items()}
+def train_all(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> dict[str, dict[str, Path]]:
+    """Every arm of every training set, ``parallel_jobs`` at once; ``{set: {arm: run dir}}``."""
+    runs: dict[str, dict[str, Path]] = {}
+    jobs = []
+    for name in cfg.training_sets:
+        runs[name] = {}
+        for arm, spec in arms_for(cfg, name).items():
+            runs[name][arm], job = train_job(stages, cfg, name, arm, spec, targets[is_privileged(spec)])
+            jobs += [job] if job is not None else []
+    stages.run_parallel(jobs, cfg.parallel_jobs)
+    return runs
+
+
+def evaluation_groups(cfg: DictConfig, runs: dict[str, Path]) -> dict[str, tuple[dict, bool, list[str]]]:
+    """``{folder: (policies, privileged, conditions)}``: the plain arms, the privileged arms in the
+    privileged env, and ``reset_arms`` under reset_each_call (when the budget's conditions name it)."""
+    checkpoints = {arm: [str(run / "checkpoints" / "last")] for arm, run in runs.items()}
+    plain = {arm: c for arm, c in checkpoints.items() if not is_privileged(cfg.arms[arm])}
+    privileged = {f"{arm}_privileged": c for arm, c in checkpoints.items() if is_privileged(cfg.arms[arm])}
+    groups = {"plain": (plain, False, ["full"])}
+    if privileged:
+        groups["privileged"] = (privileged, True, ["full"])
+    unknown = sorted(set(cfg.reset_arms) - set(plain))
+    if unknown:
+        raise ValueError(f"reset_arms={list(cfg.reset_arms)} names {unknown}: expected arms of `arms` that are not "
+                         f"privileged ({sorted(plain)})")
+    extra = [c for c in cfg.conditions if c != "full"]
+    if extra and cfg.reset_arms:
+        groups["reset"] = ({arm: plain[arm] for arm in cfg.reset_arms}, False, extra)
+    return groups
+
+
+def evaluate(stages: Stages, cfg: DictConfig, training_set: str, runs: dict[str, Path], folder: Path) -> None:
     tasks = list(cfg.training_sets[training_set].tasks)
-    stages.run(f"evaluate {training_set}", "evaluate.py", [
-        f"++policies={flow(policies)}", f"tasks=[{','.join(tasks)}]", *overrides_for_envs(cfg, tasks),
-        f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}", f"num_workers={cfg.num_workers}",
-        f"conditions=[{','.join(cfg.conditions)}]", f"probe={str(cfg.probe).lower()}", f"videos={cfg.videos}",
-        f"out_dir={results}", f"title=Evaluation of the {training_set} training set",
-    ])
+    jobs = []
+    for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
+        jobs.append((f"evaluate {training_set} ({group})", "evaluate.py", [
+            f"++policies={flow(policies)}", f"tasks=[{','.join(tasks)}]",
+            *overrides_for_envs(cfg, tasks, privileged), f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
+            f"num_workers={cfg.num_workers}", f"conditions=[{','.join(conditions)}]",
+            f"probe={str(cfg.probe and group == 'plain').lower()}", f"videos={cfg.videos if group != 'reset' else 0}",
+            f"threads={cfg.threads}", f"out_dir={folder / group}",
+            f"title=Evaluation of the {training_set} training set ({group})"]))
+    for job in jobs:  # each evaluation already runs num_workers simulator processes
+        stages.run(*job)
 
 
 def state_studies(stages: Stages, cfg: DictConfig, training_set: str, checkpoint: Path, results: Path) -> None:
@@ -162,25 +265,26 @@ def state_studies(stages: Stages, cfg: DictConfig, training_set: str, checkpoint
 
 
 def merge_results(cfg: DictConfig, out_dir: Path, command: str) -> str:
-    """One results folder (``out_dir/results``) over the training sets' evaluations."""
+    """One results folder (``out_dir/results``) over every training set's evaluation groups."""
     records, probes = [], {}
     for training_set in cfg.training_sets:
-        folder = out_dir / "evaluations" / training_set
-        records += [EpisodeRecord.from_dict(r) for r in json.loads((folder / "episodes.json").read_text())]
-        probes.update({f"{k} [{training_set}]": ProbeResult(**v)
-                       for k, v in json.loads((folder / "summary.json").read_text())["probes"].items()})
+        for folder in sorted((out_dir / "evaluations" / training_set).iterdir()):
+            if not (folder / "episodes.json").exists():
+                continue
+            records += [EpisodeRecord.from_dict(r) for r in json.loads((folder / "episodes.json").read_text())]
+            probes.update({f"{k} [{training_set}]": ProbeResult(**v)
+                           for k, v in json.loads((folder / "summary.json").read_text())["probes"].items()})
     tasks = all_tasks(cfg)
     configs = load_env_configs(tasks, OmegaConf.to_container(cfg.env_overrides),
                                {t: v for t, v in OmegaConf.to_container(cfg.task_overrides).items() if t in tasks})
-    memoryless = [arm for arm, spec in cfg.arms.items() if spec.memory == "none"]
+    memoryless = [arm for arm, spec in cfg.arms.items() if spec.memory == "none" and not is_privileged(spec)]
     budget = ", ".join(f"{name} {spec.steps} steps" for name, spec in cfg.training_sets.items())
     title = (f"Main job (budget {cfg.budget_name}): one checkpoint per arm and training set ({budget}; "
              f"{cfg.frames_per_step} frames per step)")
     text, _ = write_results(out_dir / "results", records, configs, memoryless=memoryless, title=title,
                             command=command, probes=probes or None)
     for training_set in cfg.training_sets:  # videos stay with their evaluation; link them from the results folder
-        videos = out_dir / "evaluations" / training_set / "videos"
-        for video in sorted(videos.glob("*.mp4")) if videos.exists() else []:
+        for video in sorted((out_dir / "evaluations" / training_set).glob("*/videos/*.mp4")):
             target = out_dir / "results" / "videos" / video.name
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(video, target)
@@ -188,13 +292,13 @@ def merge_results(cfg: DictConfig, out_dir: Path, command: str) -> str:
 
 
 def run(cfg: DictConfig, command: str) -> str:
+    started = time.perf_counter()
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stages = Stages(cfg.python or sys.executable, out_dir)
-    store = out_dir / "demos"
-    collect(stages, cfg, store)
-    runs = {name: {arm: train(stages, cfg, name, arm, spec, store) for arm, spec in cfg.arms.items()}
-            for name in cfg.training_sets}
+    targets = stores(cfg)
+    collect(stages, cfg, targets)
+    runs = train_all(stages, cfg, targets)
     for name in cfg.training_sets:
         evaluate(stages, cfg, name, runs[name], out_dir / "evaluations" / name)
     if cfg.state_studies:
@@ -204,7 +308,8 @@ def run(cfg: DictConfig, command: str) -> str:
             raise ValueError("state_studies=true needs an arm with memory: shared and a training set with two groups")
         state_studies(stages, cfg, memory_sets[0], runs[memory_sets[0]][shared[0]] / "checkpoints" / "last",
                       out_dir / "state_studies")
-    text = "\n".join([merge_results(cfg, out_dir, command), "## Stage wall times", "", stages.table(), ""])
+    text = merge_results(cfg, out_dir, command)
+    text = "\n".join([text, "## Stage wall times", "", stages.table(time.perf_counter() - started), ""])
     if cfg.state_studies:
         text += "\n" + (out_dir / "state_studies" / "results.md").read_text()
     write_text_atomic(out_dir / "summary.md", text)

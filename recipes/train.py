@@ -28,6 +28,7 @@ from tqdm import tqdm
 from recast_rl.checkpoint import load_training_state, save_checkpoint
 from recast_rl.data import DemoStore
 from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.threads import set_threads
 from recast_rl.train.curves import LossHistory, plot_curves
 from recast_rl.train.distributed import (
     DistInfo,
@@ -324,15 +325,6 @@ def closed_loop(cfg: DictConfig, policy, log, step: int) -> None:
                 cfg.eval.episodes, cfg.env)
     if log is not None:
         log.log_scalar("eval/success_rate", result["success_rate"], step=step)
-
-
-def set_threads(threads: int | None) -> None:
-    """``threads=``: torch's intra-op threads for this process (null keeps torch's default)."""
-    if threads is None:
-        return
-    if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
-        raise ValueError(f"threads={threads!r} is invalid: expected an int >= 1 or null")
-    torch.set_num_threads(threads)
 
 
 def run_label(cfg: DictConfig) -> str:

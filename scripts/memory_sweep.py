@@ -60,6 +60,8 @@ OPTION_SETS: dict[str, tuple[str, dict, dict]] = {
     "strong_wn": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 3.0,
                              "read_gate_init": 1.0, "weight_norm": True}, {}),
     "paper_gate1": ("shared", {"read_gate_init": 1.0}, {}),
+    "strong_lr1": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 1.0,
+                              "read_gate_init": 1.0}, {}),
     **{f"flavour_{name}": ("shared", dict(options), {}) for name, options in MEMORY_FLAVOURS.items()},
 }
 
@@ -103,6 +105,8 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
                                  data)
         optimizer.zero_grad()
         loss(windows)["loss_flow"].backward()
+        if args.grad_clip:
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), args.grad_clip)
         optimizer.step()
         if step % args.eval_every == 0 or step == args.steps:
             value, drift = evaluate(policy, args.window, horizon)
@@ -114,7 +118,7 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
                         name, seed, args.window, step, value, value / floor, drift,
                         getattr(policy.memory, "num_guard_resets", 0), time.time() - start)
     record = {"set": name, "seed": seed, "preset": args.preset, "window": args.window, "steps": args.steps,
-              "lr": args.lr, "batch": args.batch,
+              "lr": args.lr, "batch": args.batch, "grad_clip": args.grad_clip,
               "floor": floor, "final_ratio": curve[-1][1], "first_below_10pct": first_below,
               "max_drift_ratio": max_drift, "guard_trips": getattr(policy.memory, "num_guard_resets", 0),
               "seconds": round(time.time() - start, 1), "curve": curve}
@@ -128,21 +132,23 @@ def table(path: Path) -> str:
     rows: dict[tuple, list[dict]] = {}
     for line in path.read_text().splitlines():
         record = json.loads(line)
-        key = (record["set"], record["preset"], record["window"], record["steps"], record.get("lr", 3e-3))
+        key = (record["set"], record["preset"], record["window"], record["steps"], record.get("lr", 3e-3),
+               record.get("grad_clip", 0.0))
         rows.setdefault(key, []).append(record)
-    out = ["| option set | preset | T | steps | Adam lr | last-frame loss / floor (per seed) | first step < 10 % | "
-           "max drift ratio | guard trips | retention @4/8/16 (seed 0) | s per run |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (name, preset_name, window, steps, lr), records in rows.items():
+    out = ["| option set | preset | T | steps | Adam lr | grad clip | last-frame loss / floor, final (best) per seed | "
+           "first step < 10 % | max drift ratio | guard trips | retention @4/8/16 (first seed with it) | s per run |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (name, preset_name, window, steps, lr, clip), records in rows.items():
         records.sort(key=lambda r: r["seed"])
-        ratios = " / ".join(f"{r['final_ratio']:.3f}" for r in records)
+        ratios = " / ".join(f"{r['final_ratio']:.3f} ({min(v for _, v in r['curve']):.3f})" for r in records)
         firsts = " / ".join(str(r["first_below_10pct"] or "-") for r in records)
         drift = max(r["max_drift_ratio"] for r in records)
         trips = sum(r["guard_trips"] for r in records)
-        retention = records[0].get("retention")
+        retention = next((r["retention"] for r in records if r.get("retention")), None)
         ret = " / ".join(f"{retention[g]:.3f}" for g in ("4", "8", "16")) if retention else "-"
         secs = sum(r["seconds"] for r in records) / len(records)
-        out.append(f"| {name} | {preset_name} | {window} | {steps} | {lr:g} | {ratios} | {firsts} | {drift:.2f} | "
+        out.append(f"| {name} | {preset_name} | {window} | {steps} | {lr:g} | {clip or '-'} | {ratios} | {firsts} | "
+                   f"{drift:.2f} | "
                    f"{trips} | {ret} | {secs:.0f} |")
     return "\n".join(out)
 
@@ -155,7 +161,8 @@ def main() -> None:
     parser.add_argument("--window", type=int, default=4)
     parser.add_argument("--steps", type=int, default=1500)
     parser.add_argument("--batch", type=int, default=16)
-    parser.add_argument("--lr", type=float, default=3e-3)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--grad-clip", type=float, default=1.0, help="grad-norm clip (0: off; train.py: 1.0)")
     parser.add_argument("--eval-every", type=int, default=100)
     parser.add_argument("--retention", action="store_true", help="also evaluate gaps 4/8/16 at the end")
     parser.add_argument("--threads", type=int, default=1)
@@ -172,11 +179,11 @@ def main() -> None:
         parser.error(f"--sets: unknown option sets {unknown}: expected names from {sorted(OPTION_SETS)}")
     done = set()
     if args.out and args.out.exists():
-        done = {(r["set"], r["seed"], r["preset"], r["window"], r["steps"], r.get("lr", 3e-3))
-                for r in map(json.loads, args.out.read_text().splitlines())}
+        done = {(r["set"], r["seed"], r["preset"], r["window"], r["steps"], r.get("lr", 3e-3),
+                 r.get("grad_clip", 0.0)) for r in map(json.loads, args.out.read_text().splitlines())}
     for name in args.sets.split(","):
         for seed in map(int, args.seeds.split(",")):
-            if (name, seed, args.preset, args.window, args.steps, args.lr) in done:
+            if (name, seed, args.preset, args.window, args.steps, args.lr, args.grad_clip) in done:
                 continue
             record = run(name, seed, args)
             if args.out:

@@ -45,6 +45,7 @@ class _SeededWorker:
         self.cfg, self.first, self.stride = cfg, first, stride
 
     def __call__(self) -> TransformedEnv:
+        torch.set_num_threads(1)  # a simulator worker: one thread, so n workers and the policy share the cores
         env = make_chunked_env(self.cfg)
         env.append_transform(EpisodeSeeds(self.first, self.stride))
         return env

@@ -13,6 +13,7 @@ pad_to: {}             # zero-pad low-dim fields so several tasks share a schema
 expert: null           # "module:Class" overriding recast_rl.envs.experts.make_expert(task_id)
 env_overrides: {}      # extra EnvConfig fields for every env, e.g. {max_episode_steps: 200}
 task_overrides: {}     # {env name: EnvConfig fields} for one env only, e.g. {PushCube: {pad_offset: {task_state: 18}}}
+threads: 1             # torch intra-op threads of this process (null: torch's default); simulator workers use 1
 log_level: INFO
 
 defaults:

@@ -1,34 +1,37 @@
-# recipes/demo.py: the main job (`make demo`): demos -> four policies on equal budgets -> one evaluation
-# (docs/demo.md). `make demo-full` runs budget=full.
-#   python recipes/demo.py                      # the default budget (measured ~66 min on 2 CPU cores)
-#   python recipes/demo.py budget=full          # larger budgets (hours on a CPU)
+# recipes/demo.py: the main job (`make demo`): demos -> five arms on equal budgets -> one evaluation on the
+# same seeds (docs/demo.md). `make demo-full` runs budget=full.
+#   python recipes/demo.py                      # the default budget (docs/results.md: measured time)
+#   python recipes/demo.py budget=full          # larger budgets, PushCube gate, state studies (hours on a CPU)
 defaults:
   - budget: small
   - _self_
   - override hydra/job_logging: stdout
 
-out_dir: runs/demo            # demos/, runs/<set>/<arm>/, evaluations/<set>/, results/, summary.md; a rerun resumes
+out_dir: runs/demo            # demos/, demos_privileged/, runs/<set>/<arm>/, evaluations/, results/, summary.md
 training_sets:                # one checkpoint per arm and set (steps per set: budget/*.yaml); each task is evaluated
   memory:                     #   with its set's checkpoints. tasks: env config -> group (state studies' groups)
-    tasks: {ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, ButtonSequence-T3: sequence, ButtonCount: count}
-  manipulation:               # PushCube, the gate that the pipeline learns (Matched Base >= 70%)
-    tasks: {PushCube: manipulation}
-env_overrides:                # every task: state observations, task_state zero-padded to one width
+    tasks: {ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, ButtonSequence-T3: sequence}
+    privileged_arms: true     # the privileged arm trains here too (the button tasks publish their progress)
+env_overrides:                # every task: state observations
   obs_mode: state
-  pad_to: {task_state: 36}
-task_overrides:               # PushCube's task_state (17 values: poses) in columns 18-34, after the button tasks'
-  PushCube: {pad_offset: {task_state: 18}}   # (18: layout and program): one store, no column mixing meanings
+task_overrides: {}            # {env config: EnvConfig fields} for one task only
 policy: small
-arms:                         # label -> memory kind and training recipe (recipes/configs/recipe/)
-  matched_base: {memory: none, recipe: paper}
-  layer_local: {memory: layer_local, recipe: paper}
-  recast_paper: {memory: shared, recipe: paper}
-  recast_memory: {memory: shared, recipe: memory}
+encoder_overrides: {state_token: joint}   # SmallEncoderConfig fields for every arm (train.py encoder_overrides)
+arms:                         # label -> memory kind, training recipe (recipes/configs/recipe/), memory flavour and
+  matched_base: {memory: none, recipe: decision}                #   whether it sees the task's progress
+  oracle: {memory: none, recipe: decision, privileged: true}    # upper bound: progress in its task state
+  recast: {memory: shared, recipe: memory, memory_flavour: fast}
+  layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast}
+  recast_paper: {memory: shared, recipe: paper, memory_flavour: paper}
+reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 before every call) when the
+                              #   budget's conditions name it
 frames_per_step: 32           # equal budgets: every arm trains a set's steps on this many frames each
-                              #   (windows per step = frames_per_step / T: 8 for the paper recipe, 2 for memory)
+                              #   (windows per step = frames_per_step / T)
 balance: task                 # every task the same share of training windows (train.py balance=)
 train_seed: 0
 train_overrides: []           # extra train.py overrides for every arm, e.g. ["schedule.warmup_steps=10"]
+parallel_jobs: 2              # train / collect processes at once; each gets `threads` torch threads
+threads: 1
 eval_seed: 100000             # evaluation scene seeds eval_seed .. eval_seed + episodes - 1 (demos use 0, 1, ...)
 num_workers: 2                # simulator processes while evaluating
 python: null                  # interpreter for the stages; null: this one

@@ -17,6 +17,7 @@ videos: 1              # mp4s of the first episodes per (policy, task); 0: none
 use_ema: true
 out_dir: results/eval
 title: Evaluation
+threads: 1             # torch intra-op threads of this process (null: torch's default); simulator workers use 1
 log_level: INFO
 
 defaults:

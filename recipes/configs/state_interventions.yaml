@@ -14,6 +14,7 @@ noise_seed: 0
 num_workers: 2
 use_ema: true
 out_dir: results/state_interventions
+threads: 1             # torch intra-op threads of this process (null: torch's default); simulator workers use 1
 log_level: INFO
 
 defaults:

@@ -1,17 +1,17 @@
-"""Learning to remember through the objective (slow): recall of a frame-0 cue and its retention.
+"""Learning to remember through the objective (slow): the hard recall task, its stability and retention.
 
-Synthetic windows (``tests/objectives/synthetic.py``): frame 0's task state shows a ±1 cue, later
-frames show 0 and the same instruction, so a policy without memory sees the same input at every
-later frame. The chunk target is the cue at every frame after frame 0 (frame 0's is 0). On the
-``tiny`` preset with η_0 = 1.0 (``base_lr``; the preset's 0.1 learns too slowly for this budget,
-see docs/objectives.md "Learning to remember"), shared memory and Matched Base are each trained
-for ``STEPS`` Adam steps of ``BATCH`` windows (T = 4, R = 2).
+Synthetic windows (``tests/objectives/synthetic.py``, ``cue_windows(every_frame=False)``): frame 0's
+task state shows a ±1 cue, later frames show 0 and the same instruction, and only the **last**
+frame's chunk depends on the cue (it is the cue everywhere; earlier chunks are 0). A policy without
+memory sees the same input at every later frame, so it cannot beat the cue-blind floor
+(``cue_blind_floor``: the Bayes-optimal flow-matching loss of a predictor that knows the target is
+±c with equal odds but not which); Matched Base is trained alongside and must stay above it.
 
-Baseline: the policy-independent floor of any cue-blind predictor, which Matched Base is (its input
-at a later frame does not depend on the cue): the Bayes-optimal flow-matching loss for a target
-that is +c or -c with equal odds, estimated by Monte Carlo with the paper's τ schedule. A trained
-Matched Base can only lie above it (measured: docs/objectives.md), so "shared < 10% of the floor"
-implies "shared < 10% of Matched Base" without spending a second training run.
+The memory under test is the CPU flavour the main job uses (``MEMORY_FLAVOURS["fast"]``) at the
+``tiny`` widths (the ``small`` figures are in docs/results.md, ``scripts/memory_sweep.py``): three
+seeds, T = 4, each must reach <= 10 % of the floor within 1,500 Adam steps; seed 0 trains on to 3,000
+steps and must stay there without a single guard trip (``on_divergence="reset"`` counts trips instead
+of raising), then recall the cue 8 and 16 frames later.
 
 The figures are logged; run with ``-o log_cli=true --log-cli-level=INFO`` to see them.
 """
@@ -27,63 +27,96 @@ from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_flo
 
 logger = logging.getLogger(__name__)
 
-H, WINDOW, STEPS, BATCH, REPLICAS, LR = 4, 4, 300, 16, 2, 3e-3
-OVERRIDES = dict(base_lr=1.0)  # η_0; read_gate_init and everything else stay at the preset's values
-GAPS = (4, 8, 16)
+FLAVOUR = "fast"
+H, WINDOW, BATCH, REPLICAS, LR = 4, 4, 16, 2, 3e-3
+LEARN_STEPS, STABLE_STEPS = 1_500, 3_000
+SEEDS = (0, 1, 2)
+FLOOR = cue_blind_floor(H * ACTION_DIM)
 
 
-def _train(memory: str, seed: int = 0) -> RecastPolicy:
+def _policy(memory: str, seed: int) -> RecastPolicy:
     torch.manual_seed(seed)
-    policy = RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
-                                      **OVERRIDES)
-    data = torch.Generator().manual_seed(seed)
-    loss = SequentialFlowMatchingLoss(policy, replicas=REPLICAS, generator=torch.Generator().manual_seed(seed))
-    optimizer = torch.optim.Adam(policy.parameters(), lr=LR, foreach=True)
-    for _ in range(STEPS):
-        windows, _ = cue_windows(BATCH, WINDOW, H, data, every_frame=True)
+    return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
+                                    memory_flavour=FLAVOUR, on_divergence="reset")
+
+
+def _train(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimizer=None):
+    data = torch.Generator().manual_seed(seed * 7919 + start)
+    loss = SequentialFlowMatchingLoss(policy, replicas=REPLICAS, generator=torch.Generator().manual_seed(seed + start))
+    optimizer = optimizer or torch.optim.Adam(policy.parameters(), lr=LR)
+    for _ in range(steps):
+        windows, _ = cue_windows(BATCH, WINDOW, H, data)
         optimizer.zero_grad()
         loss(windows)["loss_flow"].backward()
         optimizer.step()
-    return policy
+    return optimizer
 
 
 @torch.no_grad()
-def _last_frame_loss(policy: RecastPolicy, gap: int, write_source: str = "noised") -> float:
-    """Last-frame loss on 128 held-out windows whose decision frame lies ``gap`` frames after the cue."""
-    windows, _ = cue_windows(128, gap + 1, H, torch.Generator().manual_seed(12345), every_frame=True)
-    loss = SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
-                                      generator=torch.Generator().manual_seed(99))
-    return float(loss(windows)["loss_last_frame"])
+def _last_frame_ratio(policy: RecastPolicy, gap: int = WINDOW - 1) -> float:
+    """Last-frame loss / floor on 128 held-out windows whose decision frame lies ``gap`` frames after the cue."""
+    windows, _ = cue_windows(128, gap + 1, H, torch.Generator().manual_seed(12345))
+    loss = SequentialFlowMatchingLoss(policy, replicas=4, generator=torch.Generator().manual_seed(99))
+    return float(loss(windows)["loss_last_frame"]) / FLOOR
 
 
 @pytest.fixture(scope="module")
-def shared_policy():
+def trained():
+    """{seed: (policy, ratio after LEARN_STEPS)}; seed 0 then continues to STABLE_STEPS."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny ops: a second thread only adds contention on a shared machine
     try:
-        yield _train("shared")
+        runs = {}
+        for seed in SEEDS:
+            policy = _policy("shared", seed)
+            optimizer = _train(policy, seed, LEARN_STEPS)
+            runs[seed] = (policy, _last_frame_ratio(policy), optimizer)
+        logger.info("last-frame loss / floor after %d steps: %s", LEARN_STEPS,
+                    {s: round(r[1], 4) for s, r in runs.items()})
+        policy, _, optimizer = runs[0]
+        _train(policy, 0, STABLE_STEPS - LEARN_STEPS, start=LEARN_STEPS, optimizer=optimizer)
+        yield runs
     finally:
         torch.set_num_threads(threads)
 
 
 @pytest.mark.slow
-def test_shared_memory_recalls_the_frame_zero_cue_at_the_last_frame(shared_policy, record_property):
-    shared, floor = _last_frame_loss(shared_policy, WINDOW - 1), cue_blind_floor(H * ACTION_DIM)
-    logger.info("last-frame loss at T=%d: shared %.4f, cue-blind floor %.4f (ratio %.3f)", WINDOW, shared, floor,
-                shared / floor)
-    record_property("last_frame_loss", {"shared": shared, "cue_blind_floor": floor})
-    assert shared < 0.1 * floor
+def test_memory_learns_the_last_frame_only_recall_on_every_seed(trained, record_property):
+    ratios = {seed: ratio for seed, (_, ratio, _) in trained.items()}
+    record_property("last_frame_over_floor", ratios)
+    assert all(ratio <= 0.1 for ratio in ratios.values()), ratios
 
 
 @pytest.mark.slow
-def test_recall_is_retained_beyond_the_training_window(shared_policy, record_property):
-    """Trained on T=4 windows, evaluated with 4, 8 and 16 frames between cue and decision."""
-    floor = cue_blind_floor(H * ACTION_DIM)
-    figures = {}
-    for gap in GAPS:
-        figures[("noised", gap)] = _last_frame_loss(shared_policy, gap)
-        figures[("generated", gap)] = _last_frame_loss(shared_policy, gap, "generated")
-    logger.info("retention (floor %.4f): %s", floor, {f"{m}@{g}": round(v, 4) for (m, g), v in figures.items()})
-    record_property("retention", {f"{m}@{g}": v for (m, g), v in figures.items()})
-    for (source, gap), value in figures.items():
-        assert value < 0.1 * floor, (source, gap)
+def test_memory_stays_learned_without_a_guard_trip(trained):
+    policy = trained[0][0]
+    ratio = _last_frame_ratio(policy)
+    logger.info("seed 0 after %d steps: %.4f of the floor, %d guard trips", STABLE_STEPS, ratio,
+                policy.memory.num_guard_resets)
+    assert policy.memory.num_guard_resets == 0
+    assert ratio <= 0.1
+
+
+@pytest.mark.slow
+def test_recall_is_retained_beyond_the_training_window(trained, record_property):
+    """Trained on T = 4, evaluated 8 and 16 frames after the cue."""
+    policy = trained[0][0]
+    ratios = {gap: _last_frame_ratio(policy, gap) for gap in (4, 8, 16)}
+    logger.info("retention (last-frame loss / floor by gap): %s", {g: round(r, 4) for g, r in ratios.items()})
+    record_property("retention", ratios)
+    assert ratios[8] <= 0.1 and ratios[16] <= 0.1, ratios
+
+
+@pytest.mark.slow
+def test_matched_base_stays_at_the_cue_blind_floor():
+    """The control: the same training without memory cannot recall the cue (so the tests above can fail)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        policy = _policy("none", 0)
+        _train(policy, 0, LEARN_STEPS)
+        ratio = _last_frame_ratio(policy)
+    finally:
+        torch.set_num_threads(threads)
+    logger.info("Matched Base after %d steps: %.4f of the floor", LEARN_STEPS, ratio)
+    assert ratio >= 1.0

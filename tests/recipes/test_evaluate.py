@@ -148,30 +148,39 @@ def test_demo_windows_per_step_keep_the_frame_budget():
 
 @pytest.mark.slow
 def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
-    """The main job with a tiny budget: every stage runs as its own process, then a rerun skips the
-    finished arms and prints the same table."""
+    """The main job with a tiny budget: every stage runs as its own process (two at once), the privileged
+    arm in its own store and env, Full vs Reset for recast; then a rerun skips the finished arms and
+    prints the same table."""
     out = tmp_path / "demo"
     overrides = [f"out_dir={out}", "~training_sets.memory.tasks", "+training_sets.memory.tasks={ButtonSequence-T1: s}",
-                 "training_sets.memory.steps=2", "training_sets.manipulation.steps=3", "policy=tiny",
-                 "demos_per_task=2", "frames_per_step=16", "episodes=2", "videos=1", "num_workers=0",
+                 "training_sets.memory.steps=2", "policy=tiny", "demos_per_task=2", "frames_per_step=16",
+                 "episodes=2", "videos=1", "num_workers=0",
                  "train_overrides=['schedule.warmup_steps=1','val_fraction=0','progress=false']"]
     run_recipe("demo", overrides)
     first = capsys.readouterr().out
-    assert "| matched_base | layer_local | recast_paper | recast_memory |" in first
-    assert "| PushCube | - | - |" in first
+    header = next(line for line in first.splitlines() if line.startswith("| task |"))
+    for arm in ("matched_base", "oracle_privileged", "recast", "layer_local", "recast_paper"):
+        assert f" {arm} |" in header
+    assert "## Success, condition `reset_each_call`" in first
     assert "| ButtonSequence-T1 | press orange once, then blue twice | 10 |" in first
-    for training_set, steps in (("memory", 2), ("manipulation", 3)):
-        for arm in ("matched_base", "layer_local", "recast_paper", "recast_memory"):
-            meta = read_checkpoint_metadata(out / "runs" / training_set / arm / "checkpoints" / "last")
-            assert meta["step"] == steps
-            assert set(meta["extra"]["tasks"]) == {"memory": {"ButtonSequence-T1"},
-                                                   "manipulation": {"PushCube"}}[training_set]
+    arms = ("matched_base", "oracle", "recast", "layer_local", "recast_paper")
+    for arm in arms:
+        meta = read_checkpoint_metadata(out / "runs" / "memory" / arm / "checkpoints" / "last")
+        assert meta["step"] == 2
+        assert set(meta["extra"]["tasks"]) == {"ButtonSequence-T1"}
+    flavours = {arm: read_checkpoint_metadata(out / "runs" / "memory" / arm / "checkpoints" / "last")
+                ["policy_config"]["memory"]["inner_norm"] for arm in ("recast", "recast_paper")}
+    assert flavours == {"recast": True, "recast_paper": False}  # fast flavour vs the paper's equations
+    task_state = {p: read_checkpoint_metadata(out / "runs" / "memory" / p / "checkpoints" / "last")
+                  ["encoder"]["config"]["task_state_dim"] for p in ("matched_base", "oracle")}
+    assert task_state["oracle"] == task_state["matched_base"] + 5  # + the progress one-hot
     records = json.loads((out / "results" / "episodes.json").read_text())
-    assert len(records) == 4 * 2 * 2  # arms x tasks x episodes, each task from its own set's checkpoints
-    assert len(list((out / "results" / "videos").glob("*.mp4"))) == 8
-    assert "| train manipulation/recast_memory |" in first and "| total |" in first
+    by_condition = {c: sum(r["condition"] == c for r in records) for c in ("full", "reset_each_call")}
+    assert by_condition == {"full": 5 * 2, "reset_each_call": 2}  # arms x episodes; Reset for recast only
+    assert len(list((out / "results" / "videos").glob("*.mp4"))) == 5
+    assert "| train memory/recast_paper |" in first and "| total wall time" in first
     run_recipe("demo", overrides)
     second = capsys.readouterr().out
-    assert "skipped (finished at step 3)" in second and "skipped (finished at step 2)" in second
+    assert second.count("skipped (finished at step 2)") == 5
     table = lambda text: text.split("## Details")[0].split("Command:")[1].split("\n", 1)[1]  # noqa: E731
     assert table(first) == table(second)

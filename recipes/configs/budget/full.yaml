@@ -1,11 +1,20 @@
 # @package _global_
-# `make demo-full`: larger budgets, the Full vs Reset diagnostic, the state studies and the progress probe.
+# `make demo-full`: larger budgets, ButtonCount, the PushCube gate (its own training set: one
+# checkpoint per arm), the state studies and the progress probe. Hours on a 2-core CPU.
 budget_name: full
 demos_per_task: 200
 training_sets:
-  memory: {steps: 4000}
-  manipulation: {steps: 2000}
-episodes: 50
+  memory:
+    steps: 4000
+    tasks: {ButtonCount: count}              # added to the default set's T1-T3 (group: sequence)
+  manipulation:                              # PushCube, the gate that the pipeline learns (Matched Base >= 70%)
+    tasks: {PushCube: manipulation}
+    steps: 2000
+env_overrides:                # task_state zero-padded to one width: the button tasks' 18 values in columns 0-17,
+  pad_to: {task_state: 36}    #   PushCube's 17 (poses) in 18-34, so no column mixes meanings (docs/data.md)
+task_overrides:
+  PushCube: {pad_offset: {task_state: 18}}
+episodes: 100
 conditions: [full, reset_each_call]
 state_studies: true
 probe: true

@@ -1,12 +1,11 @@
 # @package _global_
-# The default budget of `make demo`: measured about 66 min on the 2-core dev machine (target 30; docs/results.md).
+# The default budget of `make demo` (measured time: docs/results.md, "The main job").
 budget_name: small
 demos_per_task: 60
 training_sets:
-  memory: {steps: 600}
-  manipulation: {steps: 500}
-episodes: 20                  # evaluation episodes per policy and task
-conditions: [full]
+  memory: {steps: 1500}
+episodes: 50                  # evaluation episodes per policy, condition and task
+conditions: [full, reset_each_call]   # reset_each_call: reset_arms only
 state_studies: false
 probe: false
 videos: 1
