@@ -11,7 +11,7 @@ Every length is in env steps (one ManiSkill control step); a policy call runs ``
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +29,10 @@ PADDABLE: tuple[str, ...] = ("proprio", "task_state")
 BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda", SO101_SIM)
 #: what an ``so101_sim`` config must say (SO101Env's fixed robot, controller and reward)
 SO101_SIM_FIXED: dict[str, str] = {"robot": "so101", "control_mode": "pd_joint_pos", "reward_mode": "sparse"}
+#: list-typed fields and what their entries are (a str in their place is refused, not split into letters)
+LIST_FIELDS: dict[str, str] = {"camera_size": "[height, width]", "instructions": "of str, e.g. ['push the cube']"}
+#: mapping-typed fields
+MAPPING_FIELDS: tuple[str, ...] = ("task_kwargs", "pad_to", "pad_offset")
 
 
 @dataclass
@@ -75,6 +79,13 @@ class EnvConfig:
     and the normalisation statistics of one task do not squash another's."""
 
     def __post_init__(self) -> None:
+        for name, expected in LIST_FIELDS.items():  # a str is iterable: "push the cube" became one-letter texts
+            value = getattr(self, name)
+            is_list = isinstance(value, Sequence) and not isinstance(value, (str, bytes))
+            _expect(is_list, name, value, f"a list ({expected}), not a {type(value).__name__}")
+        for name in MAPPING_FIELDS:
+            value = getattr(self, name)
+            _expect(isinstance(value, Mapping), name, value, f"a mapping, not a {type(value).__name__}")
         self.camera_size = tuple(self.camera_size)
         self.instructions = tuple(self.instructions)
         _expect(isinstance(self.task_id, str) and bool(self.task_id), "task_id", self.task_id, "a non-empty env id")
@@ -103,6 +114,14 @@ class EnvConfig:
         )
         _expect(isinstance(self.control_mode, str), "control_mode", self.control_mode, "a str")
         _expect(isinstance(self.task_kwargs, dict), "task_kwargs", self.task_kwargs, "a mapping")
+        task_chunk = self.task_kwargs.get("chunk_size", self.chunk_size)
+        _expect(  # the button tasks' success hold is 2 of the task's chunks: it must count the policy's calls
+            task_chunk == self.chunk_size,
+            "task_kwargs['chunk_size']",
+            task_chunk,
+            f"EnvConfig.chunk_size={self.chunk_size} (the task's success hold is counted in the policy's calls "
+            "of chunk_size env steps; set both, or drop task_kwargs['chunk_size'])",
+        )
         _expect(isinstance(self.privileged_progress, bool), "privileged_progress", self.privileged_progress,
                 "true or false")
         if self.privileged_progress:

@@ -3,7 +3,8 @@ steps or resets, with a message naming the field, the value received and the for
 out-of-range actions are clipped, counted and logged once per episode; actions needing grad are fine.
 
 Items: 1 (chunk length), 2 (non-finite), 3 (clip count), 19 (action shape), 26 (grad), 14 (reset
-seed), 7 + 18 (button programs in reset options).
+seed), 7 + 18 (button programs in reset options), 4 (the task's chunk_size) and 6 (a str where a list is
+expected) in the env config.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from recast_rl.envs.factory import attach_policy, make_env
 from recast_rl.envs.maniskill import CLIPPED_KEY
 from recast_rl.envs.tasks.programs import resolve_program
 from recast_rl.envs.transforms import ChunkedActions
+from tests.support.recipes import run_recipe
 
 H, D_A = 8, 4  # ButtonSequence-T1: chunk_size 8, pd_ee_delta_pos (xyz + gripper)
 INF, NAN = float("inf"), float("nan")
@@ -223,3 +225,45 @@ def test_chunk_checks_need_no_simulator():
         ChunkedActions(chunk_size=0)
     with pytest.raises(ValueError, match=r"dim=2 is invalid: expected 1"):
         ChunkedActions(dim=2)
+
+
+# --- item 4: EnvConfig.chunk_size vs task_kwargs.chunk_size; item 6: a str where a list is expected ----------
+def test_an_env_config_whose_task_chunk_size_differs_is_refused(tmp_path):
+    """Item 4: the button tasks' success hold is 2 of task_kwargs['chunk_size'] env steps; another H than the
+    policy's built an env whose hold was wrong. Refused when the config is built, so no env and no store."""
+    expected = (r"EnvConfig\.task_kwargs\['chunk_size'\]=8 is invalid: expected EnvConfig\.chunk_size=4 \(the task's "
+                r"success hold is counted in the policy's calls")
+    with pytest.raises(ValueError, match=expected):
+        load_env_config("ButtonSequence", {"chunk_size": 4})  # the YAML's task_kwargs say 8
+    assert load_env_config("ButtonSequence", {"chunk_size": 4, "task_kwargs": {"chunk_size": 4}}).chunk_size == 4
+    assert load_env_config("PickCube", {"chunk_size": 4}).chunk_size == 4  # no task_kwargs['chunk_size']
+    out = tmp_path / "store"
+    with pytest.raises(ValueError, match=expected):
+        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out={out}", "obs_mode=state",
+                                     "+env_overrides.chunk_size=4"])
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"instructions": "push the cube"}, r"EnvConfig\.instructions='push the cube' is invalid: expected a list \(of "
+                                        r"str, e.g\. \['push the cube'\]\), not a str"),
+    ({"camera_size": "64"}, r"EnvConfig\.camera_size='64' is invalid: expected a list \(\[height, width\]\), not a "
+                            r"str"),
+    ({"camera_size": 64}, r"EnvConfig\.camera_size=64 is invalid: expected a list \(\[height, width\]\), not a int"),
+    ({"task_kwargs": "sequence"}, r"EnvConfig\.task_kwargs='sequence' is invalid: expected a mapping, not a str"),
+    ({"pad_to": "task_state"}, r"EnvConfig\.pad_to='task_state' is invalid: expected a mapping, not a str"),
+    ({"pad_offset": ["task_state"]}, r"EnvConfig\.pad_offset=\['task_state'\] is invalid: expected a mapping"),
+], ids=["instructions-str", "camera_size-str", "camera_size-int", "task_kwargs-str", "pad_to-str", "pad_offset-list"])
+def test_a_str_where_a_list_is_expected_is_refused(tmp_path, overrides, message):
+    """Item 6: ``instructions: "push the cube"`` became 13 one-letter instructions; now every list-typed
+    (and mapping-typed) EnvConfig field refuses another type, before any env or store exists."""
+    with pytest.raises(ValueError, match=message):
+        load_env_config("PickCube", overrides)
+    name, value = next(iter(overrides.items()))
+    out = tmp_path / "store"
+    with pytest.raises(ValueError, match=message):
+        run_recipe("collect_demos", ["env=PickCube", "episodes=1", f"out={out}", "obs_mode=state",
+                                     f"+env_overrides.{name}={value!r}" if isinstance(value, str) else
+                                     f"+env_overrides.{name}={value}"])
+    assert not out.exists()
+    assert load_env_config("PickCube", {"instructions": ["push the cube"]}).instructions == ("push the cube",)

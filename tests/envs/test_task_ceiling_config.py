@@ -128,7 +128,10 @@ def test_markov_tasks_have_no_ceiling():
 
 
 def test_bad_configs_name_the_field():
-    cfg = load_env_config("ButtonSequence-T1", overrides={"chunk_size": 4})
+    with pytest.raises(ValueError, match=r"task_kwargs\['chunk_size'\]=8 is invalid: expected EnvConfig.chunk_size=4"):
+        load_env_config("ButtonSequence-T1", overrides={"chunk_size": 4})  # refused when built (issue 16 item 4)
+    # without task_kwargs['chunk_size'] the task holds for its default H=8: the ceiling still refuses it
+    cfg = load_env_config("ButtonSequence-T1", overrides={"chunk_size": 4, "task_kwargs": {"sequence": "T1"}})
     with pytest.raises(ValueError, match=r"task_kwargs\['chunk_size'\]=8 differs from EnvConfig.chunk_size=4"):
         memoryless_ceiling_for(cfg)
     with pytest.raises(ValueError, match="'press red once'"):
