@@ -43,6 +43,7 @@ from recast_rl.train.rng import capture_rng, restore_rng
 from recast_rl.train.run_dir import RunDir
 from recast_rl.train.schedules import InnerLrWarmup, WindowSchedule
 from recast_rl.train.setup import (
+    check_window_fits,
     episode_groups,
     freeze_unused_parameters,
     install_normalization,
@@ -52,27 +53,44 @@ from recast_rl.train.setup import (
     task_episodes,
     window_data,
 )
+from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger("train")
 
 #: config entries a resumed run may change (everything else must equal the saved config)
 RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval", "threads")
 VAL_SEED_OFFSET = 7_777
+#: config entries that must be ints >= 1, checked before anything is read or written
+POSITIVE_INTS: dict[str, str] = {
+    "batch_size": "an int >= 1 (windows per optimiser step)",
+    "val_batches": "an int >= 1 (validation batches of batch_size windows; val_fraction=0 disables validation)",
+    "steps": "an int >= 1 (optimiser steps)",
+    "log_every": "an int >= 1 (steps between train-loss logs)",
+    "val_every": "an int >= 1 (steps between validations)",
+    "checkpoint_every": "an int >= 1 (steps between last checkpoints)",
+}
 
 
 # --- small factories ------------------------------------------------------------------------------
 LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}  # name -> package it needs
 
 
-def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo):
+def check_logger(cfg: DictConfig) -> None:
+    """A known logger whose package is installed (checked before anything is written)."""
     if cfg.logger in (None, "", "none"):
-        return None
+        return
     if cfg.logger not in LOGGERS:
         raise ValueError(f"logger={cfg.logger!r} is invalid: expected one of {sorted(LOGGERS)} or null")
     package = LOGGERS[cfg.logger]
     if package is not None and importlib.util.find_spec(package) is None:
         raise ImportError(f"logger={cfg.logger} needs the {package!r} package, which is not installed; "
                           "install it or use logger=csv")
+
+
+def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo):
+    check_logger(cfg)
+    if cfg.logger in (None, "", "none"):
+        return None
     if not info.is_main:
         return None
     from torchrl.record.loggers import get_logger
@@ -140,6 +158,9 @@ class Validator:
 def main(cfg: DictConfig) -> None:
     if cfg.precision not in ("fp32", "bf16"):
         raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
+    for name, expected in POSITIVE_INTS.items():  # refused here, not deep in the buffer or at step val_every
+        require(is_positive_int(OmegaConf.select(cfg, name)), name, OmegaConf.select(cfg, name), expected)
+    check_logger(cfg)
     set_threads(cfg.threads)
     info = init_distributed(cfg.device)
     logging.basicConfig(level=cfg.log_level if info.is_main else logging.WARNING, force=True,
@@ -148,9 +169,6 @@ def main(cfg: DictConfig) -> None:
     config = OmegaConf.to_container(cfg, resolve=True)
     run = RunDir(cfg.out_dir)
     check_run_dir(cfg, run, config)
-    if info.is_main:
-        run.write_config(config)
-    log = make_logger(cfg, run, info)
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
 
     # data: tasks, train/val split, normalisation statistics from the train split
@@ -185,6 +203,8 @@ def main(cfg: DictConfig) -> None:
                   "noise": torch.Generator(device=device).manual_seed(info.seed(cfg.seed) + 1)}
     window_schedule = WindowSchedule.parse(OmegaConf.to_container(cfg.window_schedule, resolve=True)
                                            if cfg.window_schedule is not None else None, cfg.recipe.window)
+    # T in calls when the stride is H (the schedule's T are <= recipe.window)
+    check_window_fits(store, train_episodes, cfg.recipe.window, stride, strict_length=cfg.recipe.strict_length)
     inner_lr_warmup = InnerLrWarmup(cfg.memory_schedule.inner_lr_warmup_steps,
                                     cfg.memory_schedule.inner_lr_warmup_start)
     train_data = {t: window_data(store, policy, window=t, batch_size=cfg.batch_size, stride=stride,
@@ -212,6 +232,10 @@ def main(cfg: DictConfig) -> None:
     validate = (Validator(cfg, store, ema.module, val_episodes, stride, device, balance_by)
                 if val_episodes.numel() else None)
 
+    # every check passed: only now config.yaml and logs/ are written (a refused config leaves out_dir as it was)
+    if info.is_main:
+        run.write_config(config)
+    log = make_logger(cfg, run, info)
     start_step, history, best_val = 0, LossHistory(), math.inf
     if cfg.resume:
         state = load_training_state(run.last, policy=policy, ema_policy=ema, optimizer=optimizer,

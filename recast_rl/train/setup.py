@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -14,6 +15,9 @@ from recast_rl import keys
 from recast_rl.data import DemoStore, normalization_stats
 from recast_rl.data.demo_store import METADATA
 from recast_rl.policy import RecastPolicy
+from recast_rl.validation import require
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,35 @@ def task_episodes(store: DemoStore, task_map: Mapping[str, Mapping[str, Any]], i
     task_of = torch.tensor([e.task_id for e in store.episodes()], dtype=torch.int64)  # [num_episodes]
     keep = torch.isin(task_of[ids], torch.tensor(sorted(wanted), dtype=torch.int64))
     return ids[keep]
+
+
+def check_window_fits(store: DemoStore, episodes: torch.Tensor, window: int, stride: int, *,
+                      strict_length: bool, name: str = "recipe.window") -> None:
+    """Refuse a window ``T`` longer than any episode of ``episodes`` can be, in positions ``stride`` apart.
+
+    An episode of L frames holds ``(L - 1) // stride + 1`` window positions (policy calls when the stride
+    is H). With ``strict_length`` only stored episodes that fit are sampled, so T must fit the longest
+    stored one; without it shorter episodes are padded (the memory recipe), so T must fit the longest
+    episode the tasks' env allows (``max_episode_steps`` of the store's task info; the longest stored
+    episode where the info does not say), and a T past the longest stored episode is logged."""
+    wanted = set(episodes.tolist())
+    stored = [e for e in store.episodes() if e.episode in wanted]
+    if not stored:
+        return
+    longest = max(e.length for e in stored)
+    positions = (longest - 1) // stride + 1
+    what = f"the longest of the {len(stored)} episodes holds {longest} frames, {positions} positions at stride {stride}"
+    if not strict_length:
+        limits = {t.task_id: t.info.get("max_episode_steps") for t in store.tasks}
+        steps = [limits.get(e.task_id) for e in stored]
+        if all(isinstance(s, int) and s >= longest for s in steps):
+            limit = (max(steps) - 1) // stride + 1
+            if window > positions and window <= limit:
+                logger.warning("%s=%d: %s; longer windows are padded (masked)", name, window, what)
+            positions = limit
+            what = (f"the tasks' episode limit max_episode_steps={max(steps)} gives {limit} positions at stride "
+                    f"{stride} ({what})")
+    require(window <= positions, name, window, f"at most {positions}: {what}; a longer window is never filled")
 
 
 def install_normalization(policy: RecastPolicy, store: DemoStore, episodes: torch.Tensor) -> dict[str, Any]:

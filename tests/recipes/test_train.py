@@ -121,7 +121,7 @@ def test_smoke_run_writes_a_loadable_checkpoint(button_store, tmp_path):
 def test_bad_configs_are_refused_before_training(button_store, tmp_path, overrides, error, match):
     with pytest.raises(error, match=match):
         _run([f"data={button_store}", f"out_dir={tmp_path / 'run'}", *TINY, "steps=2", *overrides])
-    assert not (tmp_path / "run" / "checkpoints").exists()
+    assert not (tmp_path / "run").exists()  # issue 16 item 25: no config.yaml or logs/ either
 
 
 def test_memory_recipe_trains_the_layer_local_control_from_episode_starts(button_store, tmp_path):

@@ -1,0 +1,83 @@
+"""Issue 16, the recipe items: ``train`` refuses ``batch_size=0`` and ``val_batches=0`` up front (items 15,
+16), a ``recipe.window`` longer than any episode can be (item 8), and writes ``config.yaml`` and ``logs/``
+only once every check has passed (item 25). Each refusal names the field, the value and the expected form,
+and leaves ``out_dir`` unwritten.
+
+The store is synthetic (no simulator): state fields only, H=4, episodes of 20..28 frames, collected with
+``max_episode_steps=40`` (its task info), so windows at stride H hold at most 7 positions (10 by the limit).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from recast_rl import keys
+from recast_rl.data import DemoStore
+from tests.support.recipes import run_recipe
+
+H = 4
+LIMIT_STEPS = 40
+SCHEMA = {keys.PROPRIO: ((3,), torch.float32), keys.TASK_STATE: ((2,), torch.float32),
+          keys.ACTION: ((2,), torch.float32)}
+TINY = ["policy=tiny", "batch_size=2", "val_fraction=0.34", "schedule.warmup_steps=1", "progress=false",
+        "log_every=1", "val_batches=1", "steps=2"]
+
+
+@pytest.fixture(scope="module")
+def state_store(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("silent") / "store"
+    store = DemoStore.create(path, H, SCHEMA, capacity=256)
+    for e, length in enumerate((20, 24, 28)):
+        t = torch.arange(length, dtype=torch.float32) / length
+        store.add_episode(
+            TensorDict({keys.PROPRIO: torch.stack([t, -t, t * t], -1), keys.TASK_STATE: torch.stack([t, 1 - t], -1),
+                        keys.ACTION: torch.stack([t, -t], -1)}, batch_size=[length]),
+            task="A", instruction="press", seed=e, durable=False,
+            task_info={"max_episode_steps": LIMIT_STEPS, "chunk_size": H},
+        )
+    store.close()
+    return path
+
+
+def _refused(store: Path, out: Path, overrides: list[str], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        run_recipe("train", [f"data={store}", f"out_dir={out}", *TINY, *overrides])
+    assert not out.exists()  # no config.yaml, no logs/, no checkpoints/
+
+
+@pytest.mark.parametrize(("overrides", "match"), [
+    (["batch_size=0"], r"batch_size=0 is invalid: expected an int >= 1 \(windows per optimiser step\)"),
+    (["val_batches=0"], r"val_batches=0 is invalid: expected an int >= 1 \(validation batches of batch_size "
+                        r"windows; val_fraction=0 disables validation\)"),
+    (["val_every=0"], r"val_every=0 is invalid: expected an int >= 1"),
+    (["batch_size=-3"], r"batch_size=-3 is invalid"),
+], ids=["batch_size-0", "val_batches-0", "val_every-0", "batch_size-negative"])
+def test_zero_batches_are_refused_up_front(state_store, tmp_path, overrides, match):
+    _refused(state_store, tmp_path / "run", overrides, match)
+
+
+@pytest.mark.parametrize(("overrides", "match"), [
+    # the memory recipe pads short episodes: T is bounded by the tasks' episode limit, (40 - 1) // 4 + 1 = 10
+    (["recipe=memory", "recipe.window=500"],
+     r"recipe\.window=500 is invalid: expected at most 10: the tasks' episode limit max_episode_steps=40 gives "
+     r"10 positions at stride 4 \(the longest of the 2 episodes holds \d+ frames, \d positions at stride 4\); "
+     r"a longer window is never filled"),
+    # strict windows: only stored episodes that fit are sampled
+    (["recipe=decision", "recipe.window=8"], r"recipe\.window=8 is invalid: expected at most \d: the longest of "
+                                             r"the 2 episodes holds \d+ frames"),
+    (["recipe=paper", "recipe.window=30"], r"recipe\.window=30 is invalid: expected at most \d\d: .* at stride 1"),
+], ids=["memory-500", "decision-8", "paper-30"])
+def test_a_window_longer_than_any_episode_is_refused_at_start(state_store, tmp_path, overrides, match):
+    _refused(state_store, tmp_path / "run", overrides, match)
+
+
+def test_a_window_past_the_stored_episodes_but_within_the_limit_trains(state_store, tmp_path, capsys):
+    out = tmp_path / "run"
+    run_recipe("train", [f"data={state_store}", f"out_dir={out}", *TINY, "recipe=memory", "recipe.window=9"])
+    # said at start (the recipe's logging.basicConfig writes to stderr), then padded
+    assert "WARNING recipe.window=9: the longest of the 2 episodes" in capsys.readouterr().err
+    assert (out / "config.yaml").is_file() and (out / "checkpoints" / "last").exists()
