@@ -10,6 +10,12 @@ A checkpoint is a directory::
         training.safetensors   optimizer state tensors (``optimizer.<param>.<name>``) and RNG states
                                (``rng.<name>``), when saved
 
+Integrity (issue 16 items 9, 10): the record holds ``files`` (the sha256 of every safetensors file) and
+``record_sha256``, a sha256 over the whole record without that entry (configs, ``files``, ``extra``), so an
+edited ``num_flow_steps`` or a same-size corrupted ``ema.safetensors`` is refused on load, naming the file or
+the record. Every floating tensor must be finite; a NaN or inf is refused with the tensor's name. A record
+written before these checksums (no ``record_sha256``) loads with a warning and only the finiteness check.
+
 Nothing is unpickled: tensors come from safetensors (a header of shapes/dtypes + raw bytes) and
 everything else from JSON. A checkpoint is written into a sibling temp directory, every file and
 the directory are fsync'ed, then the directory is moved into place with ``os.replace``; a crash
@@ -22,6 +28,7 @@ Public API: :func:`save_checkpoint`, :func:`load_policy`, :func:`load_training_s
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -33,7 +40,7 @@ from typing import Any
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load, save_file
 from torch import nn
 
 from recast_rl.atomic import fsync_path, json_differences, read_json_record, replace_directory
@@ -51,6 +58,9 @@ EMA_WEIGHTS = "ema.safetensors"
 TRAINING_STATE = "training.safetensors"
 _OPTIM_PREFIX = "optimizer."
 _RNG_PREFIX = "rng."
+#: record entries of the checksums: sha256 per safetensors file, and over the record without ``record_sha256``
+FILES_ENTRY = "files"
+RECORD_SHA256 = "record_sha256"
 
 
 class CheckpointError(RuntimeError):
@@ -115,11 +125,13 @@ def save_checkpoint(
     tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
-        _save_tensors(tmp / POLICY_WEIGHTS, policy.state_dict())
+        files = {POLICY_WEIGHTS: _save_tensors(tmp / POLICY_WEIGHTS, policy.state_dict())}
         if ema_policy is not None:
-            _save_tensors(tmp / EMA_WEIGHTS, ema_module.state_dict())
+            files[EMA_WEIGHTS] = _save_tensors(tmp / EMA_WEIGHTS, ema_module.state_dict())
         if training:
-            _save_tensors(tmp / TRAINING_STATE, training)
+            files[TRAINING_STATE] = _save_tensors(tmp / TRAINING_STATE, training)
+        meta[FILES_ENTRY] = files
+        meta[RECORD_SHA256] = record_sha256(meta)
         with open(tmp / METADATA, "w") as f:
             json.dump(meta, f, indent=1)
             f.flush()
@@ -140,9 +152,27 @@ def _encoder_record(policy: RecastPolicy) -> dict[str, Any]:
     return {"type": type(encoder).__name__, "config": None}
 
 
-def _save_tensors(file: Path, tensors: Mapping[str, torch.Tensor]) -> None:
+def _save_tensors(file: Path, tensors: Mapping[str, torch.Tensor]) -> str:
+    """Write ``tensors`` and return the file's sha256 (finiteness is checked on load)."""
     save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(file))
     fsync_path(file)
+    return hashlib.sha256(file.read_bytes()).hexdigest()
+
+
+def record_sha256(meta: Mapping[str, Any]) -> str:
+    """sha256 of the record without its ``record_sha256`` entry (canonical JSON: sorted keys, no spaces)."""
+    body = {k: v for k, v in meta.items() if k != RECORD_SHA256}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _check_finite(tensors: Mapping[str, torch.Tensor], file: Path, action: str) -> None:
+    """Refuse a floating tensor holding NaN or inf, naming it (and how many entries are bad)."""
+    for name, value in tensors.items():
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise CheckpointError(f"{file}: tensor {name!r} {list(value.shape)} holds {bad} non-finite entries "
+                                  f"(e.g. {value[~torch.isfinite(value)][0].item()}); expected finite weights "
+                                  f"({action})")
 
 
 def _jsonable(what: str, value: Any) -> Any:
@@ -196,16 +226,56 @@ def read_checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
     for name in ("step", "policy_config", "encoder", "train_config", "extra", "has_ema"):
         if name not in meta:
             raise CheckpointError(f"{file}: entry {name!r} is missing")
+    _check_record(meta, file)
     return meta
 
 
-def _read_tensors(file: Path) -> dict[str, torch.Tensor]:
+def _check_record(meta: dict[str, Any], file: Path) -> None:
+    """The record's own checksum and the form of its file checksums; a record without them is an older
+    checkpoint: accepted with a warning (its weights are still checked for finiteness)."""
+    if RECORD_SHA256 not in meta and FILES_ENTRY not in meta:
+        logger.warning("%s was written before checkpoints carried sha256 checksums: its record and weights are "
+                       "not verified (only their finiteness); re-save it to add them", file)
+        return
+    digest = meta.get(RECORD_SHA256)
+    if not _is_sha256(digest):
+        raise CheckpointError(f"{file}: {RECORD_SHA256}={digest!r} is invalid: expected a sha256 hex digest "
+                              "(64 lowercase hex characters) over the record")
+    found = record_sha256(meta)
+    if found != digest:
+        raise CheckpointError(f"{file}: the record was modified after it was written (its sha256 is {found[:16]}..., "
+                              f"{RECORD_SHA256} says {digest[:16]}...): an edited entry such as policy_config or "
+                              "train_config would silently change the policy; restore the record or re-save")
+    files = meta.get(FILES_ENTRY)
+    if not (isinstance(files, dict) and files and all(_is_sha256(v) for v in files.values())):
+        raise CheckpointError(f"{file}: {FILES_ENTRY}={files!r} is invalid: expected {{file name: sha256 hex digest}}")
+
+
+def _is_sha256(value: Any) -> bool:
+    return isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value)
+
+
+def _read_tensors(file: Path, meta: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+    """The tensors of ``file``: parsed, checked against the record's sha256 (when it has one), finite."""
     if not file.is_file():
         raise CheckpointError(f"{file} is missing from the checkpoint")
     try:
-        return load_file(str(file))
+        data = file.read_bytes()
+        tensors = load(data)
     except (SafetensorError, OSError, ValueError) as e:
         raise CheckpointError(f"{file} cannot be read as safetensors (truncated or corrupted?): {e}") from e
+    files = meta.get(FILES_ENTRY)
+    if files is not None:
+        expected = files.get(file.name)
+        if expected is None:
+            raise CheckpointError(f"{file}: the record's {FILES_ENTRY} has no sha256 for {file.name!r}; "
+                                  f"expected one of {sorted(files)}")
+        found = hashlib.sha256(data).hexdigest()
+        if found != expected:
+            raise CheckpointError(f"{file} is damaged (modified or corrupted): its sha256 is {found[:16]}..., "
+                                  f"the record expects {expected[:16]}... ({len(data)} bytes read)")
+    _check_finite(tensors, file, "the checkpoint is damaged or its training diverged")
+    return tensors
 
 
 def build_policy(meta: Mapping[str, Any], source: Path | str = "<checkpoint>") -> RecastPolicy:
@@ -224,8 +294,8 @@ def build_policy(meta: Mapping[str, Any], source: Path | str = "<checkpoint>") -
     return RecastPolicy(config, SmallVisionLanguageEncoder(encoder_config))
 
 
-def _load_weights(module: nn.Module, file: Path) -> None:
-    state = _read_tensors(file)
+def _load_weights(module: nn.Module, file: Path, meta: Mapping[str, Any]) -> None:
+    state = _read_tensors(file, meta)
     own = module.state_dict()
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
@@ -256,7 +326,7 @@ def load_policy(path: str | os.PathLike, *, use_ema: bool = True, device: str | 
     if use_ema and not meta["has_ema"]:
         raise CheckpointError(f"{path}: the checkpoint holds no EMA weights; call load_policy(..., use_ema=False)")
     policy = build_policy(meta, path)
-    _load_weights(policy, path / (EMA_WEIGHTS if use_ema else POLICY_WEIGHTS))
+    _load_weights(policy, path / (EMA_WEIGHTS if use_ema else POLICY_WEIGHTS), meta)
     return policy.to(device).eval()
 
 
@@ -276,14 +346,14 @@ def load_training_state(
     path = Path(path)
     meta = read_checkpoint_metadata(path)
     _check_architecture(meta, policy, path)
-    _load_weights(policy, path / POLICY_WEIGHTS)
+    _load_weights(policy, path / POLICY_WEIGHTS, meta)
     if ema_policy is not None:
         if not meta["has_ema"]:
             raise CheckpointError(f"{path}: an EMA policy was given but the checkpoint holds no EMA weights")
-        _load_weights(getattr(ema_policy, "module", ema_policy), path / EMA_WEIGHTS)
+        _load_weights(getattr(ema_policy, "module", ema_policy), path / EMA_WEIGHTS, meta)
         if hasattr(ema_policy, "n_averaged") and meta.get("ema_n_averaged") is not None:
             ema_policy.n_averaged.fill_(meta["ema_n_averaged"])
-    training = _read_tensors(path / TRAINING_STATE) if (path / TRAINING_STATE).exists() else {}
+    training = _read_tensors(path / TRAINING_STATE, meta) if (path / TRAINING_STATE).exists() else {}
     if optimizer is not None:
         if meta.get("optimizer") is None:
             raise CheckpointError(f"{path}: an optimizer was given but the checkpoint holds no optimizer state")

@@ -110,6 +110,13 @@ def test_another_architecture_is_refused_naming_the_difference(tmp_path):
     small = _policy("shared", preset="small")
     save_checkpoint(tmp_path / "s", policy=small, step=0)
     (tmp_path / "c" / ckpt.POLICY_WEIGHTS).write_bytes((tmp_path / "s" / ckpt.POLICY_WEIGHTS).read_bytes())
+    with pytest.raises(CheckpointError, match=r"policy\.safetensors is damaged \(modified or corrupted\)"):
+        load_policy(tmp_path / "c", use_ema=False)  # the record's sha256 of the file no longer matches
+    record = json.loads((tmp_path / "c" / ckpt.METADATA).read_text())  # a record re-signed for the swapped file
+    record["files"][ckpt.POLICY_WEIGHTS] = json.loads((tmp_path / "s" / ckpt.METADATA).read_text())["files"][
+        ckpt.POLICY_WEIGHTS]
+    record["record_sha256"] = ckpt.record_sha256(record)
+    (tmp_path / "c" / ckpt.METADATA).write_text(json.dumps(record))
     with pytest.raises(CheckpointError, match=r"policy\.safetensors does not fit.*shape mismatch"):
         load_policy(tmp_path / "c", use_ema=False)
     with pytest.raises(CheckpointError, match="holds no EMA weights"):
