@@ -45,6 +45,21 @@ class MissingPolicyStateError(KeyError):
         return str(self.args[0])
 
 
+def check_state_shapes(state: TensorDictBase, shapes: Mapping[str, tuple[int, ...]], batch: int) -> None:
+    """Refuse a fast state whose fields are not exactly ``shapes`` (``memory.state_shapes()``) per env,
+    naming the field, the shape received and the one expected (before the memory reads it)."""
+    names = sorted(state.keys())
+    if names != sorted(shapes):
+        raise ValueError(f"{keys.FAST_STATE!r} holds fields {names}; expected {sorted(shapes)} "
+                         "(memory.state_shapes() of this policy: a state from another memory kind?)")
+    for name, shape in shapes.items():
+        got = tuple(state.get(name).shape)
+        if got != (batch, *shape):
+            raise ValueError(
+                f"{keys.FAST_STATE!r}.{name} has shape {list(got)}; expected {[batch, *shape]} (batch {batch} x "
+                f"memory.state_shapes()[{name!r}]={list(shape)}): a state from another policy or memory config?")
+
+
 class RecastPolicy(TensorDictModuleBase):
     """Flow-matching VLA policy with a fast-weight execution memory (or none, for Matched Base).
 
@@ -186,6 +201,7 @@ class RecastPolicy(TensorDictModuleBase):
                     f"tensordict has no {keys.FAST_STATE!r}: append policy.make_tensordict_primer() to the env "
                     "(without it the state is dropped between calls and every call restarts from W_0)")
             state = flat.get(keys.FAST_STATE).to_tensordict()
+            check_state_shapes(state, self.memory.state_shapes(), batch)
             state = self.memory.reset(state, is_init)
         else:
             state = self.memory.initial_state(batch)

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 from safetensors.torch import load_file, save_file
+from tensordict import TensorDict
 
 from recast_rl import checkpoint as ckpt
 from recast_rl import keys
@@ -140,3 +141,34 @@ def _obs(batch: int = 2) -> dict:
     gen = torch.Generator().manual_seed(5)
     return {keys.PROPRIO: torch.randn(batch, 5, generator=gen), keys.TASK_STATE: torch.randn(batch, 4, generator=gen),
             keys.INSTRUCTION: ["press orange once"] * batch}
+
+
+def _policy_input(policy: RecastPolicy, state: dict[str, torch.Tensor], batch: int = 2) -> TensorDict:
+    td = TensorDict(_obs(batch), batch_size=[batch])
+    td.set(keys.IS_INIT, torch.zeros(batch, 1, dtype=torch.bool))
+    td.set(keys.FAST_STATE, TensorDict(state, batch_size=[batch]))
+    return td
+
+
+@pytest.mark.parametrize("memory", ["shared", "layer_local"])
+def test_a_fast_state_of_the_wrong_shape_is_refused_at_the_policy_boundary(memory):
+    """Item 20: a wrong-shaped ``w1`` failed as a raw size mismatch inside memory.py."""
+    policy = _policy(memory).eval()
+    shapes = policy.memory.state_shapes()
+    good = {name: state.clone() for name, state in policy.initial_state(2).items()}
+    with torch.no_grad():
+        assert policy(_policy_input(policy, good)).get(keys.ACTION).shape == (2, policy.config.expert.chunk_size, 3)
+
+    bad = {**good, "w1": torch.zeros(2, *shapes["w1"][:-1], shapes["w1"][-1] + 1)}
+    td = _policy_input(policy, bad)
+    expected = [2, *shapes["w1"]]
+    with pytest.raises(ValueError, match=(
+            rf"'fast_state'\.w1 has shape \[{', '.join(map(str, bad['w1'].shape))}\]; expected "
+            rf"\[{', '.join(map(str, expected))}\] \(batch 2 x memory\.state_shapes\(\)\['w1'\]=")):
+        policy(td)  # raised before the memory reads the state
+    assert keys.ACTION not in td and keys.NEXT_FAST_STATE not in td.keys(True)  # nothing written
+
+    missing = {k: v for k, v in good.items() if k != "b2"}
+    with pytest.raises(ValueError, match=r"'fast_state' holds fields \['b1', 'w1', 'w2'\]; expected "
+                                         r"\['b1', 'b2', 'w1', 'w2'\] \(memory\.state_shapes\(\)"):
+        policy(_policy_input(policy, missing))
