@@ -216,8 +216,9 @@ class DemoStore:
             chunk_size: the H the caller expects; ``None`` accepts the stored one.
             schema: the recorded fields the caller expects; ``None`` accepts the stored ones.
             writable: open for :meth:`add_episode` (takes the store's writer lock).
-            verify: check the committed rows' bookkeeping columns (episode ids contiguous, frame
-                indices 0..T-1, ``is_init`` exactly at frame 0); reads 3 int columns.
+            verify: check the committed rows' bookkeeping columns against the metadata (episode ids
+                contiguous, frame indices 0..T-1, ``is_init`` exactly at frame 0, each row's action-chunk
+                mask ending with its episode, the episodes' task and instruction ids); reads 6 small columns.
 
         Raises:
             StoreCorruptedError: unreadable metadata, missing/short files, inconsistent row counts.
@@ -298,19 +299,37 @@ class DemoStore:
 
     @staticmethod
     def _check_files(path: Path, meta: dict) -> None:
+        """Every field's file holds exactly ``capacity`` rows of its ``row_bytes``: a file of another size
+        means a field whose recorded shape or dtype no longer matches its data (it would be read
+        misaligned). The one exception is a growth the process was killed in (``_grow`` truncates the
+        files in field order, then commits): a leading run of files all grown to the same >= 2 x capacity
+        rows, which are accepted with a warning (the rows past the capacity are never read)."""
         fields = tuple(FieldSpec.from_json(f) for f in meta["fields"])
         action = next(s for s in fields if s.key == keys.ACTION)
+        capacity = meta["capacity"]
+        grown: int | None = None  # rows of the files an interrupted _grow already truncated
+        growing = True
         for spec in fields + builtin_fields(meta["chunk_size"], action):
             file = path / _field_file(spec.key)
             if not file.is_file():
                 raise StoreCorruptedError(f"field {key_str(spec.key)}: data file {file} is missing")
-            expected = meta["capacity"] * spec.row_bytes
+            expected = capacity * spec.row_bytes
             size = file.stat().st_size
-            if size < expected:
-                raise StoreCorruptedError(
-                    f"field {key_str(spec.key)}: data file {file} holds {size} bytes, expected {expected} "
-                    f"(capacity {meta['capacity']} rows x {spec.row_bytes} bytes)"
-                )
+            if size == expected:
+                growing = False
+                continue
+            rows, rest = divmod(size, spec.row_bytes)
+            if growing and size > expected and rest == 0 and rows >= 2 * capacity and grown in (None, rows):
+                grown = rows
+                continue
+            raise StoreCorruptedError(
+                f"field {key_str(spec.key)}: data file {file} holds {size} bytes, expected {expected} exactly "
+                f"(capacity {capacity} rows x {spec.row_bytes} bytes of shape {list(spec.shape)} {spec.dtype}): "
+                + ("truncated, or " if size < expected else "") + "the recorded shape or dtype is not the data's"
+            )
+        if grown is not None:
+            logger.warning("%s: some data files already hold %d rows, the metadata says capacity %d: a growth "
+                           "was interrupted (the extra rows are unused)", path, grown, capacity)
 
     def _map(self, capacity: int) -> TensorDict:
         # [capacity, *shape] per field, memory-mapped read/write onto the store's files
@@ -353,6 +372,36 @@ class DemoStore:
             bad = int((is_init != (expected_frame == 0)).nonzero()[0])
             raise StoreCorruptedError(
                 f"{self.path}: row {bad} has is_init={bool(is_init[bad])} at frame {int(frame[bad])}"
+            )
+        # where each episode ends: the action-chunk mask of row t holds min(H, rows left in its episode) steps,
+        # so a num_rows / last_episode_rows edited down (a cut episode) is found
+        remaining = torch.repeat_interleave(counts, counts) - expected_frame  # [n]
+        valid = self._frames.get(keys.ACTION_CHUNK_MASK)[:n].sum(-1)  # [n]
+        expected_valid = remaining.clamp_max(self.chunk_size)
+        if not torch.equal(valid, expected_valid):
+            bad = int((valid != expected_valid).nonzero()[0])
+            episode_of = int(episode[bad])
+            raise StoreCorruptedError(
+                f"{self.path}: row {bad} (episode {episode_of}, frame {int(frame[bad])}) has {int(valid[bad])} valid "
+                f"action-chunk steps, expected {int(expected_valid[bad])}: episode {episode_of} was stored with "
+                f"another length than the metadata's rows give it ({int(counts[episode_of])}; num_rows={n}, "
+                f"last_episode_rows={self._meta['last_episode_rows']}): was the metadata edited?"
+            )
+        # the task and instruction tables: every episode's ids exist, the tasks' counts are the episodes'
+        task = self._frames.get(keys.TASK_ID)[:n][starts] if n else torch.zeros(0, dtype=torch.int64)
+        instruction = self._frames.get(keys.INSTRUCTION_ID)[:n][starts] if n else torch.zeros(0, dtype=torch.int64)
+        tasks = self._meta["tasks"]
+        recorded = {int(t["task_id"]): int(t["num_episodes"]) for t in tasks}
+        found = {t: int((task == t).sum()) for t in recorded}
+        if not bool(torch.isin(task, torch.tensor(sorted(recorded), dtype=torch.int64)).all()) or found != recorded:
+            raise StoreCorruptedError(
+                f"{self.path}: the episodes' task ids count {found} episodes per task (ids {task.unique().tolist()}), "
+                f"the metadata's tasks say {recorded}"
+            )
+        if instruction.numel() and (int(instruction.min()) < 0 or int(instruction.max()) >= len(self.instructions)):
+            raise StoreCorruptedError(
+                f"{self.path}: episodes use instruction ids {instruction.unique().tolist()}, the metadata holds "
+                f"{len(self.instructions)} instructions"
             )
 
     # --- writer lock ----------------------------------------------------------------------------

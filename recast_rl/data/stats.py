@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey, unravel_key
 
 from recast_rl import keys
-from recast_rl.data.demo_store import DemoStore
+from recast_rl.data.demo_store import DemoStore, EpisodeInfo, StoreCorruptedError
 from recast_rl.data.schema import key_str
 
 DEFAULT_STAT_KEYS: tuple[NestedKey, ...] = (keys.PROPRIO, keys.TASK_STATE, keys.ACTION)
@@ -52,15 +52,36 @@ def normalization_stats(
         selected = [eps[i] for i in ids]
     if not selected:
         raise ValueError("no frames to compute statistics from (empty store or episode selection)")
-    frames = store.frames(fields)
+    # every float field of the selected episodes must be finite, not only those asked for: a NaN in any
+    # observation would otherwise surface only as a diverged memory at validation (issue 16 item 12)
+    checked = [*fields, *(k for k in [*stored, keys.ACTION_CHUNK] if k not in fields and
+                          (k == keys.ACTION_CHUNK or stored[k].dtype.is_floating_point))]
+    frames = store.frames(checked)
     acc = {k: _Moments(stored[k].shape) for k in fields}
     for e in selected:  # episodes are contiguous rows; read them in bounded pieces
         for lo in range(e.start, e.start + e.length, rows_per_read):
             hi = min(lo + rows_per_read, e.start + e.length)
             piece = frames[lo:hi]
+            for k in checked:
+                _require_finite(piece.get(k), k, e, lo, store)
             for k in fields:
                 acc[k].add(piece.get(k).to(torch.float64))
     return TensorDict({k: acc[k].result() for k in fields}, batch_size=[])
+
+
+def _require_finite(values: torch.Tensor, key: NestedKey, episode: EpisodeInfo, first_row: int,
+                    store: DemoStore) -> None:
+    """Raise :class:`StoreCorruptedError` naming the field, the episode, the frame and the bad value."""
+    bad = ~torch.isfinite(values)
+    if not bool(bad.any()):
+        return
+    row = int(bad.reshape(values.shape[0], -1).any(1).nonzero()[0])
+    raise StoreCorruptedError(
+        f"field {key_str(key)} of {store.path} holds {int(bad.sum())} non-finite values in episode {episode.episode}, "
+        f"the first at frame {first_row + row - episode.start} (row {first_row + row}; e.g. {values[bad][0].item()}); "
+        "expected finite values: the store's data is damaged (statistics and training would be NaN); "
+        "re-collect or re-import the episode"
+    )
 
 
 class _Moments:

@@ -1,14 +1,23 @@
 """Issue 16, the data items: ``collect_demos episodes=0`` (item 13) and LeRobot ``info.json`` files that
 are truncated, lack ``features`` or are no JSON object (item 22) are refused naming the field, the
-value and the expected form, with nothing written."""
+value and the expected form, with nothing written. A store whose metadata and data disagree (item 11:
+a field's file of another size, rows or tasks edited) is refused on open; a non-finite value in any float
+field is refused when statistics are computed (item 12); ``collect_demos chunk_size=4`` into a new store
+while the env's H is 8 is refused (item 5)."""
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 
 import pytest
+import torch
 
+from recast_rl import keys
+from recast_rl.data import DemoStore, normalization_stats
 from recast_rl.data.collect import collect_demos
+from recast_rl.data.demo_store import METADATA, StoreCorruptedError
 from recast_rl.data.lerobot_import import LeRobotFormatError, import_lerobot_dataset, read_info
 from recast_rl.envs.config import load_env_config
 from tests.support.recipes import run_recipe
@@ -70,3 +79,90 @@ def test_a_bad_info_json_is_a_lerobot_format_error(tmp_path, text, message):
 def test_a_good_info_json_reads(tmp_path):
     _write_info(tmp_path / "dataset", json.dumps(GOOD_INFO))
     assert read_info(tmp_path / "dataset") == GOOD_INFO
+
+
+# --- item 11: the store's metadata against its data ---------------------------------------------------------
+def _edit_meta(store_path, edit) -> None:
+    meta = json.loads((store_path / METADATA).read_text())
+    edit(meta)
+    (store_path / METADATA).write_text(json.dumps(meta))
+
+
+def _contents(store_path) -> dict:
+    return {str(p.relative_to(store_path)): p.read_bytes() for p in sorted(store_path.rglob("*")) if p.is_file()}
+
+
+def _shape(key: str, shape: list[int]):
+    def edit(meta: dict) -> None:
+        next(f for f in meta["fields"] if f["key"] == [key])["shape"] = shape
+    return edit
+
+
+def _dtype(key: str, dtype: str):
+    def edit(meta: dict) -> None:
+        next(f for f in meta["fields"] if f["key"] == [key])["dtype"] = dtype
+    return edit
+
+
+def _cut_last_episode(meta: dict) -> None:  # num_rows and last_episode_rows edited down together
+    meta["num_rows"] -= 2
+    meta["last_episode_rows"][1] -= 2
+
+
+def _swap_task_counts(meta: dict) -> None:  # tasks A and B hold 2 episodes each; make it 3 + 1
+    meta["tasks"][0]["num_episodes"] += 1
+    meta["tasks"][1]["num_episodes"] -= 1
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (_shape("proprio", [2]), r"field proprio: data file .*proprio\.memmap holds 12288 bytes, expected 8192 exactly "
+                             r"\(capacity 1024 rows x 8 bytes of shape \[2\] torch\.float32\): the recorded shape or "
+                             r"dtype is not the data's"),
+    (_shape("task_state", [4]), r"field task_state: .* holds 8192 bytes, expected 16384 exactly .*: truncated, or the "
+                                r"recorded shape or dtype is not the data's"),
+    (_dtype("action", "float64"), r"field action: .* holds 8192 bytes, expected 16384 exactly \(capacity 1024 rows x "
+                                  r"16 bytes of shape \[2\] torch\.float64\)"),
+    (_cut_last_episode, r"row 45 \(episode 3, frame 25\) has 4 valid action-chunk steps, expected 3: episode 3 was "
+                        r"stored with another length than the metadata's rows give it \(28; num_rows=48, "
+                        r"last_episode_rows=\[20, 48\]\): was the metadata edited\?"),
+    (_swap_task_counts, r"the episodes' task ids count \{0: 2, 1: 2\} episodes per task \(ids \[0, 1\]\), the "
+                        r"metadata's tasks say \{0: 3, 1: 1\}"),
+], ids=["shape-smaller", "shape-larger", "dtype-wider", "rows-cut", "task-counts"])
+def test_a_store_whose_metadata_disagrees_with_its_data_is_refused_on_open(filled_store, store_path, edit, message):
+    _edit_meta(store_path, edit)
+    before = _contents(store_path)
+    with pytest.raises(StoreCorruptedError, match=message):
+        DemoStore.open(store_path)
+    assert _contents(store_path) == before  # nothing written
+
+
+def test_an_interrupted_growth_still_opens(filled_store, store_path, caplog):
+    """_grow truncates the files in field order, then commits: a kill between leaves a leading run of
+    files at the new capacity. That store is intact (the extra rows are unused) and opens with a warning."""
+    first = [s for s in filled_store._all_fields][:2]
+    for spec in first:
+        os.truncate(store_path / "frames" / f"{spec.key if isinstance(spec.key, str) else '/'.join(spec.key)}.memmap",
+                    2048 * spec.row_bytes)
+    with caplog.at_level(logging.WARNING, logger="recast_rl.data.demo_store"):
+        store = DemoStore.open(store_path)
+    assert store.num_episodes == 4
+    assert "some data files already hold 2048 rows, the metadata says capacity 1024" in caplog.text
+
+
+# --- item 12: non-finite values found when statistics are computed ------------------------------------------
+@pytest.mark.parametrize("key", [keys.TASK_STATE, keys.PROPRIO])
+def test_a_non_finite_observation_is_refused_when_statistics_are_computed(filled_store, store_path, key):
+    """The NaN used to surface only as a MemoryDivergenceError at validation. Every float field of the
+    selected episodes is checked, also one not asked for (here only the action's statistics are)."""
+    filled_store._frames.get(key)[10, 1] = float("nan")  # episode 1 (rows 5..16), frame 5
+    before = _contents(store_path)
+    message = (rf"field {key} of .* holds 1 non-finite values in episode 1, the first at frame 5 \(row 10; "
+               r"e\.g\. nan\); "
+               r"expected finite values: the store's data is damaged")
+    with pytest.raises(StoreCorruptedError, match=message):
+        normalization_stats(filled_store, [keys.ACTION])
+    with pytest.raises(StoreCorruptedError, match=message):
+        normalization_stats(DemoStore.open(store_path))
+    normalization_stats(filled_store, episodes=[0, 2, 3])  # the other episodes are finite
+    assert _contents(store_path) == before
+    assert torch.isnan(filled_store._frames.get(key)[10, 1])

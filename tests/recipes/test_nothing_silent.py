@@ -1,7 +1,7 @@
 """Issue 16, the recipe items: ``train`` refuses ``batch_size=0`` and ``val_batches=0`` up front (items 15,
 16), a ``recipe.window`` longer than any episode can be (item 8), and writes ``config.yaml`` and ``logs/``
-only once every check has passed (item 25). Each refusal names the field, the value and the expected form,
-and leaves ``out_dir`` unwritten.
+only once every check has passed (item 25); a NaN in the store stops it before anything is written
+(item 12). Each refusal names the field, the value and the expected form, and leaves ``out_dir`` unwritten.
 
 The store is synthetic (no simulator): state fields only, H=4, episodes of 20..28 frames, collected with
 ``max_episode_steps=40`` (its task info), so windows at stride H hold at most 7 positions (10 by the limit).
@@ -9,6 +9,7 @@ The store is synthetic (no simulator): state fields only, H=4, episodes of 20..2
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -81,3 +82,17 @@ def test_a_window_past_the_stored_episodes_but_within_the_limit_trains(state_sto
     # said at start (the recipe's logging.basicConfig writes to stderr), then padded
     assert "WARNING recipe.window=9: the longest of the 2 episodes" in capsys.readouterr().err
     assert (out / "config.yaml").is_file() and (out / "checkpoints" / "last").exists()
+
+
+def test_a_nan_in_the_store_stops_train_before_anything_is_written(state_store, tmp_path):
+    """Item 12 through the recipe: the statistics refuse it, before config.yaml or logs/ exist."""
+    from recast_rl.data.demo_store import StoreCorruptedError
+
+    damaged = tmp_path / "store"
+    shutil.copytree(state_store, damaged)
+    DemoStore.open(damaged)._frames.get(keys.TASK_STATE)[3, 0] = float("nan")  # episode 0, frame 3
+    out = tmp_path / "run"
+    message = r"field task_state of .* holds 1 non-finite values in episode 0, the first at frame 3 \(row 3; e\.g\. nan"
+    with pytest.raises(StoreCorruptedError, match=message):
+        run_recipe("train", [f"data={damaged}", f"out_dir={out}", *TINY, "val_fraction=0"])
+    assert not out.exists()
