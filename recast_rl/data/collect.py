@@ -185,7 +185,8 @@ def collect_demos(
         out: store directory; an existing store is resumed (same H and schema required).
         env_cfgs: one or more env configs; each becomes a task (named by ``cfg.name``).
         episodes: target number of *stored* episodes per env config.
-        chunk_size: H of the store's action chunks; default: the configs' ``chunk_size`` (must agree).
+        chunk_size: H of the store's action chunks; ``None`` or the configs' ``chunk_size`` (which must
+            agree): another H is refused before anything is opened.
         keep_failures: store failed episodes too (flagged ``episode_success=False``).
         seed: first reset seed of a task new to the store (later: the task's ``next_seed``).
         max_attempts: give up (RuntimeError) after this many episodes of one task in this call;
@@ -201,10 +202,16 @@ def collect_demos(
     if len(set(names)) != len(names) or not all(names):
         raise ValueError(f"env configs need distinct non-empty names (task names in the store); got {names}")
     sizes = {c.chunk_size for c in env_cfgs}
-    if chunk_size is None:
-        if len(sizes) != 1:
-            raise ValueError(f"env configs disagree on chunk_size {sorted(sizes)}; pass chunk_size= explicitly")
-        (chunk_size,) = sizes
+    env_sizes = {c.name: c.chunk_size for c in env_cfgs}
+    if len(sizes) != 1:  # one store holds one H: its chunks must be what every env runs per policy call
+        raise ValueError(f"env configs disagree on chunk_size {env_sizes}; expected one H for the store: set the "
+                         "same chunk_size (and task_kwargs.chunk_size) in every env config")
+    # a store whose H differs from its env's would disagree with its own task info (issue 16 item 5)
+    require(chunk_size is None or chunk_size == next(iter(sizes)), "chunk_size", chunk_size,
+            f"null or the env configs' chunk_size {next(iter(sizes))} ({env_sizes}): the store's action chunks are "
+            "the env's policy calls; to collect with another H set chunk_size and task_kwargs.chunk_size in the "
+            "env config")
+    (chunk_size,) = sizes
     pad_to = dict(pad_to or {})
     max_attempts = 10 * episodes if max_attempts is None else max_attempts
     out = Path(out)

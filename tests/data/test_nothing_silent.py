@@ -3,13 +3,14 @@ are truncated, lack ``features`` or are no JSON object (item 22) are refused nam
 value and the expected form, with nothing written. A store whose metadata and data disagree (item 11:
 a field's file of another size, rows or tasks edited) is refused on open; a non-finite value in any float
 field is refused when statistics are computed (item 12); ``collect_demos chunk_size=4`` into a new store
-while the env's H is 8 is refused (item 5)."""
+while the env's H is 8 is refused (item 5); the ``pad_to`` overrides docs/data.md shows compose (item 17)."""
 
 from __future__ import annotations
 
 import json
 import logging
 import os
+import re
 
 import pytest
 import torch
@@ -20,7 +21,7 @@ from recast_rl.data.collect import collect_demos
 from recast_rl.data.demo_store import METADATA, StoreCorruptedError
 from recast_rl.data.lerobot_import import LeRobotFormatError, import_lerobot_dataset, read_info
 from recast_rl.envs.config import load_env_config
-from tests.support.recipes import run_recipe
+from tests.support.recipes import RECIPES, run_recipe
 
 GOOD_INFO = {
     "codebase_version": "v3.0",
@@ -166,3 +167,42 @@ def test_a_non_finite_observation_is_refused_when_statistics_are_computed(filled
     normalization_stats(filled_store, episodes=[0, 2, 3])  # the other episodes are finite
     assert _contents(store_path) == before
     assert torch.isnan(filled_store._frames.get(key)[10, 1])
+
+
+# --- item 5: a store's H must be its env's ----------------------------------------------------------------
+def test_collect_demos_refuses_another_H_than_the_envs_before_anything_is_written(tmp_path):
+    out = tmp_path / "store"
+    cfg = load_env_config("ButtonSequence", {"obs_mode": "state"})  # H = 8
+    message = (r"chunk_size=4 is invalid: expected null or the env configs' chunk_size 8 \(\{'ButtonSequence': 8\}\): "
+               r"the store's action chunks are the env's policy calls")
+    with pytest.raises(ValueError, match=message):
+        collect_demos(out, [cfg], 1, chunk_size=4)
+    assert not out.exists()
+    with pytest.raises(ValueError, match=message):
+        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out={out}", "obs_mode=state",
+                                     "chunk_size=4"])
+    assert not out.exists()
+    other = load_env_config("PickCube", {"obs_mode": "state", "chunk_size": 4})
+    with pytest.raises(ValueError, match=r"env configs disagree on chunk_size \{'ButtonSequence': 8, 'PickCube': 4\}; "
+                                         r"expected one H for the store"):
+        collect_demos(out, [cfg, other], 1, chunk_size=8)
+    assert not out.exists()
+
+
+# --- item 17: the pad_to forms docs/data.md documents compose in Hydra -------------------------------------
+def test_the_documented_pad_to_overrides_compose():
+    """``pad_to='{task_state: 32}'`` (the old docs) fails in Hydra; every form docs/data.md shows now works."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import ConfigCompositionException
+    from omegaconf import OmegaConf
+
+    docs = (RECIPES.parent / "docs" / "data.md").read_text()
+    forms = sorted(set(re.findall(r"`('?\+{1,2}pad_to[^`]*)`", docs)))
+    assert forms == ["'++pad_to={task_state: 32}'", "+pad_to.task_state=32"]
+    with initialize_config_dir(config_dir=str(RECIPES / "configs"), version_base=None):
+        for form in forms:
+            cfg = compose("collect_demos", overrides=["env=PickCube", "out=x", form.strip("'")])
+            assert OmegaConf.to_container(cfg.pad_to) == {"task_state": 32}
+        with pytest.raises(ConfigCompositionException, match="Could not override 'pad_to'"):
+            compose("collect_demos", overrides=["env=PickCube", "out=x", "pad_to={task_state: 32}"])
+    assert "`pad_to='{task_state: 32}'`" in docs  # named as the form that fails, next to why
