@@ -171,6 +171,8 @@ def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
         "watchdog_s": cfg.watchdog_s,
     }
     wrap = StepRecorder if cfg.record_lerobot else None
+    from recast_rl.envs.factory import require_policy_observation_widths
+
     env_cfg = sim_env_config(cfg, policy) if cfg.backend == "sim" else None
     max_steps = episode_steps(cfg, env_cfg)  # checked before a real arm is connected
     if env_cfg is not None:
@@ -184,7 +186,13 @@ def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
     if resize is not None:
         transforms.append(resize)
     transforms += [InitTracker(), policy.make_tensordict_primer()]
-    return TransformedEnv(base, Compose(*transforms))
+    env = TransformedEnv(base, Compose(*transforms))
+    try:  # the checkpoint against the arm, as evaluate.py does, before the first trial (nothing has moved)
+        require_policy_observation_widths(env, policy)
+    except ValueError as e:
+        env.close()  # SO101Env.close: torque released, disconnected
+        raise ValueError(f"checkpoint={cfg.checkpoint!r} does not fit this arm: {e}") from e
+    return env
 
 
 def sim_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
@@ -335,20 +343,27 @@ def run_trial(
 
 
 class TrialLog:
-    """Appends trial records to ``trials.jsonl`` and ``trials.csv`` (flushed and fsync'ed per trial)."""
+    """Appends trial records to ``trials.jsonl`` and ``trials.csv`` (flushed and fsync'ed per trial).
+
+    Constructing it only checks that ``out`` holds no earlier log; ``out`` and the files are created with
+    the first record, so a run refused before its first trial (a checkpoint that does not fit the arm)
+    leaves ``out`` as it was and the rerun is not refused."""
 
     def __init__(self, out: str | os.PathLike) -> None:
         self.out = Path(out)
-        self.out.mkdir(parents=True, exist_ok=True)
         self.jsonl = self.out / "trials.jsonl"
         self.csv = self.out / "trials.csv"
         for file in (self.jsonl, self.csv):
             if file.exists():
                 raise FileExistsError(f"{file} exists: write each rollout run to a new out= directory")
         self._columns = [f.name for f in fields(TrialRecord)]
-        self._write(self.csv, ",".join(self._columns) + "\n")
+        self._started = False
 
     def append(self, record: TrialRecord) -> None:
+        if not self._started:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._write(self.csv, ",".join(self._columns) + "\n")
+            self._started = True
         row = asdict(record)
         self._write(self.jsonl, json.dumps(row) + "\n")
         with open(self.csv, "a", newline="") as f:

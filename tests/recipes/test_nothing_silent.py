@@ -1,7 +1,9 @@
 """Issue 16, the recipe items: ``train`` refuses ``batch_size=0`` and ``val_batches=0`` up front (items 15,
 16), a ``recipe.window`` longer than any episode can be (item 8), and writes ``config.yaml`` and ``logs/``
 only once every check has passed (item 25); a NaN in the store stops it before anything is written
-(item 12). Each refusal names the field, the value and the expected form, and leaves ``out_dir`` unwritten.
+(item 12). ``so101_rollout`` refuses a checkpoint that does not fit the arm before the first trial, with
+nothing in ``out=`` (item 23). Each refusal names the field, the value and the expected form, and leaves the
+output directory unwritten.
 
 The store is synthetic (no simulator): state fields only, H=4, episodes of 20..28 frames, collected with
 ``max_episode_steps=40`` (its task info), so windows at stride H hold at most 7 positions (10 by the limit).
@@ -96,3 +98,29 @@ def test_a_nan_in_the_store_stops_train_before_anything_is_written(state_store, 
     with pytest.raises(StoreCorruptedError, match=message):
         run_recipe("train", [f"data={damaged}", f"out_dir={out}", *TINY, "val_fraction=0"])
     assert not out.exists()
+
+
+# --- item 23: so101_rollout checks the checkpoint against the arm before the first trial -----------------------
+def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the_first_trial(tmp_path):
+    """A checkpoint trained on padded observations (task_state width 32) used to fail 30 s into the first
+    trial and leave trials.csv, so the rerun was refused. Now: refused when the env is built, nothing in out=."""
+    from recast_rl.checkpoint import load_policy, save_checkpoint
+    from recast_rl.policy import RecastPolicy
+    from tests.recipes.test_so101_rollout import STATE_ONLY, _config, _recipe, _save_tiny_checkpoint
+
+    fitting = load_policy(_save_tiny_checkpoint(tmp_path / "fits" / "ckpt", STATE_ONLY))
+    encoder = fitting.encoder.config
+    assert encoder.task_state_dim < 32
+    padded = RecastPolicy.from_preset("tiny", "shared", action_dim=fitting.config.expert.action_dim,
+                                      proprio_dim=encoder.proprio_dim, task_state_dim=32,
+                                      chunk_size=fitting.config.expert.chunk_size)
+    checkpoint = save_checkpoint(tmp_path / "padded" / "ckpt", policy=padded, ema_policy=padded, step=0)
+    policy = load_policy(checkpoint)
+    cfg = _config(tmp_path, checkpoint, STATE_ONLY)  # the arm's own widths: no pad_to
+    with pytest.raises(ValueError, match=r"checkpoint='.*ckpt' does not fit this arm: the policy expects task_state of "
+                                         r"width 32, the env observes width \d+; set the env config's pad_to: "
+                                         r"\{task_state: 32\}"):
+        _recipe().run_trials(cfg, policy)
+    assert not (tmp_path / "out").exists()  # no trials.csv: the rerun with a fitting env is not refused
+    log = _recipe().TrialLog(tmp_path / "out")  # the log itself writes nothing until its first record
+    assert not (tmp_path / "out").exists() and log.csv.name == "trials.csv"
