@@ -16,9 +16,10 @@ import logging
 import shlex
 import sys
 from pathlib import Path
+from typing import Any
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from tqdm import tqdm
 
 from recast_rl.data import DemoStore
@@ -30,11 +31,19 @@ from recast_rl.evaluation.probe import progress_probe
 from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes
 from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, record_videos, run_suite, write_results
 from recast_rl.threads import set_threads
+from recast_rl.validation import require
 
 logger = logging.getLogger("evaluate")
 
 
-def task_configs(names, cfg: DictConfig) -> dict[str, EnvConfig]:
+def require_list(value: Any, name: str, example: str) -> None:
+    """A list where the config expects one: a str would be iterated letter by letter (issue 16 item 6)."""
+    require(isinstance(value, (list, tuple, ListConfig)), name, value, f"a list, not a {type(value).__name__}, "
+            f"e.g. {example}")
+
+
+def task_configs(names, cfg: DictConfig, field: str = "tasks") -> dict[str, EnvConfig]:
+    require_list(names, field, "[ButtonSequence-T1, PushCube]")
     return load_env_configs(names, OmegaConf.to_container(cfg.env_overrides, resolve=True),
                             OmegaConf.to_container(cfg.task_overrides, resolve=True))
 
@@ -63,6 +72,8 @@ def check_held_out(policies: list[LoadedPolicy], tasks: dict[str, EnvConfig]) ->
 def policy_specs(cfg: DictConfig) -> list[PolicySpec]:
     if not cfg.policies:
         raise ValueError("policies={} names no checkpoint: pass '+policies.LABEL=[path, ...]'")
+    for label, paths in cfg.policies.items():
+        require_list(paths, f"policies.{label}", f"'+policies.{label}=[runs/x/checkpoints/best]'")
     return [PolicySpec(str(label), tuple(str(p) for p in paths)) for label, paths in cfg.policies.items()]
 
 
@@ -82,6 +93,7 @@ def probe_traces(policies: list[LoadedPolicy], tasks: dict[str, EnvConfig], cfg:
 
 
 def run(cfg: DictConfig, command: str) -> str:
+    require_list(cfg.conditions, "conditions", "[full, reset_each_call]")
     unknown = [c for c in cfg.conditions if c not in CONDITIONS or c in ("similar_task", "other_task")]
     if unknown:
         raise ValueError(f"conditions {unknown}: evaluate.py runs 'full' and 'reset_each_call' "
@@ -89,7 +101,7 @@ def run(cfg: DictConfig, command: str) -> str:
     tasks = task_configs(cfg.tasks, cfg)
     policies = load_policies(policy_specs(cfg), use_ema=cfg.use_ema)
     if cfg.held_out:
-        held = task_configs(cfg.held_out_tasks, cfg)
+        held = task_configs(cfg.held_out_tasks, cfg, "held_out_tasks")
         check_held_out(policies, held)
         tasks.update({f"{name} (held out)": c for name, c in held.items()})
     total = sum(len(tasks) * cfg.episodes * (len(cfg.conditions) if p.has_state else 1) for p in policies)

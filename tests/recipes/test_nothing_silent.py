@@ -2,8 +2,8 @@
 16), a ``recipe.window`` longer than any episode can be (item 8), and writes ``config.yaml`` and ``logs/``
 only once every check has passed (item 25); a NaN in the store stops it before anything is written
 (item 12). ``so101_rollout`` refuses a checkpoint that does not fit the arm before the first trial, with
-nothing in ``out=`` (item 23). Each refusal names the field, the value and the expected form, and leaves the
-output directory unwritten.
+nothing in ``out=`` (item 23); ``evaluate`` refuses a str where it expects a list (item 6). Each refusal
+names the field, the value and the expected form, and leaves the output directory unwritten.
 
 The store is synthetic (no simulator): state fields only, H=4, episodes of 20..28 frames, collected with
 ``max_episode_steps=40`` (its task info), so windows at stride H hold at most 7 positions (10 by the limit).
@@ -124,3 +124,34 @@ def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the
     assert not (tmp_path / "out").exists()  # no trials.csv: the rerun with a fitting env is not refused
     log = _recipe().TrialLog(tmp_path / "out")  # the log itself writes nothing until its first record
     assert not (tmp_path / "out").exists() and log.csv.name == "trials.csv"
+
+
+# --- item 6 in the recipe configs: a str where evaluate.py expects a list -------------------------------------
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["tasks=PushCube", "+policies.base=[ckpt]"], r"tasks='PushCube' is invalid: expected a list, not a str, e\.g\. "
+                                                  r"\[ButtonSequence-T1, PushCube\]"),
+    (["tasks=[PushCube]", "+policies.base=runs/x/checkpoints/best"],
+     r"policies\.base='runs/x/checkpoints/best' is invalid: expected a list, not a str, e\.g\. "
+     r"'\+policies\.base=\[runs/x/checkpoints/best\]'"),
+    (["tasks=[PushCube]", "+policies.base=[ckpt]", "conditions=full"],
+     r"conditions='full' is invalid: expected a list, not a str, e\.g\. \[full, reset_each_call\]"),
+    (["tasks=[PushCube]", "+policies.base=[ckpt]", "held_out=true", "held_out_tasks=ButtonSequence"],
+     r"held_out_tasks='ButtonSequence' is invalid: expected a list"),
+], ids=["tasks", "policies", "conditions", "held_out_tasks"])
+def test_evaluate_refuses_a_str_where_a_list_is_expected(tmp_path, overrides, message, monkeypatch):
+    """``tasks=PushCube`` was iterated letter by letter (env config 'P' not found); a str checkpoint path
+    became one checkpoint per character."""
+    from hydra import compose, initialize_config_dir
+
+    from recast_rl.evaluation import suite
+    from tests.support.recipes import RECIPES, load_recipe
+
+    monkeypatch.setattr(suite, "load_policy", lambda *a, **k: pytest.fail("a checkpoint was loaded"))
+    with initialize_config_dir(config_dir=str(RECIPES / "configs"), version_base=None):
+        cfg = compose("evaluate", overrides=[f"out_dir={tmp_path / 'eval'}", *overrides])
+    recipe = load_recipe("evaluate")
+    if "held_out=true" in overrides:  # the policies load before the held-out check: give them a stand-in
+        monkeypatch.setattr(recipe, "load_policies", lambda *a, **k: [])
+    with pytest.raises(ValueError, match=message):
+        recipe.run(cfg, "python recipes/evaluate.py")
+    assert not (tmp_path / "eval").exists()
