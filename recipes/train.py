@@ -21,7 +21,7 @@ from typing import Any
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
@@ -160,6 +160,11 @@ def main(cfg: DictConfig) -> None:
         raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
     for name, expected in POSITIVE_INTS.items():  # refused here, not deep in the buffer or at step val_every
         require(is_positive_int(OmegaConf.select(cfg, name)), name, OmegaConf.select(cfg, name), expected)
+    betas = cfg.optim.betas  # a str or one float would become tuple("0.9") deep inside AdamW
+    require(isinstance(betas, ListConfig) and len(betas) == 2
+            and all(isinstance(b, float | int) and not isinstance(b, bool) and 0 <= b < 1 for b in betas),
+            "optim.betas", OmegaConf.to_container(betas) if isinstance(betas, ListConfig) else betas,
+            "a list of two floats in [0, 1), e.g. [0.9, 0.95]")
     check_logger(cfg)
     set_threads(cfg.threads)
     info = init_distributed(cfg.device)

@@ -58,8 +58,11 @@ def _refused(store: Path, out: Path, overrides: list[str], match: str) -> None:
                         r"windows; val_fraction=0 disables validation\)"),
     (["val_every=0"], r"val_every=0 is invalid: expected an int >= 1"),
     (["batch_size=-3"], r"batch_size=-3 is invalid"),
-], ids=["batch_size-0", "val_batches-0", "val_every-0", "batch_size-negative"])
-def test_zero_batches_are_refused_up_front(state_store, tmp_path, overrides, match):
+    (["optim.betas=0.9"], r"optim\.betas=0\.9 is invalid: expected a list of two floats in \[0, 1\), e\.g\. "
+                          r"\[0\.9, 0\.95\]"),
+    (["optim.betas='0.9, 0.95'"], r"optim\.betas='0\.9, 0\.95' is invalid: expected a list of two floats"),
+], ids=["batch_size-0", "val_batches-0", "val_every-0", "batch_size-negative", "betas-float", "betas-str"])
+def test_bad_train_numbers_are_refused_up_front(state_store, tmp_path, overrides, match):
     _refused(state_store, tmp_path / "run", overrides, match)
 
 
