@@ -217,8 +217,11 @@ def train_all(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> dic
         runs[name] = {}
         for arm, spec in arms_for(cfg, name).items():
             runs[name][arm], job = train_job(stages, cfg, name, arm, spec, targets[is_privileged(spec)])
-            jobs += [job] if job is not None else []
-    stages.run_parallel(jobs, cfg.parallel_jobs)
+            jobs += [(recipe_window(spec.recipe), job)] if job is not None else []
+    # longest first (a recipe's cost grows with its window: T=16 unrolls are the slowest), so the
+    # parallel slots finish close together
+    jobs.sort(key=lambda item: -item[0])
+    stages.run_parallel([job for _, job in jobs], cfg.parallel_jobs)
     return runs
 
 
@@ -251,7 +254,7 @@ def evaluate(stages: Stages, cfg: DictConfig, training_set: str, runs: dict[str,
             f"num_workers={cfg.num_workers}", f"conditions=[{','.join(conditions)}]",
             f"probe={str(cfg.probe and group == 'plain').lower()}", f"videos={cfg.videos if group != 'reset' else 0}",
             f"threads={cfg.threads}", f"out_dir={folder / group}",
-            f"title=Evaluation of the {training_set} training set ({group})"]))
+            f"title='Evaluation of the {training_set} training set ({group})'"]))
     for job in jobs:  # each evaluation already runs num_workers simulator processes
         stages.run(*job)
 

@@ -62,6 +62,8 @@ OPTION_SETS: dict[str, tuple[str, dict, dict]] = {
     "paper_gate1": ("shared", {"read_gate_init": 1.0}, {}),
     "strong_lr1": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 1.0,
                               "read_gate_init": 1.0}, {}),
+    "strong_lr1_wn": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 1.0,
+                                 "read_gate_init": 1.0, "weight_norm": True}, {}),
     **{f"flavour_{name}": ("shared", dict(options), {}) for name, options in MEMORY_FLAVOURS.items()},
 }
 

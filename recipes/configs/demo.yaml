@@ -29,7 +29,7 @@ frames_per_step: 32           # equal budgets: every arm trains a set's steps on
                               #   (windows per step = frames_per_step / T)
 balance: task                 # every task the same share of training windows (train.py balance=)
 train_seed: 0
-train_overrides: []           # extra train.py overrides for every arm, e.g. ["schedule.warmup_steps=10"]
+train_overrides: [optim.lr=1e-3]   # extra train.py overrides for every arm (lr: docs/results.md, "Learning to press")
 parallel_jobs: 2              # train / collect processes at once; each gets `threads` torch threads
 threads: 1
 eval_seed: 100000             # evaluation scene seeds eval_seed .. eval_seed + episodes - 1 (demos use 0, 1, ...)
