@@ -180,7 +180,8 @@ PRESETS: tuple[str, ...] = tuple(_PRESETS)
 # (chosen by scripts/memory_sweep.py, table in docs/results.md).
 MEMORY_FLAVOURS: dict[str, dict[str, Any]] = {
     "paper": {},
-    "fast": {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 3.0, "read_gate_init": 1.0},
+    "fast": {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 1.0, "read_gate_init": 1.0,
+             "weight_norm": True},
 }
 
 
