@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: t
 from recast_rl.config import MEMORY_FLAVOURS
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy
+from recast_rl.train.optim import make_scheduler
 from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_floor, cue_windows
 
 logger = logging.getLogger("memory_sweep")
@@ -99,6 +100,10 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
     data = torch.Generator().manual_seed(seed)
     loss = SequentialFlowMatchingLoss(policy, replicas=2, generator=torch.Generator().manual_seed(seed))
     optimizer = torch.optim.Adam(policy.parameters(), lr=args.lr)
+    # --schedule cosine: train.py's warmup (50 steps) + cosine to 0.1 x lr at the last step; constant: none
+    scheduler = None
+    if args.schedule == "cosine":
+        scheduler = make_scheduler(optimizer, warmup_steps=50, total_steps=args.steps)
     start, first_below, max_drift, curve = time.time(), None, 0.0, []
     for step in range(1, args.steps + 1):
         if schedule.get("warmup") and policy.memory.has_state:
@@ -110,6 +115,8 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
         if args.grad_clip:
             torch.nn.utils.clip_grad_norm_(policy.parameters(), args.grad_clip)
         optimizer.step()
+        if scheduler is not None:
+            scheduler.step()
         if step % args.eval_every == 0 or step == args.steps:
             value, drift = evaluate(policy, args.window, horizon)
             max_drift = max(max_drift, drift)
@@ -120,7 +127,7 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
                         name, seed, args.window, step, value, value / floor, drift,
                         getattr(policy.memory, "num_guard_resets", 0), time.time() - start)
     record = {"set": name, "seed": seed, "preset": args.preset, "window": args.window, "steps": args.steps,
-              "lr": args.lr, "batch": args.batch, "grad_clip": args.grad_clip,
+              "lr": args.lr, "batch": args.batch, "grad_clip": args.grad_clip, "schedule": args.schedule,
               "floor": floor, "final_ratio": curve[-1][1], "first_below_10pct": first_below,
               "max_drift_ratio": max_drift, "guard_trips": getattr(policy.memory, "num_guard_resets", 0),
               "seconds": round(time.time() - start, 1), "curve": curve}
@@ -135,12 +142,13 @@ def table(path: Path) -> str:
     for line in path.read_text().splitlines():
         record = json.loads(line)
         key = (record["set"], record["preset"], record["window"], record["steps"], record.get("lr", 3e-3),
-               record.get("grad_clip", 0.0))
+               record.get("grad_clip", 0.0), record.get("schedule", "constant"))
         rows.setdefault(key, []).append(record)
-    out = ["| option set | preset | T | steps | Adam lr | grad clip | last-frame loss / floor, final (best) per seed | "
+    out = ["| option set | preset | T | steps | Adam lr, schedule | grad clip | "
+           "last-frame loss / floor, final (best) per seed | "
            "first step < 10 % | max drift ratio | guard trips | retention @4/8/16 (first seed with it) | s per run |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (name, preset_name, window, steps, lr, clip), records in rows.items():
+    for (name, preset_name, window, steps, lr, clip, schedule), records in rows.items():
         records.sort(key=lambda r: r["seed"])
         ratios = " / ".join(f"{r['final_ratio']:.3f} ({min(v for _, v in r['curve']):.3f})" for r in records)
         firsts = " / ".join(str(r["first_below_10pct"] or "-") for r in records)
@@ -149,7 +157,8 @@ def table(path: Path) -> str:
         retention = next((r["retention"] for r in records if r.get("retention")), None)
         ret = " / ".join(f"{retention[g]:.3f}" for g in ("4", "8", "16")) if retention else "-"
         secs = sum(r["seconds"] for r in records) / len(records)
-        out.append(f"| {name} | {preset_name} | {window} | {steps} | {lr:g} | {clip or '-'} | {ratios} | {firsts} | "
+        out.append(f"| {name} | {preset_name} | {window} | {steps} | {lr:g}, {schedule} | {clip or '-'} | {ratios} | "
+                   f"{firsts} | "
                    f"{drift:.2f} | "
                    f"{trips} | {ret} | {secs:.0f} |")
     return "\n".join(out)
@@ -165,6 +174,8 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--grad-clip", type=float, default=1.0, help="grad-norm clip (0: off; train.py: 1.0)")
+    parser.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
+                        help="outer lr: constant, or train.py's warmup + cosine decay to 0.1 x lr")
     parser.add_argument("--eval-every", type=int, default=100)
     parser.add_argument("--retention", action="store_true", help="also evaluate gaps 4/8/16 at the end")
     parser.add_argument("--threads", type=int, default=1)
@@ -182,10 +193,11 @@ def main() -> None:
     done = set()
     if args.out and args.out.exists():
         done = {(r["set"], r["seed"], r["preset"], r["window"], r["steps"], r.get("lr", 3e-3),
-                 r.get("grad_clip", 0.0)) for r in map(json.loads, args.out.read_text().splitlines())}
+                 r.get("grad_clip", 0.0), r.get("schedule", "constant"))
+                for r in map(json.loads, args.out.read_text().splitlines())}
     for name in args.sets.split(","):
         for seed in map(int, args.seeds.split(",")):
-            if (name, seed, args.preset, args.window, args.steps, args.lr, args.grad_clip) in done:
+            if (name, seed, args.preset, args.window, args.steps, args.lr, args.grad_clip, args.schedule) in done:
                 continue
             record = run(name, seed, args)
             if args.out:

@@ -28,7 +28,7 @@ from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_flo
 logger = logging.getLogger(__name__)
 
 FLAVOUR = "fast"
-H, WINDOW, BATCH, REPLICAS, LR = 4, 4, 16, 2, 3e-3
+H, WINDOW, BATCH, REPLICAS, LR, GRAD_CLIP = 4, 4, 16, 2, 1e-3, 1.0  # Adam and clip as scripts/memory_sweep.py
 LEARN_STEPS, STABLE_STEPS = 1_500, 3_000
 SEEDS = (0, 1, 2)
 FLOOR = cue_blind_floor(H * ACTION_DIM)
@@ -48,6 +48,7 @@ def _train(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimize
         windows, _ = cue_windows(BATCH, WINDOW, H, data)
         optimizer.zero_grad()
         loss(windows)["loss_flow"].backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), GRAD_CLIP)
         optimizer.step()
     return optimizer
 
