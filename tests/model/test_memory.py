@@ -15,6 +15,7 @@ from recast_rl.model.memory import (
     SharedMemory,
     build_memory,
 )
+from tests.support.memory_reference import paper_update
 
 CFG = MemoryConfig(width=12, num_sites=3, memory_dim=5, memory_hidden=7)
 C, B, N = 2, 3, 4
@@ -98,22 +99,9 @@ def test_shared_update_is_eq4_and_eq5():
     memory = _perturbed(SharedMemory(CFG)).double()
     state = _random_state(memory).apply(lambda t: t.double())
     z, tau = _inputs(torch.float64)
-    alpha = torch.softmax(memory.site_logits, 0)
-    eta = 0.1 * torch.exp(memory.log_lr)
-    nxt = memory.update(state, z, tau)
-    for b in range(B):
-        w = {k: state[k][b].clone().requires_grad_() for k in FAST_STATE_FIELDS}
-        loss = 0.0
-        for c in range(C):
-            for j in range(CFG.num_sites):
-                zn = F.layer_norm(z[c, j, b], (CFG.width,))
-                k, v = memory.key_proj[j](zn), memory.value_proj[j](zn)
-                err = (_f(w, k) - v).pow(2).sum() / (N * CFG.memory_dim)
-                loss = loss + memory.flow_gate(tau[c, b]) * alpha[j] * err
-        loss = loss / C
-        grads = torch.autograd.grad(loss, list(w.values()))
-        for (name, w_b), g in zip(w.items(), grads, strict=True):
-            torch.testing.assert_close(nxt[name][b], w_b - eta * g)
+    nxt, expected = memory.update(state, z, tau), paper_update(memory, state, z, tau)
+    for name in FAST_STATE_FIELDS:
+        torch.testing.assert_close(nxt[name], expected[name])
 
 
 def test_each_env_moves_by_its_own_loss():

@@ -12,6 +12,7 @@ from recast_rl.config import MEMORY_FLAVOURS, MemoryConfig, preset
 from recast_rl.keys import FAST_STATE_FIELDS
 from recast_rl.model.fast_mlp import write_loss_grad
 from recast_rl.model.memory import LayerLocalMemory, SharedMemory
+from tests.support.memory_reference import paper_update
 
 BASE = MemoryConfig(width=12, num_sites=3, memory_dim=5, memory_hidden=7)
 C, B, N = 2, 3, 4
@@ -106,31 +107,11 @@ def test_write_loss_grad_matches_autograd_directly(inner_norm):
         torch.testing.assert_close(c, a, rtol=1e-10, atol=1e-12)
 
 
-def _paper_update(memory, state, z, tau):
-    """Eq. 3-5 written out directly: one env at a time, MLP_W without norm, η = η_0·exp(ρ)."""
-    alpha = torch.softmax(memory.site_logits, 0)
-    eta = memory.config.base_lr * torch.exp(memory.log_lr)
-    out = {k: [] for k in FAST_STATE_FIELDS}
-    for b in range(B):
-        w = {k: state[k][b].clone().requires_grad_() for k in FAST_STATE_FIELDS}
-        loss = 0.0
-        for c in range(C):
-            for j in range(BASE.num_sites):
-                zn = F.layer_norm(z[c, j, b], (BASE.width,))
-                k, v = memory.key_proj[j](zn), memory.value_proj[j](zn)
-                f = F.gelu(k @ w["w1"] + w["b1"]) @ w["w2"] + w["b2"]
-                loss = loss + memory.flow_gate(tau[c, b]) * alpha[j] * (f - v).pow(2).sum() / (N * BASE.memory_dim)
-        grads = torch.autograd.grad(loss / C, list(w.values()))
-        for (name, w_b), g in zip(w.items(), grads, strict=True):
-            out[name].append(w_b - eta * g)
-    return {k: torch.stack(v) for k, v in out.items()}
-
-
 def test_every_option_off_is_the_paper_update_to_1e12():
     memory = _memory(SharedMemory)  # MemoryConfig defaults: every option off
     assert MEMORY_FLAVOURS["paper"] == {}
     state, (z, tau) = _state(memory), _inputs()
-    nxt, expected = memory.update(state, z, tau), _paper_update(memory, state, z, tau)
+    nxt, expected = memory.update(state, z, tau), paper_update(memory, state, z, tau)
     for name in FAST_STATE_FIELDS:
         assert float((nxt[name] - expected[name]).detach().abs().max()) <= 1e-12
 
