@@ -88,7 +88,7 @@ def check_logger(cfg: DictConfig) -> None:
 
 
 def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo):
-    check_logger(cfg)
+    """The TorchRL logger of ``cfg.logger`` (``main`` has run :func:`check_logger` before anything was written)."""
     if cfg.logger in (None, "", "none"):
         return None
     if not info.is_main:

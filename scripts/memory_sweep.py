@@ -30,7 +30,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the synthetic data
 from recast_rl.config import MEMORY_FLAVOURS
-from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.objectives import SequentialFlowMatchingLoss, reduce_frame_losses
 from recast_rl.policy import RecastPolicy
 from recast_rl.train.optim import make_scheduler
 from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_floor, cue_windows
@@ -86,7 +86,6 @@ def evaluate(policy: RecastPolicy, window: int, horizon: int) -> tuple[float, fl
     if policy.memory.has_state:
         init_norm = float(torch.sqrt(sum(w.pow(2).sum() for w in policy.memory.init_state.values())))
         drift_ratio = max(float(policy.memory.drift(step.state).max()) / init_norm for step in steps)
-    from recast_rl.objectives import reduce_frame_losses
     return float(reduce_frame_losses(steps, windows)["loss_last_frame"]), drift_ratio
 
 
