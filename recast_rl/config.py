@@ -20,6 +20,7 @@ DIVERGENCE_POLICIES: tuple[str, ...] = ("raise", "reset")
 KEY_NORMS: tuple[str, ...] = ("none", "l2", "rms")
 STEP_SIZE_FORMS: tuple[str, ...] = ("exp", "bounded")
 OUT_PROJ_INITS: tuple[str, ...] = ("default", "zero")
+WRITE_GATES: tuple[str, ...] = ("none", "token")
 
 
 def _positive_int(name: str, value: Any) -> None:
@@ -69,6 +70,10 @@ class MemoryConfig:
     weight_norm: bool = False
     """After each step, rescale every column of w1 and w2 (one hidden/output unit's incoming weights)
     to the norm of the same column of W_0 (LaCT's weight norm)."""
+    write_gate: str = "none"
+    """Each write token's weight: "none", g_ψ(τ)·α_j (the paper); "token", also times a learned gate
+    sigmoid(u_j·LN(sg(z)) + c_j) per token and site (DeltaNet's β_t, Titans' data-dependent step), so the
+    memory can learn which calls to write and which to pass over."""
 
     def __post_init__(self) -> None:
         for name in ("width", "num_sites", "memory_dim", "memory_hidden", "flow_gate_hidden"):
@@ -82,6 +87,7 @@ class MemoryConfig:
         require(self.step_size in STEP_SIZE_FORMS, "memory.step_size", self.step_size, f"one of {STEP_SIZE_FORMS}")
         require(self.out_proj_init in OUT_PROJ_INITS, "memory.out_proj_init", self.out_proj_init,
                  f"one of {OUT_PROJ_INITS}")
+        require(self.write_gate in WRITE_GATES, "memory.write_gate", self.write_gate, f"one of {WRITE_GATES}")
         for name in ("base_lr", "max_lr", "w0_init"):
             value = getattr(self, name)
             require(isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)

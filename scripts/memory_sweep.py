@@ -66,6 +66,8 @@ OPTION_SETS: dict[str, tuple[str, dict, dict]] = {
     "strong_lr1_wn": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 1.0,
                                  "read_gate_init": 1.0, "weight_norm": True}, {}),
     **{f"flavour_{name}": ("shared", dict(options), {}) for name, options in MEMORY_FLAVOURS.items()},
+    # the fast flavour with a learned per-token write gate (can it learn to pass over the distractors?)
+    "fast_write_gate": ("shared", {**MEMORY_FLAVOURS["fast"], "write_gate": "token"}, {}),
 }
 
 

@@ -114,6 +114,11 @@ class _FastWeightMemory(nn.Module):
         self.key_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.value_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.read_gate = nn.Parameter(torch.full((j,), float(config.read_gate_init)))
+        if config.write_gate == "token":  # u_j, c_j; zero init: every token starts at weight 1/2
+            self.write_gate_proj = nn.ModuleList(nn.Linear(d, 1) for _ in range(j))
+            for proj in self.write_gate_proj:
+                nn.init.zeros_(proj.weight)
+                nn.init.zeros_(proj.bias)
         self.num_guard_resets = 0
         self._step_scale = 1.0
 
@@ -177,6 +182,18 @@ class _FastWeightMemory(nn.Module):
         keys = torch.stack([self.key_proj[j](z[:, j]) for j in range(self.config.num_sites)], dim=1)
         values = torch.stack([self.value_proj[j](z[:, j]) for j in range(self.config.num_sites)], dim=1)
         return self._normalise_key(keys), values
+
+    def gate_tokens(self, weights: Tensor, write_features: Tensor) -> Tensor:
+        """Write weights [C, J, B, N] times ``memory.write_gate``'s per-token gate (unchanged for "none")."""
+        if self.config.write_gate == "none":
+            return weights
+        return weights * self.token_gate(write_features)
+
+    def token_gate(self, write_features: Tensor) -> Tensor:
+        """sigmoid(u_j·LN(sg(z)) + c_j) of ``write_gate="token"``: [C, J, B, N, D] -> [C, J, B, N] (fp32)."""
+        z = _layer_norm(write_features.detach().to(self.state_dtype))
+        logits = torch.stack([self.write_gate_proj[j](z[:, j]) for j in range(self.config.num_sites)], dim=1)
+        return torch.sigmoid(logits.squeeze(-1))
 
     def _normalise_key(self, x: Tensor) -> Tensor:
         """``memory.key_norm`` on keys and queries [..., M]: none, unit L2 norm, or RMS 1 (norm √M)."""
@@ -300,7 +317,7 @@ class SharedMemory(_FastWeightMemory):
         gate = self.flow_gate(tau.to(self.state_dtype))  # [C, B]
         alpha = torch.softmax(self.site_logits, dim=0)  # [J]
         weights = gate[:, None, :] * alpha[None, :, None] / (c * n * m)  # [C, J, B]
-        weights = weights[..., None].expand(c, j, b, n)  # [C, J, B, N]
+        weights = self.gate_tokens(weights[..., None].expand(c, j, b, n), write_features)  # [C, J, B, N]
         return _pool_sites(keys), _pool_sites(values), _pool_sites(weights)
 
     def _step_size_like(self, field: Tensor) -> Tensor:
@@ -330,7 +347,7 @@ class LayerLocalMemory(_FastWeightMemory):
         keys, values = self.keys_values(write_features)  # [C, J, B, N, M]
         c, j, b, n, m = keys.shape
         gate = torch.stack([self.flow_gate[s](tau.to(self.state_dtype)) for s in range(j)], dim=1)  # [C, J, B]
-        weights = (gate / (c * n * m))[..., None].expand(c, j, b, n)  # [C, J, B, N]
+        weights = self.gate_tokens((gate / (c * n * m))[..., None].expand(c, j, b, n), write_features)  # [C, J, B, N]
         return _per_site(keys), _per_site(values), _per_site(weights)
 
     def _step_size_like(self, field: Tensor) -> Tensor:
