@@ -326,7 +326,8 @@ def main(cfg: DictConfig) -> None:
                 log.log_scalar("val/loss", val, step=step)
             logger.info("step %d: val loss %.4f (EMA)%s", step, val, " best" if is_best else "")
         if cfg.eval.every and info.is_main and step % cfg.eval.every == 0:
-            closed_loop(cfg, ema.module, log, step)
+            for task, rate in closed_loop(cfg, ema.module, log, step).items():
+                history.success.setdefault(task, []).append((step, rate))
         # every rank enters checkpoint() at the same steps (it gathers RNG states); only rank 0 writes
         if val_step:
             is_best = bool(gather_objects(info, is_best)[0])  # rank 0 validated
@@ -342,18 +343,24 @@ def main(cfg: DictConfig) -> None:
     close_distributed(info)
 
 
-def closed_loop(cfg: DictConfig, policy, log, step: int) -> None:
+def closed_loop(cfg: DictConfig, policy, log, step: int) -> dict[str, float]:
+    """The EMA policy's success rate in every ``eval.tasks`` env (``[env]`` when null): ``{task: rate}``."""
     from recast_rl.envs.config import load_env_config
     from recast_rl.train.closed_loop import closed_loop_success
 
-    if cfg.env is None:
-        raise ValueError("eval.every > 0 needs env= (the env config to roll the policy out in)")
-    env_cfg = load_env_config(cfg.env, OmegaConf.to_container(cfg.eval.env_overrides, resolve=True))
-    result = closed_loop_success(env_cfg, policy, episodes=cfg.eval.episodes, seed=cfg.eval.seed)
-    logger.info("step %d: closed-loop success %.2f over %d episodes of %s", step, result["success_rate"],
-                cfg.eval.episodes, cfg.env)
-    if log is not None:
-        log.log_scalar("eval/success_rate", result["success_rate"], step=step)
+    tasks = list(cfg.eval.tasks) if cfg.eval.tasks is not None else [cfg.env]
+    if tasks == [None]:
+        raise ValueError("eval.every > 0 needs env= or eval.tasks= (the env configs to roll the policy out in)")
+    rates = {}
+    for task in tasks:
+        env_cfg = load_env_config(task, OmegaConf.to_container(cfg.eval.env_overrides, resolve=True))
+        result = closed_loop_success(env_cfg, policy, episodes=cfg.eval.episodes, seed=cfg.eval.seed)
+        rates[str(task)] = result["success_rate"]
+        logger.info("step %d: closed-loop success %.2f over %d episodes of %s", step, result["success_rate"],
+                    cfg.eval.episodes, task)
+        if log is not None:
+            log.log_scalar(f"eval/success_rate/{task}", result["success_rate"], step=step)
+    return rates
 
 
 def run_label(cfg: DictConfig) -> str:

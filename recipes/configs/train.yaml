@@ -52,8 +52,9 @@ val_batches: 4         # validation batches of batch_size windows
 checkpoint_every: 200  # last-checkpoint interval (steps); also written at the end
 logger: csv            # csv | tensorboard | wandb | null
 progress: true         # tqdm bar
-eval:                  # optional closed-loop evaluation of the EMA policy in `env` (slow: real sim)
-  every: 0             # steps; 0: off
+eval:                  # optional closed-loop evaluation of the EMA policy (slow: real sim); the success rate per
+  every: 0             #   task goes into curves.json (learning curves). steps; 0: off
+  tasks: null          # env configs evaluated; null: [env]
   episodes: 4
   seed: 10000
   env_overrides: {}    # EnvConfig fields, e.g. +eval.env_overrides.obs_mode=state

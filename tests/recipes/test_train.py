@@ -308,9 +308,10 @@ def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_
                  "+eval.env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}"]
     _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
           "eval.every=2", "eval.episodes=2", *overrides])
-    with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate.csv") as f:
+    with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate" / "ButtonSequence.csv") as f:
         rows = list(csv.reader(f))
     assert len(rows) == 1 and rows[0][0] == "2" and float(rows[0][1]) in (0.0, 0.5, 1.0)
+    assert LossHistory.load(out).success == {"ButtonSequence": [(2, float(rows[0][1]))]}  # the learning curve
 
 
 def test_ema_ramps_its_decay_and_copies_buffers():
