@@ -7,13 +7,12 @@ robot: so101
 backend: so101_sim            # SO101Env over SO101SimBackend (ManiSkill CPU sim underneath)
 obs_mode: rgb+state           # rgb: wrist camera + proprio only, what the real arm has
 control_mode: pd_joint_pos    # the simulator's controller under SO101Env (the expert solves its own IK)
-chunk_size: 8
+chunk_size: 8                 # H; the env factory also passes it to the task (its success hold is 2 calls)
 max_episode_steps: 208        # episode_limit_steps(4, 8, startup_calls=3): 1.5x the expert's longest episode
 camera_size: [64, 64]
 instructions:                # the task writes each episode's instruction itself (this is its text)
   - press orange once, then blue twice
 task_kwargs:
-  chunk_size: 8              # keep equal to chunk_size above: the success hold is 2 policy calls
   program_distribution:
     lengths: [1, 2, 3, 4]
     exclude: [T1, T2, T3]

@@ -1,10 +1,10 @@
 """Collect scripted-expert demonstrations into a demo store (resumable).
 
-    python recipes/collect_demos.py env=ButtonSequence episodes=200 out=demos/buttons
-    python recipes/collect_demos.py 'env=[ButtonSequence,ButtonCount]' episodes=100 out=demos/memory
-    python recipes/collect_demos.py env=SO101ButtonSequence episodes=200 out=demos/so101 obs_mode=rgb
+    python recipes/collect_demos.py env=ButtonSequence episodes=200 out_dir=demos/buttons
+    python recipes/collect_demos.py 'env=[ButtonSequence,ButtonCount]' episodes=100 out_dir=demos/memory
+    python recipes/collect_demos.py env=SO101ButtonSequence episodes=200 out_dir=demos/so101 obs_mode=rgb
 
-One stored frame per env step (the per-step env: base env + StepCounter, no ChunkedActions), so
+One stored frame per env step (the per-step env: ``make_env(cfg, per_step=True)``, no ChunkedActions), so
 training can use windows of stride 1 or H. Rerunning the same command after an interruption
 resumes: finished episodes are kept, a half-written one is discarded. An ``so101_sim`` env config
 (SO101ButtonSequence) collects through SO101Env: ``proprio`` and ``action`` in LeRobot units [6],
@@ -22,6 +22,7 @@ from tqdm import tqdm
 from recast_rl.data.collect import CollectStats, collect_demos
 from recast_rl.envs.config import EnvConfig, load_env_configs
 from recast_rl.threads import set_threads
+from recast_rl.validation import refuse_renamed
 
 logger = logging.getLogger("collect_demos")
 
@@ -52,10 +53,11 @@ def make_progress(env_cfgs: list[EnvConfig], episodes: int):
 @hydra.main(config_path="configs", config_name="collect_demos", version_base=None)
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    refuse_renamed(cfg, "out", "out_dir")
     set_threads(cfg.threads)
     env_cfgs = make_env_configs(cfg)
     results = collect_demos(
-        cfg.out,
+        cfg.out_dir,
         env_cfgs,
         cfg.episodes,
         chunk_size=cfg.chunk_size,

@@ -1,8 +1,8 @@
 """Roll out a checkpoint on the SO-101 (simulated or real) as in the paper's 20-trial protocol.
 
-    python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b         # sim, 20 trials
-    python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b1 env=envs/SO101ButtonSequence-T1.yaml
-    python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/real backend=lerobot \\
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/b         # sim, 20 trials
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/b1 env=envs/SO101ButtonSequence-T1.yaml
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/real backend=lerobot \\
         '+backend_kwargs={port: /dev/ttyACM0, robot_id: so101, cameras: {wrist: {index_or_path: 0}}}' \\
         instruction="press the red button" max_episode_steps=600 max_relative_target=10 watchdog_s=0.5
 
@@ -16,183 +16,110 @@ trial's seed); a TorchRL ``Collector`` runs the policy on ``SO101Env`` until the
 (success in sim, the step limit, or a done from the env), one policy call per action chunk
 (``ChunkedActions``), the fast state carried between calls by the policy's primer and reset to
 W_0 at the trial's first call (``InitTracker``); success comes from the sim's flag or from the
-operator. Every trial is appended to ``<out>/trials.jsonl`` and ``<out>/trials.csv`` (trial, seed,
+operator. Every trial is appended to ``<out_dir>/trials.jsonl`` and ``<out_dir>/trials.csv`` (trial, seed,
 success, env steps, policy calls, wall time, policy-call latency); ``video=true`` writes the camera
-frames the policy saw to ``<out>/videos/trial_<k>.mp4``. See docs/so101.md ("Rollouts").
+frames the policy saw to ``<out_dir>/videos/trial_<k>.mp4``. See docs/so101.md ("Rollouts").
+
+The trial machinery is library code: :mod:`recast_rl.evaluation.trials` (``run_trial``, ``TrialLog``,
+``TimedPolicy``) and :class:`~recast_rl.envs.so101.recorder.StepRecorder`; this recipe turns its config
+into an env stack (``make_env`` with the SO-101 base env) and runs the trials.
 """
 
 from __future__ import annotations
 
-import csv
-import json
+import functools
 import logging
-import os
 import statistics
-import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import hydra
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.collectors import Collector
-from torchrl.envs import Compose, InitTracker, Resize, TransformedEnv
+from torchrl.envs import Resize, TransformedEnv
 
 from recast_rl import keys
-from recast_rl.envs.config import SO101_SIM, EnvConfig, load_env_config
-from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
+from recast_rl.envs.config import SO101_REAL, SO101_SIM, EnvConfig, load_env_config
+from recast_rl.envs.so101.recorder import StepRecorder
+from recast_rl.evaluation.trials import (
+    ReadyFn,
+    SuccessFn,
+    TimedPolicy,
+    TrialLog,
+    TrialRecord,
+    run_trial,
+    sim_success,
+)
+from recast_rl.validation import refuse_renamed
 
 logger = logging.getLogger("so101_rollout")
 
-#: ``success_fn(trial, rollout) -> bool``: the outcome of one trial (rollout ``[calls]``).
-SuccessFn = Callable[[int, TensorDictBase], bool]
-#: ``ready_fn(trial)``: returns once the scene is set up for the trial (hardware: the operator).
-ReadyFn = Callable[[int], None]
-
-
-@dataclass
-class TrialRecord:
-    """One row of the trial log."""
-
-    trial: int
-    seed: int
-    instruction: str
-    success: bool
-    sim_success: bool | None  # the simulator's flag (None on hardware)
-    env_steps: int
-    policy_calls: int
-    wall_s: float  # first policy call to the episode's end (the operator's time excluded)
-    latency_ms_mean: float  # policy call (one chunk + the fast-state update), wall-clock
-    latency_ms_p50: float
-    latency_ms_max: float
-    video: str | None
-
-
-class TimedPolicy(TensorDictModuleBase):
-    """The policy as the collector calls it, timing every call (``latencies_s``)."""
-
-    def __init__(self, policy: TensorDictModuleBase) -> None:
-        super().__init__()
-        self.policy = policy
-        self.in_keys = list(policy.in_keys)
-        self.out_keys = list(policy.out_keys)
-        self.latencies_s: list[float] = []
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        started = time.perf_counter()
-        out = self.policy(tensordict)
-        self.latencies_s.append(time.perf_counter() - started)
-        return out
-
-
-class StepRecorder:
-    """An :class:`~recast_rl.envs.so101.backend.SO101Backend` that passes every call through to
-    ``backend`` and records one frame per command, as LeRobot records: the observation the command
-    was sent from (``proprio``, ``images/<cam>``) and the joint targets really sent (``action``,
-    after the env's safety filter). Watchdog holds are commands too and are recorded.
-
-    The collector resets the env right after an episode ends, so a reset moves the frames recorded
-    so far to :meth:`pop_episode` (an empty episode, such as the one after that reset, keeps nothing).
-    Its ``observe`` takes no ``render`` flag, so ``SO101Env`` renders every step: each frame has images.
-    """
-
-    def __init__(self, backend: Any) -> None:
-        self.backend = backend
-        self._last: Any = None  # BackendObservation the next command is sent from
-        self._frames: list[tuple[Any, np.ndarray]] = []
-        self._finished: list[tuple[Any, np.ndarray]] = []
-
-    arms = property(lambda self: self.backend.arms)
-    cameras = property(lambda self: self.backend.cameras)
-    image_size = property(lambda self: self.backend.image_size)
-    task_state_dim = property(lambda self: self.backend.task_state_dim)
-    control_hz = property(lambda self: self.backend.control_hz)
-    is_connected = property(lambda self: self.backend.is_connected)
-
-    def connect(self) -> None:
-        self.backend.connect()
-
-    def disconnect(self) -> None:
-        self.backend.disconnect()
-
-    def reset(self, seed: int | None = None) -> Any:
-        obs = self.backend.reset(seed=seed)
-        if self._frames:
-            self._finished, self._frames = self._frames, []
-        self._last = obs
-        return obs
-
-    def send_action(self, joints: np.ndarray) -> np.ndarray:
-        sent = self.backend.send_action(joints)
-        if self._last is not None:
-            self._frames.append((self._last, np.asarray(sent, dtype=np.float32).copy()))
-        return sent
-
-    def observe(self) -> Any:
-        self._last = self.backend.observe()
-        return self._last
-
-    def pop_episode(self) -> TensorDict:
-        """The last finished episode's frames ``[T]`` (proprio, images, action); clears it."""
-        frames, self._finished = self._finished, []
-        if not frames:
-            raise RuntimeError("no finished episode recorded (did the trial send any command?)")
-        td = TensorDict(
-            {
-                keys.PROPRIO: torch.as_tensor(np.stack([o.joints for o, _ in frames]), dtype=torch.float32),  # [T, D]
-                keys.ACTION: torch.from_numpy(np.stack([a for _, a in frames])),  # [T, D]
-            },
-            batch_size=[len(frames)],
-        )
-        for cam in self.cameras:
-            td.set(keys.camera_key(cam), torch.from_numpy(np.stack([o.images[cam] for o, _ in frames])))  # [T, 3, H, W]
-        return td
-
-
-def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
-    """``SO101Env`` + the deployment stack: env-step limit, chunks, InitTracker, the policy's primer.
-
-    ``backend=sim``: the env config ``cfg.env`` (:func:`sim_env_config`) builds the simulated task
-    through the env factory, as the demos were collected (``make_so101_sim_env``); ``backend=lerobot``:
-    the real arm from ``cfg.backend_kwargs``. The recipe's safety options apply to both. With
-    ``cfg.record_lerobot`` the backend is wrapped in a :class:`StepRecorder` (``env.base_env.backend``)."""
+def safety_options(cfg: DictConfig) -> dict[str, Any]:
+    """SO101Env's safety options from the recipe config (the same for the simulator and the real arm)."""
     limits = OmegaConf.to_container(cfg.joint_limits, resolve=True) if cfg.joint_limits else None
     relative = cfg.max_relative_target
     if isinstance(relative, DictConfig):
         relative = OmegaConf.to_container(relative, resolve=True)
-    safety = {
+    return {
         "max_relative_target": relative,
         "joint_limits": {k: tuple(v) for k, v in limits.items()} if limits else None,
         "watchdog_s": cfg.watchdog_s,
     }
+
+
+def make_rollout_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
+    """``SO101Env`` + the deployment stack of :func:`~recast_rl.envs.factory.make_env` (env-step limit,
+    chunks, InitTracker), a ``Resize`` to the policy's image size where the cameras differ, the policy's primer.
+
+    ``backend=sim``: the env config ``cfg.env`` (:func:`sim_env_config`) builds the simulated task
+    through the env factory, as the demos were collected (``make_so101_sim_env``); ``backend=lerobot``:
+    the real arm from ``cfg.backend_kwargs`` (:func:`hardware_env_config`). The recipe's safety options
+    apply to both. With ``cfg.record_lerobot`` the backend is wrapped in a :class:`StepRecorder`
+    (``env.base_env.backend``)."""
+    from recast_rl.envs.factory import attach_policy, make_env, make_so101_sim_env
+
     wrap = StepRecorder if cfg.record_lerobot else None
-    from recast_rl.envs.factory import require_policy_observation_widths
-
-    env_cfg = sim_env_config(cfg, policy) if cfg.backend == "sim" else None
-    max_steps = episode_steps(cfg, env_cfg)  # checked before a real arm is connected
-    if env_cfg is not None:
-        from recast_rl.envs.factory import make_so101_sim_env
-
-        base = make_so101_sim_env(env_cfg, wrap_backend=wrap, **safety)
+    env_cfg = rollout_env_config(cfg, policy)  # checked before a real arm is connected
+    if cfg.backend == "sim":
+        base_env = functools.partial(make_so101_sim_env, wrap_backend=wrap, **safety_options(cfg))
     else:
-        base = make_hardware_env(cfg, wrap, safety)
-    transforms = [ChunkStepCounter(max_steps=max_steps), ChunkedActions(max_episode_steps=max_steps)]
-    resize = policy_image_resize(policy, base)
-    if resize is not None:
-        transforms.append(resize)
-    transforms += [InitTracker(), policy.make_tensordict_primer()]
-    env = TransformedEnv(base, Compose(*transforms))
+        base_env = functools.partial(make_hardware_env, cfg, wrap)
+    env = make_env(env_cfg, base_env=base_env)
     try:  # the checkpoint against the arm, as evaluate.py does, before the first trial (nothing has moved)
-        require_policy_observation_widths(env, policy)
+        resize = policy_image_resize(policy, env.base_env)
+        if resize is not None:
+            env.append_transform(resize)
+        attach_policy(env, env_cfg, policy)
     except ValueError as e:
         env.close()  # SO101Env.close: torque released, disconnected
         raise ValueError(f"checkpoint={cfg.checkpoint!r} does not fit this arm: {e}") from e
     return env
+
+
+def rollout_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
+    """The env config of the rollout: :func:`sim_env_config` in sim, :func:`hardware_env_config` on the
+    real arm; ``max_episode_steps=`` (when given) replaces its episode limit."""
+    if cfg.backend == "sim":
+        env_cfg = sim_env_config(cfg, policy)
+        return env_cfg if cfg.max_episode_steps is None else replace(env_cfg, max_episode_steps=cfg.max_episode_steps)
+    return hardware_env_config(cfg, policy)
+
+
+def hardware_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
+    """The real arm's env config (backend ``lerobot``): the policy's chunk size, the trial's
+    ``max_episode_steps`` (required: hardware has no default) and the operator's ``instruction``."""
+    if cfg.max_episode_steps is None:
+        raise ValueError(
+            f"max_episode_steps=null with backend={cfg.backend!r}; only backend=sim takes the env config's "
+            "limit: give the trial's env steps on hardware (e.g. max_episode_steps=600 at 30 Hz)"
+        )
+    return EnvConfig(task_id="SO101Real", name=str(cfg.backend), robot="so101", backend=SO101_REAL,
+                     obs_mode="rgb", control_mode="pd_joint_pos", chunk_size=policy.config.expert.chunk_size,
+                     max_episode_steps=cfg.max_episode_steps, instructions=(str(cfg.instruction),))
 
 
 def sim_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
@@ -221,27 +148,17 @@ def sim_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
     return env_cfg
 
 
-def make_hardware_env(cfg: DictConfig, wrap: Callable[[Any], Any] | None, safety: dict[str, Any]) -> Any:
-    """``SO101Env`` over the real arm (``cfg.backend``, ``cfg.backend_kwargs``)."""
+def make_hardware_env(cfg: DictConfig, wrap: Callable[[Any], Any] | None, env_cfg: EnvConfig) -> Any:
+    """``SO101Env`` over the real arm (``cfg.backend``, ``cfg.backend_kwargs``), the base env of
+    :func:`make_rollout_env` (``env_cfg``: :func:`hardware_env_config`)."""
     from recast_rl.envs.so101.env import SO101Env, make_backend
 
     backend_kwargs = OmegaConf.to_container(cfg.backend_kwargs, resolve=True) if cfg.backend_kwargs else {}
     if backend_kwargs.get("cameras"):
         backend_kwargs["cameras"] = camera_configs(backend_kwargs["cameras"])
     backend = make_backend(cfg.backend, **backend_kwargs)
-    return SO101Env(wrap(backend) if wrap is not None else backend, instruction=cfg.instruction, **safety)
-
-
-def episode_steps(cfg: DictConfig, env_cfg: EnvConfig | None) -> int:
-    """``cfg.max_episode_steps``, or the env config's when null (sim); hardware has no default."""
-    if cfg.max_episode_steps is not None:
-        return cfg.max_episode_steps
-    if env_cfg is None:
-        raise ValueError(
-            f"max_episode_steps=null with backend={cfg.backend!r}; only backend=sim takes the env config's "
-            "limit: give the trial's env steps on hardware (e.g. max_episode_steps=600 at 30 Hz)"
-        )
-    return env_cfg.max_episode_steps
+    return SO101Env(wrap(backend) if wrap is not None else backend, instruction=env_cfg.instructions[0],
+                    **safety_options(cfg))
 
 
 def policy_image_resize(policy: TensorDictModuleBase, env: Any) -> Resize | None:
@@ -280,11 +197,6 @@ def camera_configs(spec: dict) -> dict:
     return out
 
 
-def sim_success(trial: int, rollout: TensorDictBase) -> bool:
-    """The simulator's verdict: the success flag at any env step of the trial."""
-    return bool(rollout.get(("next", keys.SUCCESS)).any())
-
-
 def operator_success(trial: int, rollout: TensorDictBase) -> bool:
     """Ask the operator at the terminal (hardware); only ``main`` uses it, never the tests."""
     while True:
@@ -295,88 +207,6 @@ def operator_success(trial: int, rollout: TensorDictBase) -> bool:
 
 def operator_ready(trial: int) -> None:
     input(f"trial {trial}: set up the scene, then press Enter to start ")
-
-
-def run_trial(
-    env: TransformedEnv,
-    policy: TimedPolicy,
-    trial: int,
-    seed: int,
-    *,
-    success_fn: SuccessFn,
-    ready_fn: ReadyFn | None = None,
-    sim: bool = True,
-) -> tuple[TrialRecord, TensorDictBase]:
-    """One trial: reset (from ``seed``), collect one whole episode, judge it. Returns the record and
-    the rollout ``[calls]`` (one row per policy call)."""
-    if ready_fn is not None:
-        ready_fn(trial)
-    env.set_seed(seed)  # SO101Env: the next reset starts from this seed (sim scenes)
-    policy.latencies_s.clear()
-    collector = Collector(env, policy, frames_per_batch=1, trajs_per_batch=1, traj_format="cat", total_frames=-1)
-    started = time.perf_counter()
-    try:
-        rollout = next(iter(collector))  # [calls]: one complete episode, reset at its start
-    finally:
-        collector.shutdown(close_env=False)
-    wall_s = time.perf_counter() - started
-    rollout = rollout.reshape(-1)
-    flags = rollout.get(("next", keys.SUCCESS))  # [calls, 1]
-    if len(policy.latencies_s) != rollout.shape[0]:
-        raise RuntimeError(f"timed {len(policy.latencies_s)} policy calls for a rollout of {rollout.shape[0]} calls")
-    latencies_ms = [1000.0 * s for s in policy.latencies_s]
-    record = TrialRecord(
-        trial=trial,
-        seed=seed,
-        instruction=str(rollout[0].get_non_tensor(keys.INSTRUCTION)),
-        success=bool(success_fn(trial, rollout)),
-        sim_success=bool(flags.any()) if sim else None,
-        env_steps=int(rollout.get(("next", keys.STEP_COUNT))[-1]),
-        policy_calls=rollout.shape[0],
-        wall_s=wall_s,
-        latency_ms_mean=statistics.fmean(latencies_ms),
-        latency_ms_p50=statistics.median(latencies_ms),
-        latency_ms_max=max(latencies_ms),
-        video=None,
-    )
-    return record, rollout
-
-
-class TrialLog:
-    """Appends trial records to ``trials.jsonl`` and ``trials.csv`` (flushed and fsync'ed per trial).
-
-    Constructing it only checks that ``out`` holds no earlier log; ``out`` and the files are created with
-    the first record, so a run refused before its first trial (a checkpoint that does not fit the arm)
-    leaves ``out`` as it was and the rerun is not refused."""
-
-    def __init__(self, out: str | os.PathLike) -> None:
-        self.out = Path(out)
-        self.jsonl = self.out / "trials.jsonl"
-        self.csv = self.out / "trials.csv"
-        for file in (self.jsonl, self.csv):
-            if file.exists():
-                raise FileExistsError(f"{file} exists: write each rollout run to a new out= directory")
-        self._columns = [f.name for f in fields(TrialRecord)]
-        self._started = False
-
-    def append(self, record: TrialRecord) -> None:
-        if not self._started:
-            self.out.mkdir(parents=True, exist_ok=True)
-            self._write(self.csv, ",".join(self._columns) + "\n")
-            self._started = True
-        row = asdict(record)
-        self._write(self.jsonl, json.dumps(row) + "\n")
-        with open(self.csv, "a", newline="") as f:
-            csv.DictWriter(f, fieldnames=self._columns).writerow(row)
-            f.flush()
-            os.fsync(f.fileno())
-
-    @staticmethod
-    def _write(file: Path, text: str) -> None:
-        with open(file, "a") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
 
 
 def write_video(rollout: TensorDictBase, camera: str, path: Path, fps: int) -> Path:
@@ -406,15 +236,15 @@ def run_trials(
                 f"backend={cfg.backend!r} reports no task success; pass success_fn (the recipe asks the operator)"
             )
         success_fn = sim_success
-    episode_steps(cfg, sim_env_config(cfg, policy) if cfg.backend == "sim" else None)  # refused before any file
-    log = TrialLog(cfg.out)
+    rollout_env_config(cfg, policy)  # refused before any file
+    log = TrialLog(cfg.out_dir)
     lerobot_root = log.out / "lerobot"
     if cfg.record_lerobot and lerobot_root.exists():
-        raise FileExistsError(f"{lerobot_root} exists: write each rollout run to a new out= directory")
+        raise FileExistsError(f"{lerobot_root} exists: write each rollout run to a new out_dir=")
     timed = TimedPolicy(policy)
     records: list[TrialRecord] = []
     recorded: list[tuple[TensorDict, str]] = []
-    env = make_env(cfg, policy)
+    env = make_rollout_env(cfg, policy)
     try:
         cameras = env.base_env.backend.cameras
         camera = cfg.video_camera or (cameras[0] if cameras else None)
@@ -453,6 +283,7 @@ def run_trials(
 @hydra.main(config_path="configs", config_name="so101_rollout", version_base=None)
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    refuse_renamed(cfg, "out", "out_dir")
     from tqdm import tqdm
 
     from recast_rl.checkpoint import load_policy
@@ -486,7 +317,7 @@ def main(cfg: DictConfig) -> None:
         sum(r.success for r in records),
         len(records),
         latency,
-        Path(cfg.out) / "trials.jsonl",
+        Path(cfg.out_dir) / "trials.jsonl",
     )
 
 

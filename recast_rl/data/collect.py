@@ -1,10 +1,10 @@
 """Collect scripted-expert demonstrations through the TorchRL env into a :class:`DemoStore`.
 
-The expert runs on the *per-step* env: :func:`recast_rl.envs.factory.make_base_env` plus the
-same ``StepCounter`` episode limit as :func:`~recast_rl.envs.factory.make_env`, but without
-``ChunkedActions`` (one action per env step). Every env step becomes a stored frame, so the
-trainer may pick windows of stride 1 or H from the same store; the observations are exactly those
-the deployed policy sees (same wrapper code), only not subsampled. Camera frames are rendered
+The expert runs on the *per-step* env: :func:`~recast_rl.envs.factory.make_env` with
+``per_step=True``, the deployed stack (same base env, ``PadFeatures``, step counter and episode
+limit) without ``ChunkedActions`` (one action per env step). Every env step becomes a stored frame,
+so the trainer may pick windows of stride 1 or H from the same store; the observations are exactly
+those the deployed policy sees (same builder), only not subsampled. Camera frames are rendered
 only when the env's ``obs_mode`` has images, i.e. only when they are stored.
 
 The experts read privileged state from the raw ManiSkill env under the TorchRL env
@@ -33,15 +33,15 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey, unravel_key
-from torchrl.envs import StepCounter, TransformedEnv
+from tensordict.utils import NestedKey
+from torchrl.envs import TransformedEnv
 
 from recast_rl import keys
 from recast_rl.data.demo_store import METADATA, DemoStore
-from recast_rl.data.schema import key_str, schema_from_episode
+from recast_rl.data.schema import schema_from_episode
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.experts import make_expert
-from recast_rl.envs.factory import make_base_env
+from recast_rl.envs.factory import make_env, task_kwargs
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.so101.env import SO101Env
 from recast_rl.validation import is_positive_int, require
@@ -78,8 +78,9 @@ class CollectStats:
 
 
 def make_collection_env(cfg: EnvConfig) -> TransformedEnv:
-    """The per-step env an expert is run through: base env + StepCounter(cfg.max_episode_steps)."""
-    return TransformedEnv(make_base_env(cfg), StepCounter(max_steps=cfg.max_episode_steps))
+    """The per-step env an expert is run through: :func:`~recast_rl.envs.factory.make_env` with
+    ``per_step=True`` (base env [+ PadFeatures] + ChunkStepCounter(cfg.max_episode_steps) + InitTracker)."""
+    return make_env(cfg, per_step=True)
 
 
 def load_expert(cfg: EnvConfig, spec: str | None = None) -> Any:
@@ -140,28 +141,12 @@ def run_expert_episode(env: TransformedEnv, expert: Any, seed: int, max_steps: i
     return Episode(frames, instruction, success, seed)
 
 
-def pad_fields(frames: TensorDict, pad_to: Mapping[NestedKey, int],
-               offsets: Mapping[NestedKey, int] | None = None) -> TensorDict:
-    """Zero-pad low-dim fields ``[T, d]`` to ``[T, pad_to[key]]``, the values at columns
-    ``offsets[key] .. offsets[key] + d`` (default 0): tasks of one store must agree on the width, and
-    tasks whose fields mean different things can take disjoint columns."""
-    offsets = {unravel_key(k): v for k, v in (offsets or {}).items()}
-    for key, width in pad_to.items():
-        key = unravel_key(key)
-        value = frames.get(key)  # [T, d]
-        offset = offsets.get(key, 0)
-        if value.ndim != 2 or offset + value.shape[1] > width:
-            raise ValueError(f"pad_to[{key_str(key)}]={width} with offset {offset}: field has shape "
-                             f"{list(value.shape[1:])} per frame")
-        frames.set(key, torch.nn.functional.pad(value, (offset, width - offset - value.shape[1])))
-    return frames
-
-
-def _task_info(cfg: EnvConfig, pad_to: Mapping[NestedKey, int]) -> dict:
+def _task_info(cfg: EnvConfig) -> dict:
+    """The task table's record of ``cfg``: its fields, ``task_kwargs`` as the task receives them."""
     info = dataclasses.asdict(cfg)
     info["camera_size"] = list(cfg.camera_size)
     info["instructions"] = list(cfg.instructions)
-    info["pad_to"] = {key_str(k): v for k, v in pad_to.items()}
+    info["task_kwargs"] = task_kwargs(cfg)
     return json.loads(json.dumps(info))  # as it reads back from the store (tuples -> lists)
 
 
@@ -191,7 +176,8 @@ def collect_demos(
         seed: first reset seed of a task new to the store (later: the task's ``next_seed``).
         max_attempts: give up (RuntimeError) after this many episodes of one task in this call;
             default ``10 * episodes``.
-        pad_to: zero-pad low-dim fields, e.g. ``{"task_state": 32}``, so tasks share a schema.
+        pad_to: zero-pad low-dim fields, e.g. ``{"task_state": 32}``, so tasks share a schema (over each
+            config's own ``pad_to``; the env's ``PadFeatures`` pads them, as in deployment).
         expert: ``"module:Class"`` overriding the expert table (same expert for every config).
         durable: fsync every committed episode (leave on outside tests).
         progress: called as ``progress(env_name, committed_total, target, stats)`` after each episode.
@@ -221,7 +207,8 @@ def collect_demos(
         for cfg in env_cfgs:
             stats = CollectStats(cfg.name)
             results.append(stats)
-            task_info = _task_info(cfg, {**cfg.pad_to, **pad_to})
+            cfg = dataclasses.replace(cfg, pad_to={**cfg.pad_to, **pad_to})  # PadFeatures in the collection env
+            task_info = _task_info(cfg)
             done_before, next_seed = 0, seed
             if store is not None and cfg.name in [t.name for t in store.tasks]:
                 task = store.tasks[store.task_id(cfg.name)]
@@ -254,7 +241,7 @@ def collect_demos(
                         stats.failures_dropped += 1
                         logger.debug("env %s seed %d failed; dropped", cfg.name, ep.seed)
                         continue
-                    frames = pad_fields(ep.frames, {**cfg.pad_to, **pad_to}, cfg.pad_offset)
+                    frames = ep.frames
                     if store is None:
                         store = DemoStore.create(out, chunk_size, schema_from_episode(frames))
                     store.add_episode(

@@ -5,7 +5,9 @@ Every length is in env steps (one ManiSkill control step); a policy call runs ``
 
 ``backend`` picks the TorchRL env: ``physx_cpu`` / ``physx_cuda`` build a
 :class:`~recast_rl.envs.maniskill.ManiSkillEnv`; ``so101_sim`` builds an
-:class:`~recast_rl.envs.so101.env.SO101Env` over the simulated SO-101 (LeRobot units, as the real arm).
+:class:`~recast_rl.envs.so101.env.SO101Env` over the simulated SO-101 (LeRobot units, as the real arm);
+``lerobot`` names the real arm, whose connection (port, cameras) no env config holds: its env is built
+by the caller and handed to ``make_env(cfg, base_env=...)`` (``recipes/so101_rollout.py``).
 """
 
 from __future__ import annotations
@@ -24,10 +26,13 @@ from recast_rl.validation import is_positive_int, require
 ENVS_DIR = PROJECT_ROOT / "envs"
 OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
 SO101_SIM = "so101_sim"
+SO101_REAL = "lerobot"
+#: the backends that put SO101Env at the base of the stack
+SO101_BACKENDS: tuple[str, ...] = (SO101_SIM, SO101_REAL)
 #: low-dim observations ``pad_to`` may widen
 PADDABLE: tuple[str, ...] = ("proprio", "task_state")
-BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda", SO101_SIM)
-#: what an ``so101_sim`` config must say (SO101Env's fixed robot, controller and reward)
+BACKENDS: tuple[str, ...] = ("physx_cpu", "physx_cuda", *SO101_BACKENDS)
+#: what an SO-101 config must say (SO101Env's fixed robot, controller and reward)
 SO101_SIM_FIXED: dict[str, str] = {"robot": "so101", "control_mode": "pd_joint_pos", "reward_mode": "sparse"}
 #: list-typed fields and what their entries are (a str in their place is refused, not split into letters)
 LIST_FIELDS: dict[str, str] = {"camera_size": "[height, width]", "instructions": "of str, e.g. ['push the cube']"}
@@ -48,7 +53,8 @@ class EnvConfig:
     backend: str = "physx_cpu"
     """``"physx_cpu"`` (ManiSkillEnv, one env per process), ``"physx_cuda"`` (ManiSkillEnv, ``num_envs``
     per GPU) or ``"so101_sim"`` (SO101Env over SO101SimBackend on the CPU simulator: proprio and
-    action in LeRobot units [6], camera ``wrist``, the task's own instruction)."""
+    action in LeRobot units [6], camera ``wrist``, the task's own instruction) or ``"lerobot"`` (SO101Env
+    over the real arm; built by the caller: ``make_env(cfg, base_env=...)``)."""
     num_envs: int = 1
     """Parallel envs inside one simulator; > 1 only with ``physx_cuda``."""
     obs_mode: str = "state"
@@ -115,20 +121,20 @@ class EnvConfig:
         _expect(isinstance(self.control_mode, str), "control_mode", self.control_mode, "a str")
         _expect(isinstance(self.task_kwargs, dict), "task_kwargs", self.task_kwargs, "a mapping")
         task_chunk = self.task_kwargs.get("chunk_size", self.chunk_size)
-        _expect(  # the button tasks' success hold is 2 of the task's chunks: it must count the policy's calls
+        _expect(  # the factory passes chunk_size to the tasks timed in policy calls; an old YAML's copy must agree
             task_chunk == self.chunk_size,
             "task_kwargs['chunk_size']",
             task_chunk,
             f"EnvConfig.chunk_size={self.chunk_size} (the task's success hold is counted in the policy's calls "
-            "of chunk_size env steps; set both, or drop task_kwargs['chunk_size'])",
+            "of chunk_size env steps; drop task_kwargs['chunk_size']: the env factory passes chunk_size to the task)",
         )
         _expect(isinstance(self.privileged_progress, bool), "privileged_progress", self.privileged_progress,
                 "true or false")
         if self.privileged_progress:
             _expect("privileged_progress" not in self.task_kwargs, "task_kwargs", self.task_kwargs,
                     "no 'privileged_progress' key (set EnvConfig.privileged_progress instead)")
-            _expect(self.backend != SO101_SIM, "privileged_progress", self.privileged_progress,
-                    f"false with backend {SO101_SIM!r} (the oracle arm runs the Panda button tasks)")
+            _expect(self.backend not in SO101_BACKENDS, "privileged_progress", self.privileged_progress,
+                    f"false with backend {self.backend!r} (the oracle arm runs the Panda button tasks)")
         self.pad_to = dict(self.pad_to)
         _expect(
             set(self.pad_to) <= set(PADDABLE) and all(is_positive_int(w) for w in self.pad_to.values()),
@@ -144,20 +150,16 @@ class EnvConfig:
             self.pad_offset,
             f"a mapping from fields of pad_to ({sorted(self.pad_to)}) to ints in [0, width)",
         )
-        if self.backend == SO101_SIM:
+        if self.backend in SO101_BACKENDS:
             for name, fixed in SO101_SIM_FIXED.items():
                 value = getattr(self, name)
-                _expect(value == fixed, name, value, f"{fixed!r} with backend {SO101_SIM!r}")
+                _expect(value == fixed, name, value, f"{fixed!r} with backend {self.backend!r}")
             _expect(
                 len(self.instructions) == 1,
                 "instructions",
                 self.instructions,
-                f"one text with backend {SO101_SIM!r} (SO101Env's fallback; the SO-101 tasks write their own)",
+                f"one text with backend {self.backend!r} (SO101Env's fallback; the SO-101 tasks write their own)",
             )
-
-    def make_kwargs(self) -> dict[str, Any]:
-        """The task constructor's keyword arguments: ``task_kwargs``, plus ``privileged_progress`` when set."""
-        return {**self.task_kwargs, **({"privileged_progress": True} if self.privileged_progress else {})}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvConfig:

@@ -1,38 +1,43 @@
-"""Build the TorchRL env stack from one :class:`~recast_rl.envs.config.EnvConfig`.
+"""Build the TorchRL env stack from one :class:`~recast_rl.envs.config.EnvConfig`: :func:`make_env`
+is the one builder (the training default, evaluation, demo collection and the SO-101 rollout all call it).
 
 ::
 
     TransformedEnv(
         ManiSkillEnv(task, obs_mode, control_mode, ...),    # one env step = one ManiSkill control step
         Compose(
+            PadFeatures(pad_to, pad_offset),                # only with cfg.pad_to
             ChunkStepCounter(max_episode_steps),            # inside the chunk: counts env steps
-            ChunkedActions(chunk_size=H),                   # MultiAction: actions [.., H, d_a] checked, reward summed
+            ChunkedActions(chunk_size=H, reward_aggregation="sum"),  # [.., H, d_a] checked; absent with per_step
+            *worker_transforms(w, n),                       # e.g. EpisodeSeeds (evaluation)
             InitTracker(),                                  # outside: once per policy call
+            *outer_transforms,                              # e.g. Resize for the policy (SO-101 rollout)
             policy.make_tensordict_primer(),                # outside: fast state advances once per call
         ))
 
 ``cfg.backend == "so101_sim"`` puts :class:`~recast_rl.envs.so101.env.SO101Env` over
 :class:`~recast_rl.envs.so101.sim_backend.SO101SimBackend` in ManiSkillEnv's place (same keys and
 transforms; proprio/action in LeRobot units, as on the real arm). Its ``obs_mode``: ``state`` =
-proprio + task_state, ``rgb`` = wrist camera + proprio, ``rgb+state`` = all three.
+proprio + task_state, ``rgb`` = wrist camera + proprio, ``rgb+state`` = all three. ``base_env=``
+replaces the bare env (the SO-101 rollout's safety options, recorder and real arm).
 
-With ``num_workers > 0`` (CPU simulator: one env per process) the first three layers run in each
-worker of a :class:`~torchrl.envs.ParallelEnv` and CheckActionChunks + InitTracker + primer wrap
-the batch, so a chunk of H actions crosses the process boundary once per policy call (checked, and
-detached, before it does).
+With ``num_workers > 0`` (CPU simulator: one env per process) everything up to the worker
+transforms runs in each worker of a :class:`~torchrl.envs.ParallelEnv` and CheckActionChunks +
+InitTracker + the outer transforms + primer wrap the batch, so a chunk of H actions crosses the
+process boundary once per policy call (checked, and detached, before it does).
 """
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
+import functools
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
-from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, TransformedEnv
+import torch
+from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, Transform, TransformedEnv
 
-from recast_rl.envs.config import SO101_SIM, EnvConfig
+from recast_rl.envs.config import SO101_REAL, SO101_SIM, EnvConfig
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.transforms import CheckActionChunks, ChunkedActions, ChunkStepCounter, PadFeatures
 
@@ -43,22 +48,43 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
-
-TASK_PACKAGE = "recast_rl.envs.tasks"
+#: ``base_env(cfg)``: the bare env of a config (picklable when ``num_workers > 0``)
+BaseEnvFn = Callable[[EnvConfig], EnvBase]
+#: ``worker_transforms(worker, num_workers)``: transforms appended in each worker, after the chunking
+#: (``num_workers=0``: called once with ``(0, 1)``); picklable when ``num_workers > 0``
+WorkerTransformsFn = Callable[[int, int], Sequence[Transform]]
 
 
 def register_project_tasks() -> None:
-    """Import recast-rl's own task suite (its ``@register_env`` and task hooks), once it exists."""
-    if importlib.util.find_spec(TASK_PACKAGE) is not None:
-        importlib.import_module(TASK_PACKAGE)
+    """Import recast-rl's own task suite (its ``@register_env`` and task hooks)."""
+    import recast_rl.envs.tasks  # noqa: F401
+
+
+def task_kwargs(cfg: EnvConfig) -> dict[str, Any]:
+    """The task constructor's keyword arguments: ``cfg.task_kwargs``, plus ``chunk_size=cfg.chunk_size``
+    for a task whose timings are counted in policy calls (``TIMED_IN_POLICY_CALLS``: the button tasks'
+    success hold and cue). A config that still sets ``task_kwargs.chunk_size`` must agree
+    (:class:`EnvConfig` refuses another value)."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    register_project_tasks()
+    kwargs = dict(cfg.task_kwargs)
+    task = REGISTERED_ENVS.get(cfg.task_id)
+    if task is not None and getattr(task.cls, "TIMED_IN_POLICY_CALLS", False):
+        kwargs["chunk_size"] = cfg.chunk_size
+    return kwargs
 
 
 def make_base_env(cfg: EnvConfig) -> EnvBase:
     """The bare env of ``cfg`` (no step limit, one action per step): a ManiSkillEnv, or an
-    SO101Env with ``backend: so101_sim``."""
+    SO101Env with ``backend: so101_sim`` (``lerobot`` is refused: the caller builds the real arm)."""
     register_project_tasks()
     if cfg.backend == SO101_SIM:
         return make_so101_sim_env(cfg)
+    if cfg.backend == SO101_REAL:
+        raise ValueError(f"EnvConfig.backend={SO101_REAL!r} is the real arm, whose connection (port, cameras) no env "
+                         "config holds: build its SO101Env and pass make_env(cfg, base_env=...), as "
+                         "recipes/so101_rollout.py does")
     return ManiSkillEnv(
         cfg.task_id,
         obs_mode=cfg.obs_mode,
@@ -69,12 +95,12 @@ def make_base_env(cfg: EnvConfig) -> EnvBase:
         camera_size=cfg.camera_size,
         instructions=cfg.instructions,
         reward_mode=cfg.reward_mode,
-        task_kwargs=cfg.make_kwargs(),
+        task_kwargs={**task_kwargs(cfg), **({"privileged_progress": True} if cfg.privileged_progress else {})},
     )
 
 
 def make_so101_sim_backend(cfg: EnvConfig) -> SO101SimBackend:
-    """The simulated SO-101 of an ``so101_sim`` config: the task of ``task_id`` with ``task_kwargs``,
+    """The simulated SO-101 of an ``so101_sim`` config: the task of ``task_id`` with :func:`task_kwargs`,
     the wrist camera in the rgb modes (``camera_size``), the task state in the state modes."""
     from recast_rl.envs.so101.sim_backend import SO101SimBackend, sim_task_for
 
@@ -82,7 +108,7 @@ def make_so101_sim_backend(cfg: EnvConfig) -> SO101SimBackend:
         task=sim_task_for(cfg.task_id),
         cameras=("wrist",) if cfg.obs_mode in ("rgb", "rgb+state") else (),
         image_size=cfg.camera_size,
-        task_kwargs=cfg.task_kwargs,
+        task_kwargs=task_kwargs(cfg),
         task_state=cfg.obs_mode in ("state", "rgb+state"),
     )
 
@@ -108,56 +134,88 @@ def make_so101_sim_env(
     )
 
 
-def make_chunked_env(cfg: EnvConfig) -> TransformedEnv:
-    """Base env [+ PadFeatures(cfg.pad_to)] + ChunkStepCounter (env steps) + ChunkedActions (H per call):
-    one process's part."""
+def make_worker_env(cfg: EnvConfig, *, per_step: bool = False, base_env: BaseEnvFn = make_base_env,
+                    extra: Sequence[Transform] = ()) -> TransformedEnv:
+    """One process's part of :func:`make_env`: base env [+ PadFeatures(cfg.pad_to)] + ChunkStepCounter
+    (env steps) + ChunkedActions (H per call; not with ``per_step``) + ``extra``."""
     pad = [PadFeatures(cfg.pad_to, cfg.pad_offset)] if cfg.pad_to else []
-    return TransformedEnv(
-        make_base_env(cfg),
-        Compose(
-            *pad,
-            ChunkStepCounter(max_steps=cfg.max_episode_steps),
-            # one reward per policy call, the sum over its steps: a chunk that ends early (done) then has the
-            # same shape as a full one, which ParallelEnv's shared buffers need
-            ChunkedActions(
-                max_episode_steps=cfg.max_episode_steps, chunk_size=cfg.chunk_size, reward_aggregation="sum"
-            ),
-        ),
-    )
+    # one reward per policy call, the sum over its steps: a chunk that ends early (done) then has the
+    # same shape as a full one, which ParallelEnv's shared buffers need
+    chunk = [] if per_step else [ChunkedActions(max_episode_steps=cfg.max_episode_steps, chunk_size=cfg.chunk_size,
+                                                reward_aggregation="sum")]
+    return TransformedEnv(base_env(cfg), Compose(*pad, ChunkStepCounter(max_steps=cfg.max_episode_steps), *chunk,
+                                                 *extra))
 
 
-class _ChunkedEnvFactory:
-    """Picklable constructor for ParallelEnv workers."""
+class _WorkerEnv:
+    """Picklable constructor of worker ``worker`` of ``num_workers`` (a ParallelEnv's env functions)."""
 
-    def __init__(self, cfg: EnvConfig) -> None:
-        self.cfg = cfg
+    def __init__(self, cfg: EnvConfig, worker: int, num_workers: int, per_step: bool, base_env: BaseEnvFn,
+                 worker_transforms: WorkerTransformsFn | None) -> None:
+        self.cfg, self.worker, self.num_workers, self.per_step = cfg, worker, num_workers, per_step
+        self.base_env, self.worker_transforms = base_env, worker_transforms
 
     def __call__(self) -> TransformedEnv:
-        return make_chunked_env(self.cfg)
+        extra = self.worker_transforms(self.worker, self.num_workers) if self.worker_transforms is not None else ()
+        return make_worker_env(self.cfg, per_step=self.per_step, base_env=self.base_env, extra=extra)
 
 
-def make_env(cfg: EnvConfig, policy: Any | None = None, *, num_workers: int = 0) -> TransformedEnv:
-    """The full env stack of ``cfg``; ``policy`` (optional) adds its ``make_tensordict_primer()``.
+def _in_worker(make: _WorkerEnv) -> TransformedEnv:
+    torch.set_num_threads(1)  # a simulator worker: one thread, so n workers and the policy share the cores
+    return make()
+
+
+def make_env(
+    cfg: EnvConfig,
+    policy: Any | None = None,
+    *,
+    num_workers: int = 0,
+    per_step: bool = False,
+    base_env: BaseEnvFn = make_base_env,
+    worker_transforms: WorkerTransformsFn | None = None,
+    outer_transforms: Sequence[Transform] = (),
+) -> TransformedEnv:
+    """The full env stack of ``cfg`` (module doc); ``policy`` (optional) adds its ``make_tensordict_primer()``.
 
     Args:
         cfg: the environment config.
-        policy: a stateful policy; its primer registers its state so ``step_mdp`` carries it.
+        policy: a stateful policy; its primer registers its state so ``step_mdp`` carries it (its chunk
+            size and observation widths are checked against the env: :func:`attach_policy`).
         num_workers: 0 builds one env in this process; ``n > 0`` runs ``n`` CPU simulators in a
             ParallelEnv (batch ``[n]``).
+        per_step: one action per env step, no ChunkedActions (the scripted experts' env: demo collection).
+        base_env: builds the bare env from ``cfg`` (default :func:`make_base_env`).
+        worker_transforms: ``(worker, num_workers) -> transforms`` appended in each worker after the
+            chunking, e.g. :class:`~recast_rl.evaluation.seeding.EpisodeSeeds` with per-worker seeds.
+        outer_transforms: appended after InitTracker, once per policy call in this process.
+
+    Examples:
+        >>> from recast_rl.envs.config import EnvConfig
+        >>> env = make_env(EnvConfig(task_id="PushCube-v1", chunk_size=4, max_episode_steps=10))
+        >>> [type(t).__name__ for t in env.transform]
+        ['ChunkStepCounter', 'ChunkedActions', 'InitTracker']
+        >>> tuple(env.action_spec.shape)  # one policy call: H actions of the controller's width
+        (4, 4)
+        >>> env.close()
     """
-    if not isinstance(num_workers, int) or num_workers < 0:
-        raise ValueError(f"num_workers={num_workers!r}; expected an int >= 0")
+    if not isinstance(num_workers, int) or isinstance(num_workers, bool) or num_workers < 0:
+        raise ValueError(f"num_workers={num_workers!r} is invalid: expected an int >= 0")
     if num_workers == 0:
-        env = make_chunked_env(cfg)
-        outer = env
+        env = _WorkerEnv(cfg, 0, 1, per_step, base_env, worker_transforms)()
     else:
-        env = ParallelEnv(num_workers, _ChunkedEnvFactory(cfg))
+        # consolidate=False: with it torchrl 0.15's worker failed mid-evaluation ("Cannot modify locked
+        # TensorDict" in next_td.consolidate, make demo's memory-task evaluation after 84 episodes)
+        workers = [functools.partial(_in_worker, _WorkerEnv(cfg, w, num_workers, per_step, base_env, worker_transforms))
+                   for w in range(num_workers)]
+        env = ParallelEnv(num_workers, workers, consolidate=False)
         # the workers check their chunks too, but only after ParallelEnv copied the batch into its buffers
-        outer = TransformedEnv(env, CheckActionChunks(cfg.chunk_size))
-    outer.append_transform(InitTracker())
+        env = TransformedEnv(env, CheckActionChunks(cfg.chunk_size)) if not per_step else TransformedEnv(env)
+    env.append_transform(InitTracker())
+    for transform in outer_transforms:
+        env.append_transform(transform)
     if policy is not None:
-        attach_policy(outer, cfg, policy)
-    return outer
+        attach_policy(env, cfg, policy)
+    return env
 
 
 def attach_policy(env: TransformedEnv, cfg: EnvConfig, policy: Any) -> TransformedEnv:
@@ -206,8 +264,3 @@ def require_policy_chunk_size(cfg: EnvConfig, policy: Any) -> None:
             "(episode limits, the button tasks' hold) would silently change; build the policy with "
             f"chunk_size={cfg.chunk_size}"
         )
-
-
-def env_batch_size(env: EnvBase) -> tuple[int, ...]:
-    """Batch shape of an env built by :func:`make_env` (``()`` for one CPU env)."""
-    return tuple(env.batch_size)

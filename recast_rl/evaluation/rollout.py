@@ -1,7 +1,7 @@
 """Evaluate a policy on one env config through a TorchRL ``Collector``: fixed episode seeds, common
 generation noise, the fast state carried by the policy's primer, one :class:`EpisodeRecord` each.
 
-Env stack (``make_eval_env``)::
+Env stack (``make_eval_env``: :func:`~recast_rl.envs.factory.make_env` with a worker hook)::
 
     [ParallelEnv over n workers:]  ManiSkillEnv | SO101Env
                                    + ChunkStepCounter + ChunkedActions (MultiAction, H per call)
@@ -25,11 +25,11 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.envs import InitTracker, ParallelEnv, TransformedEnv
+from torchrl.envs import TransformedEnv
 
 from recast_rl import keys
 from recast_rl.envs.config import EnvConfig
-from recast_rl.envs.factory import attach_policy, make_chunked_env
+from recast_rl.envs.factory import make_env
 from recast_rl.evaluation.conditions import FULL, StateConditionPolicy
 from recast_rl.evaluation.metrics import EpisodeRecord, failure_kind
 from recast_rl.evaluation.seeding import EpisodeNoise, EpisodeSeeds, worker_quotas
@@ -38,33 +38,21 @@ from recast_rl.policy import RecastPolicy
 logger = logging.getLogger(__name__)
 
 
-class _SeededWorker:
-    """Picklable constructor of one worker's env: chunked env + EpisodeSeeds(first, stride)."""
+class EpisodeSeedsPerWorker:
+    """``make_env``'s worker transforms of an evaluation: worker ``w`` of ``n`` resets from seeds
+    ``first + w, first + w + n, ...`` (:class:`EpisodeSeeds`); picklable, for ParallelEnv workers."""
 
-    def __init__(self, cfg: EnvConfig, first: int, stride: int) -> None:
-        self.cfg, self.first, self.stride = cfg, first, stride
+    def __init__(self, first: int) -> None:
+        self.first = first
 
-    def __call__(self) -> TransformedEnv:
-        torch.set_num_threads(1)  # a simulator worker: one thread, so n workers and the policy share the cores
-        env = make_chunked_env(self.cfg)
-        env.append_transform(EpisodeSeeds(self.first, self.stride))
-        return env
+    def __call__(self, worker: int, num_workers: int) -> list[EpisodeSeeds]:
+        return [EpisodeSeeds(self.first + worker, num_workers)]
 
 
 def make_eval_env(cfg: EnvConfig, policy: RecastPolicy, *, seed: int, num_workers: int = 0) -> TransformedEnv:
-    """The evaluation env stack (module doc): ``num_workers = 0`` one env here, ``n > 0`` n simulator
-    processes (batch ``[n]``)."""
-    if not isinstance(num_workers, int) or num_workers < 0:
-        raise ValueError(f"num_workers={num_workers!r}: expected an int >= 0")
-    if num_workers == 0:
-        env = _SeededWorker(cfg, seed, 1)()
-    else:
-        # consolidate=False: with it torchrl 0.15's worker failed mid-evaluation ("Cannot modify locked
-        # TensorDict" in next_td.consolidate, make demo's memory-task evaluation after 84 episodes)
-        env = TransformedEnv(ParallelEnv(num_workers, [_SeededWorker(cfg, seed + w, num_workers)
-                                                       for w in range(num_workers)], consolidate=False))
-    env.append_transform(InitTracker())
-    return attach_policy(env, cfg, policy)
+    """The evaluation env stack (module doc): :func:`~recast_rl.envs.factory.make_env` with per-worker
+    episode seeds; ``num_workers = 0`` one env here, ``n > 0`` n simulator processes (batch ``[n]``)."""
+    return make_env(cfg, policy, num_workers=num_workers, worker_transforms=EpisodeSeedsPerWorker(seed))
 
 
 @dataclass

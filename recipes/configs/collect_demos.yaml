@@ -1,9 +1,10 @@
 # recipes/collect_demos.py: scripted-expert demos into one demo store (docs/data.md).
-#   python recipes/collect_demos.py env=ButtonSequence episodes=200 out=demos/buttons
-#   python recipes/collect_demos.py 'env=[ButtonSequence,ButtonCount]' episodes=100 out=demos/memory
+#   python recipes/collect_demos.py env=ButtonSequence episodes=200 out_dir=demos/buttons
+#   python recipes/collect_demos.py 'env=[ButtonSequence,ButtonCount]' episodes=100 out_dir=demos/memory
 env: ???               # env config name(s) (envs/NAME.yaml) or YAML path(s); a list puts several tasks in one store
 episodes: 10           # stored episodes per env (a rerun resumes until this many are stored)
-out: ???               # store directory; an existing store is resumed (same H and schema)
+out_dir: ???           # store directory; an existing store is resumed (same H and schema)
+out: null              # the old name of out_dir: refused with a message
 chunk_size: null       # H of the stored action chunks; null: the env configs' chunk_size (must agree)
 obs_mode: null         # override the env configs' obs_mode (state | rgb | rgb+state); images are stored only with rgb
 keep_failures: false   # also store failed episodes (episode_success=False)

@@ -1,6 +1,6 @@
 # recipes/so101_rollout.py: trials of a checkpoint on SO101Env (docs/so101.md, "Rollouts").
-#   python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b     # simulator, 20 trials
-#   python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/real backend=lerobot max_episode_steps=600 \
+#   python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/b     # simulator, 20 trials
+#   python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/real backend=lerobot max_episode_steps=600 \
 #       '+backend_kwargs={port: /dev/ttyACM0}'
 checkpoint: ???            # checkpoint directory (recast_rl.checkpoint.save_checkpoint)
 use_ema: true              # load the EMA weights (false: the raw trained weights)
@@ -19,10 +19,11 @@ max_episode_steps: null    # env steps per trial before truncation; null: the en
 max_relative_target: null  # largest joint change per step (LeRobot units), scalar or {joint: value}; null: off
 joint_limits: null         # {joint: [lower, upper]} narrowing the URDF limits (LeRobot units)
 watchdog_s: null           # hold the arm when no command arrives within this many seconds (hardware: e.g. 0.5)
-out: ???                   # directory for trials.jsonl / trials.csv / videos (must not hold a trial log yet)
-video: false               # write the frames the policy saw per trial to <out>/videos/trial_<k>.mp4
+out_dir: ???               # directory for trials.jsonl / trials.csv / videos (must not hold a trial log yet)
+out: null                  # the old name of out_dir: refused with a message
+video: false               # write the frames the policy saw per trial to <out_dir>/videos/trial_<k>.mp4
 video_camera: null         # camera to record; null: the backend's first camera
-record_lerobot: false      # also record every env step (observation, command sent) and export <out>/lerobot (LeRobotDataset v3.0)
+record_lerobot: false      # also record every env step (observation, command sent) and export <out_dir>/lerobot (LeRobotDataset v3.0)
 log_level: INFO
 
 defaults:

@@ -43,7 +43,7 @@ def test_collect_demos_refuses_no_episodes_before_anything_is_written(tmp_path, 
 def test_the_recipe_refuses_episodes_0(tmp_path):
     out = tmp_path / "store"
     with pytest.raises(ValueError, match=r"episodes=0 is invalid: expected an int >= 1"):
-        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=0", f"out={out}", "obs_mode=state"])
+        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=0", f"out_dir={out}", "obs_mode=state"])
     assert not out.exists()
 
 
@@ -179,7 +179,7 @@ def test_collect_demos_refuses_another_H_than_the_envs_before_anything_is_writte
         collect_demos(out, [cfg], 1, chunk_size=4)
     assert not out.exists()
     with pytest.raises(ValueError, match=message):
-        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out={out}", "obs_mode=state",
+        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out_dir={out}", "obs_mode=state",
                                      "chunk_size=4"])
     assert not out.exists()
     other = load_env_config("PickCube", {"obs_mode": "state", "chunk_size": 4})
@@ -201,8 +201,8 @@ def test_the_documented_pad_to_overrides_compose():
     assert forms == ["'++pad_to={task_state: 32}'", "+pad_to.task_state=32"]
     with initialize_config_dir(config_dir=str(RECIPES / "configs"), version_base=None):
         for form in forms:
-            cfg = compose("collect_demos", overrides=["env=PickCube", "out=x", form.strip("'")])
+            cfg = compose("collect_demos", overrides=["env=PickCube", "out_dir=x", form.strip("'")])
             assert OmegaConf.to_container(cfg.pad_to) == {"task_state": 32}
         with pytest.raises(ConfigCompositionException, match="Could not override 'pad_to'"):
-            compose("collect_demos", overrides=["env=PickCube", "out=x", "pad_to={task_state: 32}"])
+            compose("collect_demos", overrides=["env=PickCube", "out_dir=x", "pad_to={task_state: 32}"])
     assert "`pad_to='{task_state: 32}'`" in docs  # named as the form that fails, next to why

@@ -10,6 +10,7 @@ from torchrl.collectors import Collector
 from recast_rl import keys
 from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.factory import make_env
+from recast_rl.envs.transforms import ChunkedActions
 from recast_rl.envs.video import write_rollout_mp4
 from tests.envs.helpers import CALLS, CountingChunkPolicy
 
@@ -87,3 +88,50 @@ def test_make_env_refuses_a_policy_with_another_chunk_size():
     policy = RecastPolicy.from_preset("tiny", action_dim=4, proprio_dim=12)  # H=4 against the config's 8
     with pytest.raises(ValueError, match=r"policy chunk_size=4 differs from the env config's chunk_size=8"):
         make_env(cfg, policy)
+
+
+def test_the_four_env_stacks_come_from_one_builder(tmp_path):
+    """Training default, evaluation, collection and the SO-101 rollout: the same ``make_env`` layers in the
+    same order, one summed reward per policy call wherever actions are chunked (ParallelEnv's buffers need it)."""
+    from recast_rl.data.collect import make_collection_env
+    from recast_rl.evaluation.rollout import make_eval_env
+    from recast_rl.policy import RecastPolicy
+    from tests.support.so101 import STATE_ONLY, rollout_config, rollout_recipe, save_tiny_checkpoint
+
+    def layers(env):
+        return [type(t).__name__ for t in env.transform]
+
+    cfg = EnvConfig(task_id="PushCube-v1", chunk_size=H, max_episode_steps=10, pad_to={"task_state": 32})
+    policy = RecastPolicy.from_preset("tiny", action_dim=4, proprio_dim=12, task_state_dim=32)  # H=4
+    checkpoint = save_tiny_checkpoint(tmp_path / "ckpt", STATE_ONLY)
+    recipe = rollout_recipe()
+    from recast_rl.checkpoint import load_policy
+
+    envs = {
+        "default": make_env(cfg),
+        "evaluation": make_eval_env(cfg, policy, seed=3),
+        "collection": make_collection_env(cfg),
+        "so101_rollout": recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, STATE_ONLY),
+                                                 load_policy(checkpoint)),
+    }
+    try:
+        assert {name: layers(env) for name, env in envs.items()} == {
+            "default": ["PadFeatures", "ChunkStepCounter", "ChunkedActions", "InitTracker"],
+            "evaluation": ["PadFeatures", "ChunkStepCounter", "ChunkedActions", "EpisodeSeeds", "InitTracker",
+                           "TensorDictPrimer"],
+            "collection": ["PadFeatures", "ChunkStepCounter", "InitTracker"],  # one action per env step
+            "so101_rollout": ["ChunkStepCounter", "ChunkedActions", "InitTracker", "TensorDictPrimer"],
+        }
+        for name, env in envs.items():
+            chunked = [t for t in env.transform if isinstance(t, ChunkedActions)]
+            if name == "collection":
+                assert not chunked and env.action_spec.shape == (4,)
+                continue
+            (chunk,) = chunked
+            assert chunk.reward_aggregation == "sum" and chunk.chunk_size == 4, name
+            td = env.rand_step(env.reset())  # one policy call of H random actions
+            assert td.get(("next", keys.REWARD)).shape == (1,), name  # one reward per call, not [H, 1]
+        assert envs["evaluation"].transform[3].first == 3  # the seeding hook of the evaluation
+    finally:
+        for env in envs.values():
+            env.close()

@@ -18,7 +18,7 @@ import torch
 from recast_rl import keys
 from recast_rl.envs.checks import check_action_chunk
 from recast_rl.envs.config import load_env_config
-from recast_rl.envs.factory import attach_policy, make_env
+from recast_rl.envs.factory import attach_policy, make_env, task_kwargs
 from recast_rl.envs.maniskill import CLIPPED_KEY
 from recast_rl.envs.tasks.programs import resolve_program
 from recast_rl.envs.transforms import ChunkedActions
@@ -230,17 +230,19 @@ def test_chunk_checks_need_no_simulator():
 # --- item 4: EnvConfig.chunk_size vs task_kwargs.chunk_size; item 6: a str where a list is expected ----------
 def test_an_env_config_whose_task_chunk_size_differs_is_refused(tmp_path):
     """Item 4: the button tasks' success hold is 2 of task_kwargs['chunk_size'] env steps; another H than the
-    policy's built an env whose hold was wrong. Refused when the config is built, so no env and no store."""
+    policy's built an env whose hold was wrong. Now the factory passes EnvConfig.chunk_size to the task; a
+    config (an old YAML) that still sets another task H is refused when built, so no env and no store."""
     expected = (r"EnvConfig\.task_kwargs\['chunk_size'\]=8 is invalid: expected EnvConfig\.chunk_size=4 \(the task's "
                 r"success hold is counted in the policy's calls")
     with pytest.raises(ValueError, match=expected):
-        load_env_config("ButtonSequence", {"chunk_size": 4})  # the YAML's task_kwargs say 8
+        load_env_config("ButtonSequence", {"chunk_size": 4, "task_kwargs": {"chunk_size": 8}})  # as the old YAML
+    assert task_kwargs(load_env_config("ButtonSequence", {"chunk_size": 4}))["chunk_size"] == 4  # one source
     assert load_env_config("ButtonSequence", {"chunk_size": 4, "task_kwargs": {"chunk_size": 4}}).chunk_size == 4
-    assert load_env_config("PickCube", {"chunk_size": 4}).chunk_size == 4  # no task_kwargs['chunk_size']
+    assert "chunk_size" not in task_kwargs(load_env_config("PickCube", {"chunk_size": 4}))  # PickCube takes none
     out = tmp_path / "store"
     with pytest.raises(ValueError, match=expected):
-        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out={out}", "obs_mode=state",
-                                     "+env_overrides.chunk_size=4"])
+        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out_dir={out}", "obs_mode=state",
+                                     "+env_overrides.chunk_size=4", "+env_overrides.task_kwargs.chunk_size=8"])
     assert not out.exists()
 
 
@@ -262,7 +264,7 @@ def test_a_str_where_a_list_is_expected_is_refused(tmp_path, overrides, message)
     name, value = next(iter(overrides.items()))
     out = tmp_path / "store"
     with pytest.raises(ValueError, match=message):
-        run_recipe("collect_demos", ["env=PickCube", "episodes=1", f"out={out}", "obs_mode=state",
+        run_recipe("collect_demos", ["env=PickCube", "episodes=1", f"out_dir={out}", "obs_mode=state",
                                      f"+env_overrides.{name}={value!r}" if isinstance(value, str) else
                                      f"+env_overrides.{name}={value}"])
     assert not out.exists()

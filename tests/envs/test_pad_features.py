@@ -9,7 +9,7 @@ from torchrl.envs import ExcludeTransform, TransformedEnv
 
 from recast_rl import keys
 from recast_rl.envs.config import EnvConfig, load_env_config
-from recast_rl.envs.factory import attach_policy, make_chunked_env, make_env, require_policy_observation_widths
+from recast_rl.envs.factory import attach_policy, make_env, make_worker_env, require_policy_observation_widths
 from recast_rl.envs.transforms import PadFeatures
 from recast_rl.policy import RecastPolicy
 from tests.support.threads import one_torch_thread  # noqa: F401 (autouse fixture)
@@ -32,8 +32,8 @@ def _reset_and_step(env, seed):
 
 
 def test_padded_observations_equal_the_unpadded_ones_then_zeros():
-    plain = make_chunked_env(_cfg())
-    padded = make_chunked_env(_cfg({"task_state": 32, "proprio": 20}))
+    plain = make_worker_env(_cfg())
+    padded = make_worker_env(_cfg({"task_state": 32, "proprio": 20}))
     try:
         spec = padded.observation_spec
         assert spec[keys.TASK_STATE].shape == (32,) and spec[keys.PROPRIO].shape == (20,)
@@ -52,7 +52,7 @@ def test_padded_observations_equal_the_unpadded_ones_then_zeros():
 
 
 def test_pad_to_one_key_leaves_the_other():
-    env = make_chunked_env(_cfg({"task_state": 24}))
+    env = make_worker_env(_cfg({"task_state": 24}))
     try:
         td = env.reset()
         assert td.get(keys.TASK_STATE).shape == (24,) and td.get(keys.PROPRIO).shape == (PROPRIO,)
@@ -61,7 +61,7 @@ def test_pad_to_one_key_leaves_the_other():
 
 
 def test_pad_to_narrower_than_the_observation_is_refused():
-    env = make_chunked_env(_cfg({"task_state": 8}))
+    env = make_worker_env(_cfg({"task_state": 8}))
     try:
         with pytest.raises(ValueError, match=r"pad_to\['task_state'\]=8 with offset 0 but the env's task_state "
                                              r"has width 17"):
@@ -71,8 +71,8 @@ def test_pad_to_narrower_than_the_observation_is_refused():
 
 
 def test_pad_offset_places_the_values_at_their_columns():
-    plain = make_chunked_env(_cfg())
-    shifted = make_chunked_env(_cfg({"task_state": 32}, {"task_state": 10}))
+    plain = make_worker_env(_cfg())
+    shifted = make_worker_env(_cfg({"task_state": 32}, {"task_state": 10}))
     try:
         plain.base_env.set_seed(5)
         shifted.base_env.set_seed(5)
@@ -87,7 +87,7 @@ def test_pad_offset_places_the_values_at_their_columns():
 
 
 def test_pad_offset_past_the_width_is_refused():
-    env = make_chunked_env(_cfg({"task_state": 20}, {"task_state": 10}))  # 10 + 17 > 20
+    env = make_worker_env(_cfg({"task_state": 20}, {"task_state": 10}))  # 10 + 17 > 20
     try:
         with pytest.raises(ValueError, match=r"pad_to\['task_state'\]=20 with offset 10 but .* width 17"):
             env.observation_spec  # noqa: B018

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from recast_rl.envs.config import load_env_config
+from recast_rl.envs.factory import task_kwargs
 from recast_rl.envs.tasks.ceiling import cue_ceiling, sequence_ceiling
 from recast_rl.envs.tasks.config_ceiling import (
     episode_program_probabilities,
@@ -21,8 +22,8 @@ from recast_rl.envs.tasks.remember_color import INSTRUCTION
 
 
 def built(cfg):
-    """The config's task env, built as ManiSkillEnv builds it (task_kwargs), state observations."""
-    return gym.make(cfg.task_id, obs_mode="state", **cfg.task_kwargs)
+    """The config's task env, built with the task kwargs the env factory gives it, state observations."""
+    return gym.make(cfg.task_id, obs_mode="state", **task_kwargs(cfg))
 
 
 @pytest.fixture(scope="module")
@@ -128,12 +129,18 @@ def test_markov_tasks_have_no_ceiling():
 
 
 def test_bad_configs_name_the_field():
+    old_yaml = {"chunk_size": 4, "task_kwargs": {"sequence": "T1", "chunk_size": 8}}  # a task H of its own
     with pytest.raises(ValueError, match=r"task_kwargs\['chunk_size'\]=8 is invalid: expected EnvConfig.chunk_size=4"):
-        load_env_config("ButtonSequence-T1", overrides={"chunk_size": 4})  # refused when built (issue 16 item 4)
-    # without task_kwargs['chunk_size'] the task holds for its default H=8: the ceiling still refuses it
-    cfg = load_env_config("ButtonSequence-T1", overrides={"chunk_size": 4, "task_kwargs": {"sequence": "T1"}})
-    with pytest.raises(ValueError, match=r"task_kwargs\['chunk_size'\]=8 differs from EnvConfig.chunk_size=4"):
-        memoryless_ceiling_for(cfg)
+        load_env_config("ButtonSequence-T1", overrides=old_yaml)  # refused when built (issue 16 item 4)
+    # without one the factory gives the task H=4: the ceiling counts the calls the task's hold counts
+    cfg = load_env_config("ButtonSequence-T1", overrides={"chunk_size": 4})
+    env = built(cfg)
+    try:
+        assert env.unwrapped.chunk_size == 4
+        expected = env.unwrapped.memoryless_ceiling(limit_steps=cfg.max_episode_steps)
+    finally:
+        env.close()
+    assert memoryless_ceiling_for(cfg) == pytest.approx(expected, rel=1e-12)
     with pytest.raises(ValueError, match="'press red once'"):
         memoryless_ceiling_for_instruction(load_env_config("ButtonSequence"), "press red once")
     with pytest.raises(ValueError, match="'Nope-v1' is not a registered"):

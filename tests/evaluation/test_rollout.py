@@ -14,7 +14,7 @@ from mani_skill.utils.registration import REGISTERED_ENVS
 
 from recast_rl import keys
 from recast_rl.envs.config import load_env_config
-from recast_rl.envs.factory import make_chunked_env
+from recast_rl.envs.factory import make_worker_env
 from recast_rl.evaluation.conditions import RESET_EACH_CALL, SIMILAR_TASK
 from recast_rl.evaluation.rollout import CallTrace, _flat_state, evaluate_episodes
 from recast_rl.policy import RecastPolicy
@@ -47,7 +47,7 @@ def _policy(seed=0, memory="shared", cls=RecordingPolicy, cfg=STATE_CFG):
         policy = cls.from_preset("tiny", memory, chunk_size=cfg.chunk_size, **PUSHCUBE_SIZES)
         policy.seen = []
         return policy
-    env = make_chunked_env(cfg)
+    env = make_worker_env(cfg)
     try:
         policy = cls.from_env(env, "tiny", memory, chunk_size=cfg.chunk_size)
     finally:
@@ -78,7 +78,7 @@ def _evaluate(policy, cfg=STATE_CFG, **kwargs):
 
 def _reset_scenes(seeds, cfg=STATE_CFG) -> dict:
     """A raw env's first observation at each seed (one env, reseeded before each reset)."""
-    env = make_chunked_env(cfg)
+    env = make_worker_env(cfg)
     try:
         out = {}
         for seed in seeds:

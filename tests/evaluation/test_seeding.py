@@ -10,7 +10,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from recast_rl import keys
 from recast_rl.envs.config import load_env_config
-from recast_rl.envs.factory import make_chunked_env
+from recast_rl.envs.factory import make_worker_env
 from recast_rl.envs.transforms import ChunkedActions
 from recast_rl.evaluation.seeding import EpisodeNoise, EpisodeSeeds, call_noise_seed, worker_quotas
 from recast_rl.policy import RecastPolicy
@@ -48,7 +48,7 @@ def test_episode_seeds_refuses_bad_schedule(kwargs, field):
 
 # --- EpisodeSeeds on a real env ----------------------------------------------------------------------
 def _seeded_pushcube(first: int, stride: int = 1) -> TransformedEnv:
-    env = make_chunked_env(load_env_config("PushCube", {"obs_mode": "state"}))
+    env = make_worker_env(load_env_config("PushCube", {"obs_mode": "state"}))
     env.append_transform(EpisodeSeeds(first, stride))
     return env
 

@@ -87,7 +87,7 @@ def test_recipe_puts_several_envs_in_one_store(tmp_path):
     run_recipe("collect_demos", [
         "env=[ButtonSequence,ButtonCount]",
         "episodes=1",
-        f"out={tmp_path / 'multi'}",
+        f"out_dir={tmp_path / 'multi'}",
         "obs_mode=state",
         "+env_overrides.task_kwargs={chunk_size: 8}",
         "+env_overrides.max_episode_steps=192",
@@ -108,7 +108,7 @@ def test_so101_recipe_collects_through_so101env_in_lerobot_units(tmp_path):
     run_recipe("collect_demos", [
         "env=SO101ButtonSequence",
         "episodes=1",
-        f"out={tmp_path / 'so101'}",
+        f"out_dir={tmp_path / 'so101'}",
         "obs_mode=state",
         "+env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}",  # one press: ~40 steps
     ])
@@ -149,7 +149,7 @@ def _run_recipe(out: Path, episodes: int, **popen) -> subprocess.Popen:
         str(RECIPE),
         "env=ButtonSequence",
         f"episodes={episodes}",
-        f"out={out}",
+        f"out_dir={out}",
         "obs_mode=state",
         "+env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}",
     ]

@@ -2,7 +2,7 @@
 16), a ``recipe.window`` longer than any episode can be (item 8), and writes ``config.yaml`` and ``logs/``
 only once every check has passed (item 25); a NaN in the store stops it before anything is written
 (item 12). ``so101_rollout`` refuses a checkpoint that does not fit the arm before the first trial, with
-nothing in ``out=`` (item 23); ``evaluate`` refuses a str where it expects a list (item 6). Each refusal
+nothing in ``out_dir=`` (item 23); ``evaluate`` refuses a str where it expects a list (item 6). Each refusal
 names the field, the value and the expected form, and leaves the output directory unwritten.
 
 The store is synthetic (no simulator): state fields only, H=4, episodes of 20..28 frames, collected with
@@ -106,12 +106,13 @@ def test_a_nan_in_the_store_stops_train_before_anything_is_written(state_store, 
 # --- item 23: so101_rollout checks the checkpoint against the arm before the first trial -----------------------
 def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the_first_trial(tmp_path):
     """A checkpoint trained on padded observations (task_state width 32) used to fail 30 s into the first
-    trial and leave trials.csv, so the rerun was refused. Now: refused when the env is built, nothing in out=."""
+    trial and leave trials.csv, so the rerun was refused. Now: refused when the env is built, nothing in out_dir=."""
     from recast_rl.checkpoint import load_policy, save_checkpoint
+    from recast_rl.evaluation.trials import TrialLog
     from recast_rl.policy import RecastPolicy
-    from tests.recipes.test_so101_rollout import STATE_ONLY, _config, _recipe, _save_tiny_checkpoint
+    from tests.support.so101 import STATE_ONLY, rollout_config, rollout_recipe, save_tiny_checkpoint
 
-    fitting = load_policy(_save_tiny_checkpoint(tmp_path / "fits" / "ckpt", STATE_ONLY))
+    fitting = load_policy(save_tiny_checkpoint(tmp_path / "fits" / "ckpt", STATE_ONLY))
     encoder = fitting.encoder.config
     assert encoder.task_state_dim < 32
     padded = RecastPolicy.from_preset("tiny", "shared", action_dim=fitting.config.expert.action_dim,
@@ -119,13 +120,13 @@ def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the
                                       chunk_size=fitting.config.expert.chunk_size)
     checkpoint = save_checkpoint(tmp_path / "padded" / "ckpt", policy=padded, ema_policy=padded, step=0)
     policy = load_policy(checkpoint)
-    cfg = _config(tmp_path, checkpoint, STATE_ONLY)  # the arm's own widths: no pad_to
+    cfg = rollout_config(tmp_path, checkpoint, STATE_ONLY)  # the arm's own widths: no pad_to
     with pytest.raises(ValueError, match=r"checkpoint='.*ckpt' does not fit this arm: the policy expects task_state of "
                                          r"width 32, the env observes width \d+; set the env config's pad_to: "
                                          r"\{task_state: 32\}"):
-        _recipe().run_trials(cfg, policy)
+        rollout_recipe().run_trials(cfg, policy)
     assert not (tmp_path / "out").exists()  # no trials.csv: the rerun with a fitting env is not refused
-    log = _recipe().TrialLog(tmp_path / "out")  # the log itself writes nothing until its first record
+    log = TrialLog(tmp_path / "out")  # the log itself writes nothing until its first record
     assert not (tmp_path / "out").exists() and log.csv.name == "trials.csv"
 
 
@@ -158,3 +159,16 @@ def test_evaluate_refuses_a_str_where_a_list_is_expected(tmp_path, overrides, me
     with pytest.raises(ValueError, match=message):
         recipe.run(cfg, "python recipes/evaluate.py")
     assert not (tmp_path / "eval").exists()
+
+
+# --- issue 14 item 6: one output option name, out_dir=, in every recipe; the old out= is refused ---------------
+@pytest.mark.parametrize(("recipe", "overrides"), [
+    ("collect_demos", ["env=PickCube"]),
+    ("so101_rollout", ["checkpoint=ckpt/none"]),
+])
+def test_the_old_out_option_is_refused_naming_out_dir(tmp_path, recipe, overrides):
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=rf"out='{out}' is no longer an option: it was renamed out_dir=.*"
+                                         rf"pass out_dir={out}"):
+        run_recipe(recipe, [*overrides, f"out={out}"])
+    assert not out.exists()

@@ -8,61 +8,22 @@ from pathlib import Path
 
 import pytest
 import torch
-import yaml
-from omegaconf import OmegaConf
 
 from recast_rl import keys
-from tests.support.recipes import load_recipe
-
-ROOT = Path(__file__).resolve().parents[2]
-CONFIG = ROOT / "recipes" / "configs" / "so101_rollout.yaml"
-MAX_STEPS = 12  # env steps per trial: 3 policy calls of H=4 (tiny preset)
-#: the shipped SO-101 demo config, resized for the tiny policy: H=4 (its task's hold too), state only, 12 steps
-STATE_ONLY = {"obs_mode": "state", "chunk_size": 4, "max_episode_steps": MAX_STEPS, "camera_size": [32, 32]}
-WRIST = {**STATE_ONLY, "obs_mode": "rgb+state"}  # the first camera frame costs ~17 s (renderer start, lavapipe)
-
-
-def _recipe():
-    return load_recipe("so101_rollout")
-
-
-def _env_yaml(path: Path, fields: dict, **task_kwargs) -> Path:
-    """A variant of envs/SO101ButtonSequence.yaml with ``fields`` replaced (task chunk_size = chunk_size)."""
-    data = yaml.safe_load((ROOT / "envs" / "SO101ButtonSequence.yaml").read_text())
-    data.update(fields)
-    data["task_kwargs"] = {**data["task_kwargs"], "chunk_size": data["chunk_size"], **task_kwargs}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-def _config(tmp_path: Path, checkpoint: Path, env: Path | str | dict, **overrides):
-    """The recipe's config; ``env`` a YAML path or name, or the fields of a SO101ButtonSequence variant."""
-    if isinstance(env, dict):
-        env = _env_yaml(tmp_path / "envs" / "SO101ButtonSequence-test.yaml", env)
-    cfg = OmegaConf.load(CONFIG)
-    cfg.merge_with({"checkpoint": str(checkpoint), "out": str(tmp_path / "out"), "trials": 2, "env": str(env)})
-    cfg.merge_with(overrides)
-    return cfg
-
-
-def _save_tiny_checkpoint(path: Path, env_fields: dict) -> Path:
-    """A tiny policy sized from the env config's SO101Env (the env factory), saved through recast_rl.checkpoint."""
-    from recast_rl.checkpoint import save_checkpoint
-    from recast_rl.envs.config import load_env_config
-    from recast_rl.envs.factory import make_base_env
-    from recast_rl.policy import RecastPolicy
-
-    torch.manual_seed(0)
-    with make_base_env(load_env_config(_env_yaml(path.parent / "env.yaml", env_fields))) as env:
-        policy = RecastPolicy.from_env(env, "tiny")
-    assert policy.config.expert.chunk_size == env_fields["chunk_size"]
-    return save_checkpoint(path, policy=policy, ema_policy=policy, step=0)
+from tests.support.so101 import (
+    MAX_STEPS,
+    STATE_ONLY,
+    WRIST,
+    rollout_config,
+    rollout_recipe,
+    save_tiny_checkpoint,
+    so101_env_yaml,
+)
 
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    return _save_tiny_checkpoint(tmp_path_factory.mktemp("so101") / "ckpt", STATE_ONLY)
+    return save_tiny_checkpoint(tmp_path_factory.mktemp("so101") / "ckpt", STATE_ONLY)
 
 
 def test_two_trials_logged_with_fast_state_carried_and_reset(checkpoint, tmp_path):
@@ -71,7 +32,7 @@ def test_two_trials_logged_with_fast_state_carried_and_reset(checkpoint, tmp_pat
 
 @pytest.mark.slow
 def test_wrist_camera_trials_with_video_resized_for_the_policy(tmp_path):
-    checkpoint = _save_tiny_checkpoint(tmp_path / "ckpt", WRIST)  # the policy reads 32x32
+    checkpoint = save_tiny_checkpoint(tmp_path / "ckpt", WRIST)  # the policy reads 32x32
     rollouts = _check_trials(tmp_path, checkpoint, {**WRIST, "camera_size": [40, 48]}, video=True)
     assert rollouts[0].get(keys.camera_key("wrist")).shape[-2:] == (32, 32)  # torchrl Resize, once per call
     info = json.loads((tmp_path / "out" / "lerobot" / "meta" / "info.json").read_text())
@@ -81,19 +42,20 @@ def test_wrist_camera_trials_with_video_resized_for_the_policy(tmp_path):
 def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(checkpoint, tmp_path):
     """backend=sim: the task of env= (its task kwargs, obs_mode, limit) under the recipe's safety filter."""
     from recast_rl.checkpoint import load_policy
+    from recast_rl.envs.so101.recorder import StepRecorder
     from recast_rl.envs.so101.sim_backend import SO101SimBackend
     from recast_rl.envs.tasks.programs import ProgramDistribution
 
-    recipe = _recipe()
-    env_yaml = _env_yaml(
+    recipe = rollout_recipe()
+    env_yaml = so101_env_yaml(
         tmp_path / "SO101ButtonSequence-L2.yaml", STATE_ONLY, program_distribution={"lengths": [2], "exclude": ["T1"]}
     )
     policy = load_policy(checkpoint)
-    cfg = _config(tmp_path, checkpoint, env_yaml, record_lerobot=True, max_relative_target=3.0)
-    env = recipe.make_env(cfg, policy)
+    cfg = rollout_config(tmp_path, checkpoint, env_yaml, record_lerobot=True, max_relative_target=3.0)
+    env = recipe.make_rollout_env(cfg, policy)
     try:
         recorder = env.base_env.backend
-        assert isinstance(recorder, recipe.StepRecorder) and isinstance(recorder.backend, SO101SimBackend)
+        assert isinstance(recorder, StepRecorder) and isinstance(recorder.backend, SO101SimBackend)
         task = recorder.backend.sim.unwrapped  # the raw ManiSkill task
         assert task.program_distribution == ProgramDistribution(lengths=(2,), exclude=("T1",))
         assert task.chunk_size == 4  # the success hold counts policy calls of the config's H
@@ -106,7 +68,7 @@ def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(che
             assert task.program_length.tolist() == [2]
     finally:
         env.close()
-    env = recipe.make_env(_config(tmp_path, checkpoint, env_yaml, max_episode_steps=8), policy)
+    env = recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, env_yaml, max_episode_steps=8), policy)
     try:
         assert isinstance(env.base_env.backend, SO101SimBackend) and env.transform[0].max_steps == 8
     finally:
@@ -116,30 +78,31 @@ def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(che
 def test_sim_rollout_refuses_what_would_run_another_task(checkpoint, tmp_path):
     from recast_rl.checkpoint import load_policy
 
-    recipe = _recipe()
+    recipe = rollout_recipe()
     policy = load_policy(checkpoint)  # H=4
     with pytest.raises(ValueError, match=r"policy chunk_size=4 differs from the env config's chunk_size=8"):
-        recipe.make_env(_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
+        recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
     with pytest.raises(ValueError, match=r"policy chunk_size=4 differs"):
-        recipe.run_trials(_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
-    assert not (tmp_path / "out").exists()  # refused before the trial log is started: out= stays reusable
+        recipe.run_trials(rollout_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
+    assert not (tmp_path / "out").exists()  # refused before the trial log is started: out_dir= stays reusable
     with pytest.raises(ValueError, match=r"env='ButtonSequence' has backend='physx_cpu'.*'so101_sim'"):
-        recipe.make_env(_config(tmp_path, checkpoint, "ButtonSequence"), policy)
+        recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, "ButtonSequence"), policy)
     t1 = {"task_kwargs": {"sequence": "T1"}}  # the old way to pick the task: now the env config's job
     with pytest.raises(
         ValueError, match=r"backend_kwargs=\{'task_kwargs': \{'sequence': 'T1'\}\} given with backend=sim"
     ):
-        recipe.make_env(_config(tmp_path, checkpoint, STATE_ONLY, backend_kwargs=t1), policy)
+        recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, STATE_ONLY, backend_kwargs=t1), policy)
     with pytest.raises(ValueError, match=r"instruction='press red' given with backend=sim"):
-        recipe.make_env(_config(tmp_path, checkpoint, STATE_ONLY, instruction="press red"), policy)
+        recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, STATE_ONLY, instruction="press red"), policy)
     with pytest.raises(ValueError, match=r"max_episode_steps=null with backend='lerobot'"):
-        recipe.make_env(_config(tmp_path, checkpoint, STATE_ONLY, backend="lerobot"), policy)  # before any port opens
+        # before any port opens
+        recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, STATE_ONLY, backend="lerobot"), policy)
 
 
 def test_camera_configs_from_the_command_line():
     from lerobot.cameras.opencv import OpenCVCameraConfig
 
-    recipe = _recipe()
+    recipe = rollout_recipe()
     one = recipe.camera_configs({"wrist": {"index_or_path": 0, "fps": 30, "width": 640, "height": 480}})
     assert isinstance(one["wrist"], OpenCVCameraConfig) and (one["wrist"].width, one["wrist"].height) == (640, 480)
     two = recipe.camera_configs({"left": {"wrist": {"index_or_path": 0}}, "right": {"wrist": {"index_or_path": 2}}})
@@ -149,12 +112,12 @@ def test_camera_configs_from_the_command_line():
 def _check_trials(tmp_path: Path, checkpoint: Path, env_fields: dict, *, video: bool) -> list:
     from recast_rl.checkpoint import load_policy
 
-    recipe = _recipe()
-    cfg = _config(tmp_path, checkpoint, env_fields, video=video, record_lerobot=True)
+    recipe = rollout_recipe()
+    cfg = rollout_config(tmp_path, checkpoint, env_fields, video=video, record_lerobot=True)
     assert cfg.max_episode_steps is None  # the env config's limit, MAX_STEPS
     policy = load_policy(cfg.checkpoint, use_ema=True)
     rollouts = []
-    run_trial = recipe.run_trial
+    run_trial = recipe.run_trial  # the library's recast_rl.evaluation.trials.run_trial, as the recipe calls it
 
     def keep(*args, **kwargs):
         record, rollout = run_trial(*args, **kwargs)
@@ -165,7 +128,7 @@ def _check_trials(tmp_path: Path, checkpoint: Path, env_fields: dict, *, video: 
     with torch.no_grad():
         records = recipe.run_trials(cfg, policy)
 
-    out = Path(cfg.out)
+    out = Path(cfg.out_dir)
     rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
     with open(out / "trials.csv", newline="") as f:
         table = list(csv.DictReader(f))
@@ -231,12 +194,13 @@ def _check_recorded_lerobot(out: Path, rows: list[dict], rollouts: list, H: int,
 def test_hardware_needs_a_success_prompt_and_prompts_are_injected(checkpoint, tmp_path):
     from recast_rl.checkpoint import load_policy
 
-    recipe = _recipe()
+    recipe = rollout_recipe()
     policy = load_policy(checkpoint)
     with pytest.raises(ValueError, match="reports no task success; pass success_fn"):
-        recipe.run_trials(_config(tmp_path, checkpoint, STATE_ONLY, backend="lerobot", max_episode_steps=8), policy)
+        recipe.run_trials(rollout_config(tmp_path, checkpoint, STATE_ONLY, backend="lerobot", max_episode_steps=8),
+                          policy)
     asked, ready = [], []
-    cfg = _config(tmp_path, checkpoint, STATE_ONLY, max_episode_steps=4)
+    cfg = rollout_config(tmp_path, checkpoint, STATE_ONLY, max_episode_steps=4)
     with torch.no_grad():
         records = recipe.run_trials(
             cfg,
@@ -269,7 +233,7 @@ def test_real_arm_path_on_the_fake_serial_line(monkeypatch, tmp_path):
     policy = RecastPolicy.from_preset("tiny", action_dim=6, proprio_dim=6)  # hardware: joints only
     checkpoint = save_checkpoint(tmp_path / "ckpt", policy=policy, ema_policy=policy, step=0)
     backend = {"port": "/dev/ttyFAKE0", "calibration_dir": str(tmp_path), "control_hz": 1000}
-    cfg = _config(
+    cfg = rollout_config(
         tmp_path, checkpoint, "SO101ButtonSequence", backend="lerobot", backend_kwargs=backend, max_episode_steps=8,
         max_relative_target=2.0, instruction="press the red button", record_lerobot=True,
     )  # fmt: skip
@@ -277,7 +241,7 @@ def test_real_arm_path_on_the_fake_serial_line(monkeypatch, tmp_path):
 
     ready, judged = [], []
     with torch.no_grad():
-        records = _recipe().run_trials(
+        records = rollout_recipe().run_trials(
             cfg,
             load_policy(checkpoint),
             success_fn=lambda trial, rollout: judged.append(trial) or True,
@@ -294,7 +258,7 @@ def test_real_arm_path_on_the_fake_serial_line(monkeypatch, tmp_path):
     from recast_rl.data import DemoStore
     from recast_rl.data.lerobot_import import import_lerobot_dataset
 
-    import_lerobot_dataset(Path(cfg.out) / "lerobot", tmp_path / "store", chunk_size=4)
+    import_lerobot_dataset(Path(cfg.out_dir) / "lerobot", tmp_path / "store", chunk_size=4)
     frames = DemoStore.open(tmp_path / "store").episode(0)
     step = (frames.get(keys.ACTION) - frames.get(keys.PROPRIO)).abs()  # [T, 6] commanded change per step
     assert step.max() <= 2.0 + 1e-4  # max_relative_target, as the servos received it

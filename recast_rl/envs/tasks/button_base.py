@@ -105,6 +105,9 @@ class ButtonTaskEnv(BaseEnv):
     """
 
     SUPPORTED_ROBOTS: ClassVar[list[str]] = ["panda"]
+    #: the hold (and RememberColor's cue) is counted in policy calls: the env factory passes
+    #: ``chunk_size=EnvConfig.chunk_size`` (:func:`recast_rl.envs.factory.task_kwargs`)
+    TIMED_IN_POLICY_CALLS: ClassVar[bool] = True
     agent: Panda
     #: where the robot's base stands (world frame); robot subclasses move it so the row is within reach
     ROBOT_BASE_POSE: ClassVar[tuple[float, ...]] = ROBOT_BASE_POS

@@ -26,7 +26,7 @@ import mani_skill.envs  # noqa: F401  (registers ManiSkill's tasks, so any confi
 from mani_skill.utils.registration import REGISTERED_ENVS
 
 from recast_rl.envs.config import EnvConfig, available_env_configs, load_env_config
-from recast_rl.envs.tasks.button_base import DEFAULT_CHUNK_SIZE, DEFAULT_COLORS
+from recast_rl.envs.tasks.button_base import DEFAULT_COLORS
 from recast_rl.envs.tasks.button_count import DEFAULT_COUNTS, ButtonCountEnv
 from recast_rl.envs.tasks.button_sequence import ButtonSequenceEnv
 from recast_rl.envs.tasks.ceiling import cue_ceiling, sequence_ceiling
@@ -97,15 +97,9 @@ def episode_program_probabilities(cfg: EnvConfig) -> dict[Program, float]:
 def episode_limit_calls(cfg: EnvConfig) -> int:
     """Policy calls in one episode of ``cfg``: ``max_episode_steps // chunk_size``.
 
-    Refuses a config whose task hold (``task_kwargs["chunk_size"]``, default 8) is not measured in the
-    policy's calls (``chunk_size``): the ceiling model counts both in the same calls.
+    The task's hold is counted in the same calls: the env factory passes ``chunk_size`` to the button
+    tasks (:func:`recast_rl.envs.factory.task_kwargs`).
     """
-    task_chunk = cfg.task_kwargs.get("chunk_size", DEFAULT_CHUNK_SIZE)
-    if task_chunk != cfg.chunk_size:
-        raise ValueError(
-            f"EnvConfig.task_kwargs['chunk_size']={task_chunk!r} differs from EnvConfig.chunk_size={cfg.chunk_size}; "
-            "expected them equal (the task's hold is 2 of its chunks, the ceiling counts the policy's calls)"
-        )
     calls = cfg.max_episode_steps // cfg.chunk_size
     if calls < 1:
         raise ValueError(
