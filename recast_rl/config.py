@@ -10,11 +10,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 from recast_rl.validation import is_positive_int, require
 
-MemoryKind = Literal["shared", "layer_local", "none"]
 MEMORY_KINDS: tuple[str, ...] = ("shared", "layer_local", "none")
 DIVERGENCE_POLICIES: tuple[str, ...] = ("raise", "reset")
 KEY_NORMS: tuple[str, ...] = ("none", "l2", "rms")
@@ -36,10 +35,12 @@ class MemoryConfig:
     job uses.
     """
 
-    width: int = 128
-    """D: width of the slot features the memory reads and writes."""
-    num_sites: int = 2
-    """J: number of access sites (one per cross-/self-attention block pair)."""
+    width: int | None = None
+    """D: width of the slot features the memory reads and writes. Derived: :class:`PolicyConfig` sets it
+    to ``expert.width`` (give it only for a memory built on its own; a given value must agree)."""
+    num_sites: int | None = None
+    """J: number of access sites (one per cross-/self-attention block pair). Derived: :class:`PolicyConfig`
+    sets it to ``expert.num_blocks // 2`` (give it only for a memory built on its own; it must agree)."""
     memory_dim: int = 64
     """M: input/output width of the fast MLP f_W."""
     memory_hidden: int = 128
@@ -71,7 +72,10 @@ class MemoryConfig:
     to the norm of the same column of W_0 (LaCT's weight norm)."""
 
     def __post_init__(self) -> None:
-        for name in ("width", "num_sites", "memory_dim", "memory_hidden", "flow_gate_hidden"):
+        for name in ("width", "num_sites"):  # None: derived from the expert by PolicyConfig
+            if getattr(self, name) is not None:
+                _positive_int(f"memory.{name}", getattr(self, name))
+        for name in ("memory_dim", "memory_hidden", "flow_gate_hidden"):
             _positive_int(f"memory.{name}", getattr(self, name))
         require(self.max_drift_ratio > 0, "memory.max_drift_ratio", self.max_drift_ratio, "a positive float")
         require(self.on_divergence in DIVERGENCE_POLICIES, "memory.on_divergence", self.on_divergence,
@@ -142,10 +146,12 @@ class PolicyConfig:
             self.memory = MemoryConfig(**self.memory)
         require(self.memory_kind in MEMORY_KINDS, "memory_kind", self.memory_kind, f"one of {MEMORY_KINDS}")
         _positive_int("num_flow_steps", self.num_flow_steps)
-        require(self.memory.width == self.expert.width, "memory.width", self.memory.width,
-                 f"equal to expert.width={self.expert.width}")
-        require(self.memory.num_sites == self.expert.num_sites, "memory.num_sites", self.memory.num_sites,
-                 f"expert.num_blocks / 2 = {self.expert.num_sites}")
+        # the memory's sizes are the expert's: derived here; a config that states them (a saved one) must agree
+        require(self.memory.width in (None, self.expert.width), "memory.width", self.memory.width,
+                 f"equal to expert.width={self.expert.width} (or left out: it is derived from the expert)")
+        require(self.memory.num_sites in (None, self.expert.num_sites), "memory.num_sites", self.memory.num_sites,
+                 f"expert.num_blocks / 2 = {self.expert.num_sites} (or left out: it is derived from the expert)")
+        self.memory = dataclasses.replace(self.memory, width=self.expert.width, num_sites=self.expert.num_sites)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -159,18 +165,18 @@ _PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # Paper: DiT-B, 16 blocks of width 768, 12 heads, N=32 slots, J=8 sites, 256→512→256 fast MLP.
     "paper": {
         "expert": dict(width=768, num_blocks=16, num_heads=12, num_slots=32, chunk_size=8, context_dim=768),
-        "memory": dict(width=768, num_sites=8, memory_dim=256, memory_hidden=512),
+        "memory": dict(memory_dim=256, memory_hidden=512),
     },
     # CPU default: width 128, 4 blocks (J=2), N=16, 64→128→64, 4 heads.
     "small": {
         "expert": dict(width=128, num_blocks=4, num_heads=4, num_slots=16, chunk_size=8, context_dim=128),
-        "memory": dict(width=128, num_sites=2, memory_dim=64, memory_hidden=128),
+        "memory": dict(memory_dim=64, memory_hidden=128),
     },
     # Tests: the smallest configuration that still has two access sites.
     "tiny": {
         "expert": dict(width=32, num_blocks=4, num_heads=2, num_slots=4, chunk_size=4, context_dim=32,
                        time_embed_dim=16),
-        "memory": dict(width=32, num_sites=2, memory_dim=8, memory_hidden=16),
+        "memory": dict(memory_dim=8, memory_hidden=16),
     },
 }
 PRESETS: tuple[str, ...] = tuple(_PRESETS)
@@ -188,7 +194,8 @@ MEMORY_FLAVOURS: dict[str, dict[str, Any]] = {
 def preset(name: str, memory_kind: str = "shared", memory_flavour: str = "paper", **overrides: Any) -> PolicyConfig:
     """Build a preset's config. ``memory_flavour`` names a bundle of memory options
     (``MEMORY_FLAVOURS``); ``overrides`` may name ``num_flow_steps`` or any field of ``ExpertConfig`` /
-    ``MemoryConfig`` (``width`` and the site count are set on both) and win over the flavour's."""
+    ``MemoryConfig`` and win over the flavour's (``width`` and ``num_blocks`` are the expert's; the
+    memory derives its width and site count from them)."""
     if name not in _PRESETS:
         raise ValueError(f"preset={name!r} is unknown: expected one of {PRESETS}")
     if memory_flavour not in MEMORY_FLAVOURS:
@@ -201,12 +208,6 @@ def preset(name: str, memory_kind: str = "shared", memory_flavour: str = "paper"
     for key, value in overrides.items():
         if key == "num_flow_steps":
             top[key] = value
-        elif key == "num_blocks":
-            expert[key] = value
-            memory["num_sites"] = value // 2 if isinstance(value, int) else value
-        elif key == "width":
-            expert[key] = value
-            memory[key] = value
         elif key in expert_fields:
             expert[key] = value
         elif key in memory_fields:

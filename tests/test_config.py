@@ -28,6 +28,23 @@ def test_overrides_reach_both_halves_and_keep_them_consistent():
     assert cfg.expert.action_dim == 7 and cfg.num_flow_steps == 2 and cfg.memory_kind == "layer_local"
 
 
+def test_the_memory_sizes_are_derived_from_the_expert():
+    """One source: ``memory.width`` / ``num_sites`` come from ``expert.width`` / ``num_blocks // 2``; a
+    config that states them (a checkpoint saved before) must agree, or is refused naming the field."""
+    cfg = PolicyConfig(expert=ExpertConfig(width=64, num_blocks=6, num_heads=4), memory=MemoryConfig(memory_dim=8))
+    assert (cfg.memory.width, cfg.memory.num_sites) == (64, 3)
+    saved = cfg.to_dict()
+    assert saved["memory"]["width"] == 64 and PolicyConfig.from_dict(saved) == cfg  # stated and agreeing
+    standalone = MemoryConfig(memory_dim=8)
+    PolicyConfig(memory=standalone)
+    assert standalone.width is None  # the argument is not changed
+    with pytest.raises(ValueError, match=r"memory.num_sites=3 is invalid: expected expert.num_blocks / 2 = 2"):
+        preset("tiny", num_sites=3)
+    tiny = preset("tiny").to_dict()
+    with pytest.raises(ValueError, match=r"memory.num_sites=3 is invalid: expected expert.num_blocks / 2 = 2"):
+        PolicyConfig.from_dict({**tiny, "memory": {**tiny["memory"], "num_sites": 3}})  # a saved config, edited
+
+
 def test_round_trip_through_a_dict():
     cfg = preset("small", action_dim=5)
     assert PolicyConfig.from_dict(cfg.to_dict()) == cfg
