@@ -24,11 +24,11 @@ from tqdm import tqdm
 
 from recast_rl.data import DemoStore
 from recast_rl.envs.config import EnvConfig, load_env_configs
-from recast_rl.envs.tasks.config_ceiling import episode_program_probabilities, memoryless_ceiling_for
+from recast_rl.envs.tasks.config_ceiling import episode_program_probabilities
 from recast_rl.envs.tasks.programs import instruction_text
-from recast_rl.evaluation.conditions import CONDITIONS
+from recast_rl.evaluation.conditions import CONDITIONS, FULL
 from recast_rl.evaluation.probe import progress_probe
-from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes
+from recast_rl.evaluation.rollout import CallTrace
 from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, record_videos, run_suite, write_results
 from recast_rl.threads import set_threads
 from recast_rl.validation import require
@@ -77,19 +77,10 @@ def policy_specs(cfg: DictConfig) -> list[PolicySpec]:
     return [PolicySpec(str(label), tuple(str(p) for p in paths)) for label, paths in cfg.policies.items()]
 
 
-def probe_traces(policies: list[LoadedPolicy], tasks: dict[str, EnvConfig], cfg: DictConfig) -> dict:
-    """One progress probe per memory policy label, over the tasks that publish progress."""
-    probes = {}
-    memory_tasks = {t: c for t, c in tasks.items() if memoryless_ceiling_for(c) is not None}  # they publish progress
-    for p in policies:
-        if not p.has_state or not memory_tasks:
-            continue
-        trace = CallTrace()
-        for task, env_cfg in memory_tasks.items():
-            evaluate_episodes(p.policy, env_cfg, task=task, policy_label=p.label, episodes=cfg.episodes,
-                              seed=cfg.seed, noise_seed=cfg.noise_seed, num_workers=cfg.num_workers, trace=trace)
-        probes[f"{p.label} (seed {p.train_seed})"] = progress_probe(trace)
-    return probes
+def progress_probes(policies: list[LoadedPolicy], traces: dict[str, CallTrace]) -> dict:
+    """One progress probe per memory checkpoint, on the calls ``run_suite`` traced in its ``full`` episodes."""
+    return {f"{p.label} (seed {p.train_seed})": progress_probe(traces[p.checkpoint])
+            for p in policies if p.checkpoint in traces}
 
 
 def run(cfg: DictConfig, command: str) -> str:
@@ -98,6 +89,9 @@ def run(cfg: DictConfig, command: str) -> str:
     if unknown:
         raise ValueError(f"conditions {unknown}: evaluate.py runs 'full' and 'reset_each_call' "
                          "(the imported states are recipes/state_interventions.py's)")
+    if cfg.probe and FULL not in cfg.conditions:
+        raise ValueError(f"probe=true reads the calls of the 'full' episodes, but conditions={list(cfg.conditions)}: "
+                         "add full to conditions or pass probe=false")
     tasks = task_configs(cfg.tasks, cfg)
     policies = load_policies(policy_specs(cfg), use_ema=cfg.use_ema)
     if cfg.held_out:
@@ -106,11 +100,12 @@ def run(cfg: DictConfig, command: str) -> str:
         tasks.update({f"{name} (held out)": c for name, c in held.items()})
     total = sum(len(tasks) * cfg.episodes * (len(cfg.conditions) if p.has_state else 1) for p in policies)
     bar = tqdm(total=total, desc="evaluate", unit="episode")
+    traces: dict[str, CallTrace] | None = {} if cfg.probe else None
     records = run_suite(policies, tasks, episodes=cfg.episodes, seed=cfg.seed, noise_seed=cfg.noise_seed,
                         num_workers=cfg.num_workers, conditions=list(cfg.conditions),
-                        on_episode=lambda r: bar.update(1))
+                        on_episode=lambda r: bar.update(1), traces=traces)
     bar.close()
-    probes = probe_traces(policies, tasks, cfg) if cfg.probe else None
+    probes = progress_probes(policies, traces) if traces is not None else None
     out_dir = Path(cfg.out_dir)
     memoryless = sorted({p.label for p in policies if not p.has_state})
     text, _ = write_results(out_dir, records, tasks, memoryless=memoryless, title=cfg.title, command=command,

@@ -35,7 +35,7 @@ from recast_rl.evaluation.report import (
     results_table,
     write_json,
 )
-from recast_rl.evaluation.rollout import evaluate_episodes
+from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes
 from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger(__name__)
@@ -92,20 +92,33 @@ def run_suite(
     num_workers: int = 0,
     conditions: Sequence[str] = (FULL,),
     on_episode: Callable[[EpisodeRecord], None] | None = None,
+    traces: dict[str, CallTrace] | None = None,
 ) -> list[EpisodeRecord]:
-    """Every policy x applicable condition x task on the same seeds and noise."""
+    """Every policy x applicable condition x task on the same seeds and noise.
+
+    ``traces``: when given, each memory policy's ``full`` episodes on the tasks that publish progress
+    (those with a memoryless ceiling) are also traced call by call into ``traces[checkpoint]``, the
+    progress probe's input, in the same simulation (none is run again for the probe).
+    """
     records: list[EpisodeRecord] = []
     for p in policies:
         for condition in conditions_for(p, conditions):
             for task, cfg in tasks.items():
                 logger.info("evaluating %s (%s) under %s on %s: %d episodes", p.label, p.checkpoint, condition,
                             task, episodes)
+                traced = traces is not None and condition == FULL and p.has_state and publishes_progress(cfg)
                 records += evaluate_episodes(
                     p.policy, cfg, task=task, policy_label=p.label, episodes=episodes, seed=seed,
                     noise_seed=noise_seed, num_workers=num_workers, condition=condition, train_seed=p.train_seed,
                     checkpoint=p.checkpoint, on_episode=on_episode,
+                    trace=traces.setdefault(p.checkpoint, CallTrace()) if traced else None,
                 )
     return records
+
+
+def publishes_progress(cfg: EnvConfig) -> bool:
+    """Whether ``cfg``'s task publishes ``("eval", "progress")``: the memory tasks, those with a memoryless ceiling."""
+    return memoryless_ceiling_for(cfg) is not None
 
 
 def record_videos(policies: Sequence[LoadedPolicy], tasks: Mapping[str, EnvConfig], out_dir: Path, *, count: int,

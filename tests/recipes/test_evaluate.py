@@ -84,6 +84,34 @@ def test_reset_each_call_reads_w0_at_every_call(checkpoints, tmp_path):
     assert spread < 0.5 * (max(full) - min(full))  # each reset call moves W_0 by one step only
 
 
+def test_probe_reads_the_full_episodes_without_simulating_them_again(checkpoints, tmp_path, monkeypatch):
+    """probe=true: the probe's trace is recorded while the suite runs the ``full`` episodes (one simulation
+    per policy x condition x task, as without the probe), and the results show the probe."""
+    from recast_rl.evaluation import suite
+
+    runs, evaluate_episodes = [], suite.evaluate_episodes
+
+    def counted(policy, cfg, **kwargs):  # the real evaluation, counted
+        runs.append((kwargs["task"], kwargs["condition"], kwargs["trace"] is not None))
+        return evaluate_episodes(policy, cfg, **kwargs)
+
+    monkeypatch.setattr(suite, "evaluate_episodes", counted)
+    out = tmp_path / "eval"
+    overrides = [f"++policies={{recast: [{checkpoints['shared']}]}}", "tasks=[ButtonSequence-T1]", "episodes=2",
+                 "num_workers=0", "++env_overrides={obs_mode: state, pad_to: {task_state: 32}, max_episode_steps: 40}",
+                 "videos=0", "probe=true", f"out_dir={out}"]
+    run_recipe("evaluate", [*overrides, "conditions=[full,reset_each_call]"])
+    assert runs == [("ButtonSequence-T1", "full", True), ("ButtonSequence-T1", "reset_each_call", False)]
+    probes = json.loads((out / "summary.json").read_text())["probes"]
+    (probe,) = probes.values()
+    assert probe["calls_train"] + probe["calls_test"] == 2 * 5  # the 2 full episodes' 5 calls each
+    assert "## Linear probe of task progress from W_t" in (out / "results.md").read_text()
+    with pytest.raises(ValueError, match=r"probe=true reads the calls of the 'full' episodes, but "
+                                         r"conditions=\['reset_each_call'\]"):
+        run_recipe("evaluate", [*overrides[:-1], f"out_dir={tmp_path / 'refused'}", "conditions=[reset_each_call]"])
+    assert not (tmp_path / "refused").exists()
+
+
 def test_held_out_refuses_trained_programs(checkpoints, tmp_path):
     with pytest.raises(ValueError, match="are in the training store"):
         run_recipe("evaluate", [f"++policies={{base: [{checkpoints['none']}]}}", "tasks=[PushCube]", "episodes=1",
