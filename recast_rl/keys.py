@@ -49,7 +49,7 @@ DONE: NestedKey = "done"
 TERMINATED: NestedKey = "terminated"
 TRUNCATED: NestedKey = "truncated"
 SUCCESS: NestedKey = "success"
-EVAL_FLAGS: NestedKey = "eval"
+EVAL_INFO: NestedKey = "eval"  # a task's evaluate() info: bool flags [*B, 1] and int counts such as progress
 IS_INIT: NestedKey = "is_init"
 STEP_COUNT: NestedKey = "step_count"
 STEP_MASK: NestedKey = "_step"  # TorchRL's partial-step mask (MultiAction stops a chunk with it)
@@ -86,6 +86,7 @@ def camera_key(camera: str) -> tuple[str, str]:
     return (IMAGES, camera)
 
 
-def eval_flag_key(flag: str) -> tuple[str, str]:
-    """Key of one boolean flag returned by a task's ``evaluate()`` ``[*B, 1]``."""
-    return (EVAL_FLAGS, flag)
+def eval_info_key(name: str) -> tuple[str, str]:
+    """Key of one entry of a task's ``evaluate()`` info ``[*B, 1]``: a bool flag (``is_grasped``) or an
+    int64 count (``progress``, the correct presses so far)."""
+    return (EVAL_INFO, name)

@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from tensordict import NonTensorData, NonTensorStack, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor, nn
+from torch import Tensor
 from torchrl.data import Composite, Unbounded
 
 from recast_rl import keys
@@ -227,7 +227,7 @@ class RecastPolicy(TensorDictModuleBase):
         ``observation`` maps ``images`` ({camera: uint8 [C, H, W]}), ``proprio``, ``task_state``
         and ``instruction`` (str) to values, unbatched or with a leading batch dim.
         """
-        obs, unbatched = _observation_tensordict(observation, self.encoder)
+        obs, unbatched = _observation_tensordict(observation)
         batch = obs.batch_size[0]
         obs.set(keys.IS_INIT, torch.full((batch, 1), self._control_needs_init, dtype=torch.bool))
         if self.state_keys:
@@ -259,7 +259,7 @@ def _instructions(obs: TensorDictBase) -> list[str]:
     return texts
 
 
-def _observation_tensordict(observation: Mapping[str, Any], encoder: nn.Module) -> tuple[TensorDict, bool]:
+def _observation_tensordict(observation: Mapping[str, Any]) -> tuple[TensorDict, bool]:
     """A raw observation dict -> TensorDict [B]. A str instruction means one unbatched env."""
     instruction = observation.get(keys.INSTRUCTION)
     if isinstance(instruction, str):

@@ -19,7 +19,7 @@ import hydra
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from tqdm import tqdm
 
-from recast_rl.data.collect import CollectStats, collect_demos
+from recast_rl.collect import CollectStats, collect_demos
 from recast_rl.envs.config import EnvConfig, load_env_configs
 from recast_rl.threads import set_threads
 from recast_rl.validation import refuse_renamed

@@ -48,7 +48,7 @@ logger = logging.getLogger("demo")
 RECIPES = Path(__file__).resolve().parent
 
 
-def flow(value: object) -> str:
+def yaml_flow(value: object) -> str:
     """A Hydra override value in YAML flow style (``{a: 1, b: [x, y]}``)."""
     return yaml.safe_dump(value, default_flow_style=True, width=10_000, sort_keys=False).strip()
 
@@ -159,7 +159,8 @@ def env_overrides(cfg: DictConfig, privileged: bool) -> dict:
 
 def overrides_for_envs(cfg: DictConfig, tasks: list[str], privileged: bool = False) -> list[str]:
     task_overrides = {t: v for t, v in OmegaConf.to_container(cfg.task_overrides).items() if t in tasks}
-    return [f"++env_overrides={flow(env_overrides(cfg, privileged))}", f"++task_overrides={flow(task_overrides)}"]
+    return [f"++env_overrides={yaml_flow(env_overrides(cfg, privileged))}",
+            f"++task_overrides={yaml_flow(task_overrides)}"]
 
 
 def arms_for(cfg: DictConfig, training_set: str) -> dict[str, DictConfig]:
@@ -202,9 +203,9 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
     return run_dir, (name, "train.py", [
         f"data={store}", f"policy={cfg.policy}", f"memory={spec.memory}", f"recipe={spec.recipe}",
         f"memory_flavour={spec.get('memory_flavour', 'paper')}",
-        f"++encoder_overrides={flow(OmegaConf.to_container(cfg.encoder_overrides))}",
+        f"++encoder_overrides={yaml_flow(OmegaConf.to_container(cfg.encoder_overrides))}",
         f"steps={steps}", f"batch_size={windows_per_step(cfg.frames_per_step, spec.recipe)}",
-        f"balance={cfg.balance}", f"++tasks={flow(tasks)}", f"seed={cfg.train_seed}", f"threads={cfg.threads}",
+        f"balance={cfg.balance}", f"++tasks={yaml_flow(tasks)}", f"seed={cfg.train_seed}", f"threads={cfg.threads}",
         f"out_dir={run_dir}", f"resume={str(done is not None).lower()}", *cfg.train_overrides,
     ])
 
@@ -249,7 +250,7 @@ def evaluate(stages: Stages, cfg: DictConfig, training_set: str, runs: dict[str,
     jobs = []
     for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
         jobs.append((f"evaluate {training_set} ({group})", "evaluate.py", [
-            f"++policies={flow(policies)}", f"tasks=[{','.join(tasks)}]",
+            f"++policies={yaml_flow(policies)}", f"tasks=[{','.join(tasks)}]",
             *overrides_for_envs(cfg, tasks, privileged), f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
             f"num_workers={cfg.num_workers}", f"conditions=[{','.join(conditions)}]",
             f"probe={str(cfg.probe and group == 'plain').lower()}", f"videos={cfg.videos if group != 'reset' else 0}",
@@ -262,7 +263,7 @@ def evaluate(stages: Stages, cfg: DictConfig, training_set: str, runs: dict[str,
 def state_studies(stages: Stages, cfg: DictConfig, training_set: str, checkpoint: Path, results: Path) -> None:
     groups = OmegaConf.to_container(cfg.training_sets[training_set].tasks)
     stages.run("state studies", "state_interventions.py", [
-        f"checkpoint={checkpoint}", f"++groups={flow(groups)}", *overrides_for_envs(cfg, list(groups)),
+        f"checkpoint={checkpoint}", f"++groups={yaml_flow(groups)}", *overrides_for_envs(cfg, list(groups)),
         f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}", f"num_workers={cfg.num_workers}", f"out_dir={results}",
     ])
 

@@ -3,11 +3,14 @@
 The ``task_state`` observation is a deliberate choice per task. Markov ManiSkill tasks expose
 their ``extra`` observation (object poses, goal positions); memory tasks must expose only a
 whitelist (no velocities, timers, press counts or progress flags), so their module registers a
-hook that calls their whitelist method::
+hook that calls their whitelist method (``recast_rl/envs/tasks/button_base.py``)::
 
-    from recast_rl.envs.hooks import TaskHooks, register_task_hooks, whitelist_method
-    register_task_hooks("ButtonSequence-v1", TaskHooks(task_state=whitelist_method("memory_state_obs"),
-                                                       instruction=instruction_attribute("instruction")))
+    from recast_rl.envs.hooks import TaskHooks, instruction_attribute, register_task_hooks, whitelist_method
+    register_task_hooks("MyMemoryTask-v1", TaskHooks(task_state=whitelist_method("memory_task_state"),
+                                                     instruction=instruction_attribute("instruction")))
+
+(the button tasks register ``MEMORY_TASK_HOOKS``: ``whitelist_method("memory_task_state")`` and
+their per-env instructions)
 
 A task without a registered hook gets :data:`MARKOV_HOOKS` (ManiSkill's ``extra`` observation,
 instructions drawn from the env config), and that choice is logged once.

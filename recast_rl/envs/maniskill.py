@@ -222,7 +222,7 @@ class ManiSkillEnv(EnvBase):
         obs_spec[keys.SUCCESS] = flag.clone()
         if self.eval_flags or self.eval_integers:  # omitted when the task has none (empty Composites break ParallelEnv)
             integer = Unbounded(shape=(*B, 1), dtype=torch.int64, device=dev)
-            obs_spec[keys.EVAL_FLAGS] = Composite(
+            obs_spec[keys.EVAL_INFO] = Composite(
                 {**{f: flag.clone() for f in self.eval_flags}, **{n: integer.clone() for n in self.eval_integers}},
                 shape=B,
                 device=dev,
@@ -309,9 +309,9 @@ class ManiSkillEnv(EnvBase):
                 f"flags {self.eval_flags} and integer entries {self.eval_integers} it returned at construction"
             )
         for f in self.eval_flags:
-            out[keys.eval_flag_key(f)] = info[f].reshape(-1, 1)
+            out[keys.eval_info_key(f)] = info[f].reshape(-1, 1)
         for n in self.eval_integers:
-            out[keys.eval_flag_key(n)] = info[n].reshape(-1, 1).to(torch.int64)
+            out[keys.eval_info_key(n)] = info[n].reshape(-1, 1).to(torch.int64)
         out[CLIPPED_KEY] = self._clipped.reshape(-1, 1).clone()
         return out
 

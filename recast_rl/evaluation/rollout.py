@@ -179,8 +179,8 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
     success = bool(last.get(("next", keys.SUCCESS)))
     length = int(last.get(("next", keys.STEP_COUNT)))
     flags = {}
-    if ("next", keys.EVAL_FLAGS) in last.keys(True):
-        flags = {k: bool(v) for k, v in last.get(("next", keys.EVAL_FLAGS)).items() if v.dtype == torch.bool}
+    if ("next", keys.EVAL_INFO) in last.keys(True):
+        flags = {k: bool(v) for k, v in last.get(("next", keys.EVAL_INFO)).items() if v.dtype == torch.bool}
     drift: list[float] = []
     if policy.state_keys:
         init = _flat_init_state(policy)  # [S]
@@ -204,7 +204,7 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
 
 
 def _append_trace(trace: CallTrace, calls: list[TensorDictBase], task: str) -> None:
-    progress_key = (keys.EVAL_FLAGS, "progress")
+    progress_key = (keys.EVAL_INFO, "progress")
     for index, c in enumerate(calls):
         if keys.FAST_STATE not in c:
             raise ValueError("a call trace needs a policy with a fast state (Matched Base has none)")

@@ -98,12 +98,12 @@ def test_specs_are_batched(batched_env):
     assert env.batch_size == (N,)
     td = env.reset()
     assert td.get(keys.PROPRIO).shape == (N, 5) and td.get(keys.TASK_STATE).shape == (N, 1)
-    assert td.get(keys.eval_flag_key("is_moved")).shape == (N, 1)
+    assert td.get(keys.eval_info_key("is_moved")).shape == (N, 1)
     assert env.eval_integers == ("moves",)
-    moves = td.get(keys.eval_flag_key("moves"))
+    moves = td.get(keys.eval_info_key("moves"))
     assert moves.dtype == torch.int64 and moves.shape == (N, 1)
-    assert env.observation_spec[keys.eval_flag_key("moves")].dtype == torch.int64
-    assert keys.eval_flag_key("elapsed_steps") not in env.observation_spec.keys(True)
+    assert env.observation_spec[keys.eval_info_key("moves")].dtype == torch.int64
+    assert keys.eval_info_key("elapsed_steps") not in env.observation_spec.keys(True)
     assert td[keys.INSTRUCTION] == [""] * N
 
 
@@ -131,7 +131,7 @@ def test_done_mid_chunk_freezes_that_env_while_others_finish(batched_env):
     assert sim.elapsed.tolist() == [2, 4, 4]
     assert out.get(keys.PROPRIO)[:, 0].tolist() == pytest.approx([1.0, 0.4, 0.4])
     assert out.get(keys.SUCCESS).squeeze(-1).tolist() == [True, False, False]
-    assert out.get(keys.eval_flag_key("moves")).squeeze(-1).tolist() == [2, 4, 4]  # env 0's value at its done
+    assert out.get(keys.eval_info_key("moves")).squeeze(-1).tolist() == [2, 4, 4]  # env 0's value at its done
 
 
 def test_torchrl_step_counter_counts_masked_steps(batched_env):

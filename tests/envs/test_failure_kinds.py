@@ -20,7 +20,7 @@ from tests.envs.tasks.conftest import ABOVE_TCP_Z, DOWN_TCP_Z
 
 ORANGE, BLUE = 0, 1  # button indices: the order of the default colours (orange, blue)
 CHUNK_GAIN = 2.0  # a chunk of H equal actions covers about this multiple of the distance per call (measured)
-PROGRESS, WRONG, EXTRA, FAIL = (keys.eval_flag_key(k) for k in ("progress", "wrong_press", "extra_press", "fail"))
+PROGRESS, WRONG, EXTRA, FAIL = (keys.eval_info_key(k) for k in ("progress", "wrong_press", "extra_press", "fail"))
 
 
 def target_of(td: TensorDictBase, button: torch.Tensor, z: float) -> torch.Tensor:
@@ -70,12 +70,12 @@ def test_extra_press_and_progress_through_maniskill_env():
     try:
         assert env.eval_flags == ("extra_press", "fail", "wrong_press")
         assert env.eval_integers == ("progress",)
-        spec = env.observation_spec[keys.EVAL_FLAGS]
+        spec = env.observation_spec[keys.EVAL_INFO]
         assert spec[PROGRESS[1]].dtype == torch.int64 and spec[PROGRESS[1]].shape == (1,)
         assert spec[WRONG[1]].dtype == torch.bool
         td = env.reset()
         assert td.get(PROGRESS).dtype == torch.int64 and td.get(PROGRESS).tolist() == [0]
-        assert spec.is_in(td.get(keys.EVAL_FLAGS))
+        assert spec.is_in(td.get(keys.EVAL_INFO))
         orange = torch.tensor(ORANGE)
         td = press(env, td, orange, calls=(15, 8, 8))
         nxt = td.get("next")
@@ -86,7 +86,7 @@ def test_extra_press_and_progress_through_maniskill_env():
         assert nxt.get(EXTRA).item() and nxt.get(FAIL).item() and not nxt.get(WRONG).item()
         assert nxt.get(keys.TERMINATED).item() and not nxt.get(keys.SUCCESS).item()
         assert nxt.get(PROGRESS).tolist() == [1]
-        assert spec.is_in(nxt.get(keys.EVAL_FLAGS))
+        assert spec.is_in(nxt.get(keys.EVAL_INFO))
         td = env.reset()  # latched flags end with the episode
         assert td.get(PROGRESS).tolist() == [0] and not td.get(EXTRA).item() and not td.get(FAIL).item()
     finally:
@@ -137,7 +137,7 @@ def test_markov_task_has_no_integer_entries():
     env = ManiSkillEnv("PushCube-v1")
     try:
         assert env.eval_integers == () and env.eval_flags == ()
-        assert keys.EVAL_FLAGS not in env.observation_spec
-        assert keys.EVAL_FLAGS not in env.reset()
+        assert keys.EVAL_INFO not in env.observation_spec
+        assert keys.EVAL_INFO not in env.reset()
     finally:
         env.close()

@@ -75,7 +75,7 @@ def rgb_env():
 def test_obs_keys_per_mode(state_env, rgb_env):
     td = state_env.reset()
     assert keys.IMAGES not in td and td.get(keys.TASK_STATE).ndim == 1
-    assert set(td.get(keys.EVAL_FLAGS).keys()) == {"is_grasped", "is_obj_placed", "is_robot_static"}
+    assert set(td.get(keys.EVAL_INFO).keys()) == {"is_grasped", "is_obj_placed", "is_robot_static"}
     td = rgb_env.reset()
     img = td.get(keys.camera_key("base_camera"))
     assert img.dtype == torch.uint8 and img.shape == (3, 64, 64) and img.float().std() > 0
