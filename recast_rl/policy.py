@@ -65,6 +65,16 @@ class RecastPolicy(TensorDictModuleBase):
 
     Reads ``images/<camera>``, ``proprio``, ``task_state``, ``instruction``, ``is_init`` and
     ``fast_state``; writes ``action`` [*B, H, d_a] and ``("next", "fast_state")``.
+
+    Examples:
+        >>> import torch
+        >>> _ = torch.manual_seed(0)
+        >>> policy = RecastPolicy.from_preset("tiny", action_dim=4, proprio_dim=6)  # H=4, shared memory
+        >>> chunk = policy.act({"proprio": torch.zeros(6), "instruction": "press blue twice"})
+        >>> tuple(chunk.shape)  # one call: H actions; the fast state moved on inside the policy
+        (4, 4)
+        >>> sorted(name for _, name in policy.state_keys)
+        ['b1', 'b2', 'w1', 'w2']
     """
 
     def __init__(self, config: PolicyConfig, encoder: VisionLanguageEncoder) -> None:

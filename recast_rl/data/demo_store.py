@@ -134,6 +134,19 @@ class DemoStore:
     Create with :meth:`create`, reopen with :meth:`open`, write with :meth:`add_episode`. Rows are
     read through TorchRL: :meth:`replay_buffer` (frames) and :meth:`window_sampler` ([B, T] windows).
     A store holds one chunk size H; opening it with another fails (chunks are computed at write time).
+
+    Examples:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> frames = TensorDict({"proprio": torch.randn(5, 3), "action": torch.randn(5, 2)}, batch_size=[5])
+        >>> path = tempfile.mkdtemp() + "/store"
+        >>> with DemoStore.create(path, 2, {"proprio": ((3,), torch.float32), "action": ((2,), torch.float32)}) as s:
+        ...     s.add_episode(frames, task="push", instruction="push the cube", success=True, seed=0, durable=False)
+        0
+        >>> with DemoStore.open(path) as store:
+        ...     episode = store.episode(0)
+        ...     (store.num_rows, tuple(episode["action_chunk"].shape), episode["instruction"])
+        (5, (5, 2, 2), 'push the cube')
     """
 
     def __init__(self, path: Path, meta: dict, *, writable: bool):

@@ -12,7 +12,7 @@ from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.factory import make_env
 from recast_rl.envs.transforms import ChunkedActions
 from recast_rl.envs.video import write_rollout_mp4
-from tests.envs.helpers import CALLS, CountingChunkPolicy
+from tests.support.chunk_policies import CALLS, CountingChunkPolicy
 
 H = 4
 

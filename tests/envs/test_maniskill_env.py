@@ -13,7 +13,7 @@ from recast_rl.envs.config import ENVS_DIR, SO101_SIM, EnvConfig, load_env_confi
 from recast_rl.envs.factory import make_base_env, make_env
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.so101.env import SO101Env
-from tests.envs.helpers import succeed_from_step
+from tests.support.chunk_policies import succeed_from_step
 
 ALL_CONFIGS = sorted(p.stem for p in Path(ENVS_DIR).glob("*.yaml"))
 

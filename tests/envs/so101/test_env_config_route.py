@@ -17,7 +17,7 @@ from recast_rl.envs.so101.sim_backend import SO101SimBackend, sim_task_for
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
 from recast_rl.policy import RecastPolicy
 from recast_rl.so101_joints import JointTable
-from tests.envs.helpers import succeed_from_step
+from tests.support.chunk_policies import succeed_from_step
 
 H = 8
 ONE_PRESS = {"task_kwargs": {"chunk_size": H, "sequence": ["orange"]}}  # ~30 env steps with the expert
