@@ -134,24 +134,25 @@ def test_done_mid_chunk_freezes_that_env_while_others_finish(batched_env):
     assert out.get(keys.eval_info_key("moves")).squeeze(-1).tolist() == [2, 4, 4]  # env 0's value at its done
 
 
+def _one_chunk(env, counter: StepCounter, env0: float, others: float):
+    """One chunk of 4 steps through ``counter`` + ChunkedActions: env 0 acts ``env0``, the others ``others``."""
+    chunked = TransformedEnv(env, Compose(counter, ChunkedActions()))
+    td = chunked.reset()
+    chunk = torch.full((N, 4, 2), others)
+    chunk[0] = env0
+    return chunked.step(td.set(keys.ACTION, chunk))["next"]
+
+
 def test_torchrl_step_counter_counts_masked_steps(batched_env):
     """Why ChunkStepCounter exists: torchrl's StepCounter adds the steps an env was masked out of."""
     env, _ = batched_env
-    chunked = TransformedEnv(env, Compose(StepCounter(max_steps=100), ChunkedActions()))
-    td = chunked.reset()
-    chunk = torch.full((N, 4, 2), 0.1)
-    chunk[0] = 0.5
-    out = chunked.step(td.set(keys.ACTION, chunk))["next"]
+    out = _one_chunk(env, StepCounter(max_steps=100), 0.5, 0.1)
     assert out.get(keys.STEP_COUNT).squeeze(-1).tolist() == [4, 4, 4]
 
 
 def test_truncation_of_one_env_survives_masked_steps(batched_env):
     env, _ = batched_env
-    chunked = TransformedEnv(env, Compose(ChunkStepCounter(max_steps=3), ChunkedActions()))
-    td = chunked.reset()
-    chunk = torch.full((N, 4, 2), 0.0)
-    chunk[0] = 0.5  # env 0 succeeds at step 2; envs 1 and 2 truncate at step 3
-    out = chunked.step(td.set(keys.ACTION, chunk))["next"]
+    out = _one_chunk(env, ChunkStepCounter(max_steps=3), 0.5, 0.0)  # env 0 succeeds at step 2; 1 and 2 truncate at 3
     assert out.get(keys.STEP_COUNT).squeeze(-1).tolist() == [2, 3, 3]
     assert out.get(keys.DONE).squeeze(-1).tolist() == [True, True, True]
     assert out.get(keys.TRUNCATED).squeeze(-1).tolist() == [False, True, True]
@@ -161,10 +162,6 @@ def test_truncation_of_one_env_survives_masked_steps(batched_env):
 def test_masked_steps_earn_no_reward(batched_env):
     """Env 0 succeeds (reward 1) at step 2; the two steps it is masked out of add nothing."""
     env, _ = batched_env
-    chunked = TransformedEnv(env, Compose(ChunkStepCounter(max_steps=100), ChunkedActions()))
-    td = chunked.reset()
-    chunk = torch.full((N, 4, 2), 0.1)
-    chunk[0] = 0.5
-    rewards = chunked.step(td.set(keys.ACTION, chunk))["next"].get(keys.REWARD)  # [N, 4, 1] stacked
+    rewards = _one_chunk(env, ChunkStepCounter(max_steps=100), 0.5, 0.1).get(keys.REWARD)  # [N, 4, 1] stacked
     assert rewards[0].squeeze(-1).tolist() == [0.0, 1.0, 0.0, 0.0]
     assert rewards[1:].abs().sum() == 0

@@ -13,7 +13,7 @@ from recast_rl.envs.config import ENVS_DIR, SO101_SIM, EnvConfig, load_env_confi
 from recast_rl.envs.factory import make_base_env, make_env
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.so101.env import SO101Env
-from tests.support.chunk_policies import succeed_from_step
+from tests.support.chunk_policies import count_renders, succeed_from_step
 
 ALL_CONFIGS = sorted(p.stem for p in Path(ENVS_DIR).glob("*.yaml"))
 
@@ -116,16 +116,7 @@ def test_seeding_is_reproducible(state_env):
 
 
 def _count_renders(env):
-    base = env.base_env
-    calls = []
-    original = base._render
-
-    def counted():
-        calls.append(1)
-        return original()
-
-    base._render = counted
-    return calls, lambda: setattr(base, "_render", original)
+    return count_renders(env.base_env)
 
 
 def test_chunk_renders_once_per_policy_call(rgb_env):

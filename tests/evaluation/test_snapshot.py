@@ -53,6 +53,13 @@ def _assert_states_equal(a, b):
         assert torch.equal(a.get(name), b.get(name)), name
 
 
+def _load_refuses(path, policy, tensors, match: str) -> None:
+    """With ``tensors`` written as the snapshot's state file, loading it is refused with ``match``."""
+    _rewrite_state_file(path, tensors)
+    with pytest.raises(FastStateSnapshotError, match=match):
+        load_fast_state(path, policy=policy)
+
+
 def _rewrite_state_file(path, tensors):
     """Replace state.safetensors and its recorded sha256 (the documented format), to craft bad contents."""
     data = tensors_to_bytes(tensors)
@@ -193,22 +200,16 @@ def test_non_finite_or_wrong_dtype_states_are_refused_when_taken_and_when_loaded
     path = save_fast_state(tmp_path / "snap", snapshot_from_policy_state(_random_state(policy), policy))
     tensors = {name: value.clone() for name, value in _random_state(policy).items()}
     tensors["w2"][0, 0] = float("inf")
-    _rewrite_state_file(path, tensors)
-    with pytest.raises(FastStateSnapshotError, match=r"state\.safetensors: field 'w2' holds 1 non-finite"):
-        load_fast_state(path, policy=policy)
+    _load_refuses(path, policy, tensors, r"state\.safetensors: field 'w2' holds 1 non-finite")
 
 
 def test_missing_or_extra_fields_in_the_file_are_refused(tmp_path):
     policy = _policy("shared")
     path = save_fast_state(tmp_path / "snap", snapshot_from_policy_state(_random_state(policy), policy))
     tensors = dict(_random_state(policy).items())
-    _rewrite_state_file(path, {**tensors, "w3": torch.zeros(2)})
-    with pytest.raises(FastStateSnapshotError, match=r"missing \[\], unexpected \['w3'\]"):
-        load_fast_state(path, policy=policy)
+    _load_refuses(path, policy, {**tensors, "w3": torch.zeros(2)}, r"missing \[\], unexpected \['w3'\]")
     del tensors["b2"]
-    _rewrite_state_file(path, tensors)
-    with pytest.raises(FastStateSnapshotError, match=r"missing \['b2'\], unexpected \[\]"):
-        load_fast_state(path, policy=policy)
+    _load_refuses(path, policy, tensors, r"missing \['b2'\], unexpected \[\]")
 
 
 def test_damaged_files_and_other_formats_fail_naming_the_file_and_the_problem(tmp_path):

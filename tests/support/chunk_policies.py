@@ -1,5 +1,5 @@
-"""Env-test helpers: a stand-in stateful chunk policy (the LSTMModule pattern, without a network) and a
-success forced at a chosen env step."""
+"""Env-test helpers: a stand-in stateful chunk policy (the LSTMModule pattern, without a network), a
+success forced at a chosen env step, and a render counter."""
 
 from __future__ import annotations
 
@@ -48,3 +48,17 @@ def succeed_from_step(monkeypatch, sim, step: int) -> None:
         return info
 
     monkeypatch.setattr(sim, "evaluate", evaluate)
+
+
+def count_renders(renderer):
+    """Count the calls of ``renderer._render`` (a ManiSkillEnv or an SO-101 sim backend), passing each on.
+    Returns ``(calls, restore)``: a list that grows by one per render, and a function undoing the patch."""
+    calls = []
+    original = renderer._render
+
+    def counted():
+        calls.append(1)
+        return original()
+
+    renderer._render = counted
+    return calls, lambda: setattr(renderer, "_render", original)

@@ -17,7 +17,7 @@ from recast_rl.envs.so101.sim_backend import SO101SimBackend, sim_task_for
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
 from recast_rl.policy import RecastPolicy
 from recast_rl.so101_joints import JointTable
-from tests.support.chunk_policies import succeed_from_step
+from tests.support.chunk_policies import count_renders, succeed_from_step
 
 H = 8
 ONE_PRESS = {"task_kwargs": {"chunk_size": H, "sequence": ["orange"]}}  # ~30 env steps with the expert
@@ -169,14 +169,8 @@ def test_rgb_mode_renders_the_wrist_camera_once_per_chunk_and_keeps_the_consumed
     assert backend.cameras == ("wrist",) and backend.task_state_dim == 0
     assert keys.TASK_STATE not in env.observation_spec
     assert env.observation_spec[keys.camera_key("wrist")].shape == (3, 64, 64)
-    renders = []
     original = backend._render
-
-    def counted():
-        renders.append(1)
-        return original()
-
-    backend._render = counted
+    renders, restore = count_renders(backend)
     try:
         sweep = torch.zeros(H, 6)
         td = env.reset()
@@ -190,4 +184,5 @@ def test_rgb_mode_renders_the_wrist_camera_once_per_chunk_and_keeps_the_consumed
         torch.testing.assert_close(td[keys.camera_key("wrist")], torch.as_tensor(now))
         assert not torch.equal(td[keys.camera_key("wrist")], first)  # a new frame, not the reset's
     finally:
+        restore()
         env.close()
