@@ -184,7 +184,7 @@ def collect(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> None:
     for privileged, store in targets.items():
         tasks = list(all_tasks(cfg, privileged))
         jobs.append((f"collect demos{' (privileged)' if privileged else ''}", "collect_demos.py", [
-            f"env=[{','.join(tasks)}]", f"episodes={cfg.demos_per_task}", f"out={store}", f"threads={cfg.threads}",
+            f"env=[{','.join(tasks)}]", f"episodes={cfg.demos_per_task}", f"out_dir={store}", f"threads={cfg.threads}",
             *overrides_for_envs(cfg, tasks, privileged)]))
     stages.run_parallel(jobs, cfg.parallel_jobs)
 
