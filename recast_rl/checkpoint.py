@@ -370,9 +370,17 @@ def load_training_state(
 
 
 def _check_architecture(meta: Mapping[str, Any], policy: RecastPolicy, path: Path) -> None:
-    diffs = _diff("policy_config", meta["policy_config"], policy.config.to_dict())
-    if meta["encoder"].get("type") == "small" and isinstance(policy.encoder, SmallVisionLanguageEncoder):
-        diffs += _diff("encoder", meta["encoder"]["config"], policy.encoder.config.to_dict())
+    """The checkpoint's recorded configs, read back through their dataclasses (a field added after the
+    checkpoint was written takes its default), must equal the policy's."""
+    try:
+        saved = PolicyConfig.from_dict(meta["policy_config"]).to_dict()
+        saved_encoder = (SmallEncoderConfig(**meta["encoder"]["config"]).to_dict()
+                         if meta["encoder"].get("type") == "small" else None)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: the recorded policy/encoder config is invalid: {e}") from e
+    diffs = _diff("policy_config", saved, policy.config.to_dict())
+    if saved_encoder is not None and isinstance(policy.encoder, SmallVisionLanguageEncoder):
+        diffs += _diff("encoder", saved_encoder, policy.encoder.config.to_dict())
     if diffs:
         raise CheckpointError(f"{path} holds another architecture than the given policy: " + "; ".join(diffs[:8]))
 

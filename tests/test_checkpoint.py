@@ -190,3 +190,24 @@ def test_loading_never_unpickles(tmp_path, monkeypatch):
     assert meta["optimizer"]["param_groups"][0]["betas"] == [0.9, 0.95]
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [
         "checkpoint.json", "ema.safetensors", "policy.safetensors", "training.safetensors"]
+
+
+def test_a_checkpoint_from_before_a_new_config_field_resumes_with_its_default(tmp_path):
+    """A record written before a field existed (here: memory.write_gate, encoder.state_token) reads the
+    missing field as its default; a recorded value that differs is still refused."""
+    policy = _policy("shared")
+    save_checkpoint(tmp_path / "c", policy=policy, step=4)
+    record = json.loads((tmp_path / "c" / ckpt.METADATA).read_text())
+    del record["policy_config"]["memory"]["write_gate"]
+    del record["encoder"]["config"]["state_token"]
+    record["record_sha256"] = ckpt.record_sha256(record)
+    (tmp_path / "c" / ckpt.METADATA).write_text(json.dumps(record))
+    state = load_training_state(tmp_path / "c", policy=_policy("shared"), ema_policy=None, optimizer=None,
+                                scheduler=None)
+    assert state["step"] == 4
+    record["policy_config"]["memory"]["write_gate"] = "token"
+    record["record_sha256"] = ckpt.record_sha256(record)
+    (tmp_path / "c" / ckpt.METADATA).write_text(json.dumps(record))
+    with pytest.raises(CheckpointError, match="write_gate: checkpoint 'token', policy 'none'"):
+        load_training_state(tmp_path / "c", policy=_policy("shared"), ema_policy=None, optimizer=None,
+                            scheduler=None)
