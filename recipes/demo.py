@@ -1,5 +1,5 @@
-"""The main job (``make demo``): collect demos, train five arms on equal budgets, evaluate them on the
-same seeds, print the results table and the wall time of every stage (docs/demo.md).
+"""The main job (``make demo``): collect demos, train five arms on matched frame budgets, evaluate them on
+the same seeds, print the results table and the wall time of every stage (docs/demo.md).
 
     python recipes/demo.py                  # budget=small: the default
     python recipes/demo.py budget=full      # make demo-full: larger budgets + PushCube + state studies + probe
@@ -12,8 +12,10 @@ before it starts, so each step can be rerun by hand:
    the privileged arm (``privileged: true``);
 2. ``train.py`` once per arm (Matched Base, the privileged oracle, RecastVLA and the layer-local
    control with the CPU memory flavour and the memory recipe, RecastVLA with the paper's equations and
-   recipe): the same steps and frames per step, task-balanced windows, one seed, ``parallel_jobs``
-   processes at once with ``threads`` torch threads each;
+   recipe): each recipe's steps and windows per step from the budget (``training_sets.<set>.budgets``,
+   chosen so every arm sees about the same number of demo frames), task-balanced windows, one seed,
+   ``parallel_jobs`` processes at once with ``threads`` torch threads each; every arm's validation-loss
+   curve goes into one figure;
 3. ``evaluate.py``: every arm on every task on the same scene seeds and generation noise (the
    privileged arm in the privileged env), and Full vs Reset-each-call for ``reset_arms``;
 4. (``budget=full``) ``state_interventions.py`` on the RecastVLA checkpoint.
@@ -43,6 +45,7 @@ from recast_rl.envs.config import load_env_configs
 from recast_rl.evaluation.metrics import EpisodeRecord
 from recast_rl.evaluation.probe import ProbeResult
 from recast_rl.evaluation.suite import write_results
+from recast_rl.train.curves import LossHistory, plot_curves, plot_success_curves
 
 logger = logging.getLogger("demo")
 RECIPES = Path(__file__).resolve().parent
@@ -57,12 +60,32 @@ def recipe_window(recipe: str) -> int:
     return int(yaml.safe_load((RECIPES / "configs" / "recipe" / f"{recipe}.yaml").read_text())["window"])
 
 
-def windows_per_step(frames_per_step: int, recipe: str) -> int:
-    window = recipe_window(recipe)
-    if frames_per_step % window:
-        raise ValueError(f"frames_per_step={frames_per_step} is not a multiple of recipe {recipe!r}'s window "
-                         f"T={window}: equal budgets need a whole number of windows per step")
-    return frames_per_step // window
+def arm_budget(cfg: DictConfig, training_set: str, recipe: str) -> tuple[int, int]:
+    """``(steps, windows per step)`` of ``recipe`` in ``training_set`` (``training_sets.<set>.budgets``)."""
+    budgets = cfg.training_sets[training_set].get("budgets") or {}
+    if recipe not in budgets:
+        raise ValueError(f"training_sets.{training_set}.budgets has no entry for recipe {recipe!r} (it has "
+                         f"{sorted(budgets)}): expected {{{recipe}: {{steps: N, windows: B}}}}")
+    steps, windows = budgets[recipe].get("steps"), budgets[recipe].get("windows")
+    for name, value in (("steps", steps), ("windows", windows)):
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ValueError(f"training_sets.{training_set}.budgets.{recipe}.{name}={value!r} is invalid: "
+                             "expected an int >= 1")
+    return steps, windows
+
+
+def budget_line(cfg: DictConfig) -> str:
+    """Every set's per-recipe budget as steps x windows x T = frames (window positions, padding included)."""
+    parts = []
+    for name in cfg.training_sets:
+        recipes = sorted({spec.recipe for spec in arms_for(cfg, name).values()})
+        terms = []
+        for recipe in recipes:
+            steps, windows = arm_budget(cfg, name, recipe)
+            window = recipe_window(recipe)
+            terms.append(f"{recipe} {steps} x {windows} x T={window} = {steps * windows * window // 1000}k frames")
+        parts.append(f"{name}: " + ", ".join(terms))
+    return "; ".join(parts)
 
 
 class Stages:
@@ -193,7 +216,7 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
               store: Path) -> tuple[Path, tuple[str, str, list[str]] | None]:
     """The arm's run directory, and its train.py job (None when it already finished)."""
     run_dir = Path(cfg.out_dir) / "runs" / training_set / arm
-    steps = cfg.training_sets[training_set].steps
+    steps, windows = arm_budget(cfg, training_set, spec.recipe)
     name = f"train {training_set}/{arm}"
     done = finished_step(run_dir)
     if done is not None and done >= steps:
@@ -204,7 +227,7 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
         f"data={store}", f"policy={cfg.policy}", f"memory={spec.memory}", f"recipe={spec.recipe}",
         f"memory_flavour={spec.get('memory_flavour', 'paper')}",
         f"++encoder_overrides={yaml_flow(OmegaConf.to_container(cfg.encoder_overrides))}",
-        f"steps={steps}", f"batch_size={windows_per_step(cfg.frames_per_step, spec.recipe)}",
+        f"steps={steps}", f"batch_size={windows}",
         f"balance={cfg.balance}", f"++tasks={yaml_flow(tasks)}", f"seed={cfg.train_seed}", f"threads={cfg.threads}",
         f"out_dir={run_dir}", f"resume={str(done is not None).lower()}", *cfg.train_overrides,
     ])
@@ -282,9 +305,8 @@ def merge_results(cfg: DictConfig, out_dir: Path, command: str) -> str:
     configs = load_env_configs(tasks, OmegaConf.to_container(cfg.env_overrides),
                                {t: v for t, v in OmegaConf.to_container(cfg.task_overrides).items() if t in tasks})
     memoryless = [arm for arm, spec in cfg.arms.items() if spec.memory == "none" and not is_privileged(spec)]
-    budget = ", ".join(f"{name} {spec.steps} steps" for name, spec in cfg.training_sets.items())
-    title = (f"Main job (budget {cfg.budget_name}): one checkpoint per arm and training set ({budget}; "
-             f"{cfg.frames_per_step} frames per step)")
+    title = (f"Main job (budget {cfg.budget_name}, policy {cfg.policy}): one checkpoint per arm and training set "
+             f"({budget_line(cfg)})")
     text, _ = write_results(out_dir / "results", records, configs, memoryless=memoryless, title=title,
                             command=command, probes=probes or None)
     for training_set in cfg.training_sets:  # videos stay with their evaluation; link them from the results folder
@@ -293,6 +315,20 @@ def merge_results(cfg: DictConfig, out_dir: Path, command: str) -> str:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(video, target)
     return text
+
+
+def plot_learning_curves(runs: dict[str, dict[str, Path]], results: Path) -> list[Path]:
+    """Every arm's train/validation loss curves, one figure per training set (and closed-loop success curves
+    where the arms recorded them): ``results/learning_curves_<set>.png``."""
+    figures = []
+    for name, arms in runs.items():
+        histories = [(arm, LossHistory.load(run_dir)) for arm, run_dir in arms.items()]
+        figures.append(plot_curves(histories, results / f"learning_curves_{name}.png", smooth=10,
+                                   title=f"training set {name}: loss per arm (validation: EMA, each arm's recipe)"))
+        if any(history.success for _, history in histories):
+            figures.append(plot_success_curves(histories, results / f"success_curves_{name}.png",
+                                               title=f"training set {name}: closed-loop success during training"))
+    return figures
 
 
 def run(cfg: DictConfig, command: str) -> str:
@@ -313,7 +349,9 @@ def run(cfg: DictConfig, command: str) -> str:
         state_studies(stages, cfg, memory_sets[0], runs[memory_sets[0]][shared[0]] / "checkpoints" / "last",
                       out_dir / "state_studies")
     text = merge_results(cfg, out_dir, command)
-    text = "\n".join([text, "## Stage wall times", "", stages.table(time.perf_counter() - started), ""])
+    figures = plot_learning_curves(runs, out_dir / "results")
+    text = "\n".join([text, "Learning curves: " + ", ".join(f"`{f}`" for f in figures), "",
+                      "## Stage wall times", "", stages.table(time.perf_counter() - started), ""])
     if cfg.state_studies:
         text += "\n" + (out_dir / "state_studies" / "results.md").read_text()
     write_text_atomic(out_dir / "summary.md", text)

@@ -8,14 +8,15 @@ defaults:
   - override hydra/job_logging: stdout
 
 out_dir: runs/demo            # demos/, demos_privileged/, runs/<set>/<arm>/, evaluations/, results/, summary.md
-training_sets:                # one checkpoint per arm and set (steps per set: budget/*.yaml); each task is evaluated
-  memory:                     #   with its set's checkpoints. tasks: env config -> group (state studies' groups)
+training_sets:                # one checkpoint per arm and set (steps and windows per recipe: budget/*.yaml); each task
+  memory:                     #   is evaluated with its set's checkpoints. tasks: env config -> group (state studies)
     tasks: {ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, ButtonSequence-T3: sequence}
     privileged_arms: true     # the privileged arm trains here too (the button tasks publish their progress)
 env_overrides:                # every task: state observations
   obs_mode: state
 task_overrides: {}            # {env config: EnvConfig fields} for one task only
-policy: small
+policy: tiny                  # the CPU main job's preset (width 32: ~10x cheaper steps than small, which learned less in
+                              #   the same wall time; docs/results.md "Main job preset")
 encoder_overrides: {state_token: joint}   # SmallEncoderConfig fields for every arm (train.py encoder_overrides)
 arms:                         # label -> memory kind, training recipe (recipes/configs/recipe/), memory flavour and
   matched_base: {memory: none, recipe: decision}                #   whether it sees the task's progress
@@ -25,8 +26,6 @@ arms:                         # label -> memory kind, training recipe (recipes/c
   recast_paper: {memory: shared, recipe: paper, memory_flavour: paper}
 reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 before every call) when the
                               #   budget's conditions name it
-frames_per_step: 32           # equal budgets: every arm trains a set's steps on this many frames each
-                              #   (windows per step = frames_per_step / T)
 balance: task                 # every task the same share of training windows (train.py balance=)
 train_seed: 0
 train_overrides: [optim.lr=1e-3]   # extra train.py overrides for every arm (lr: docs/results.md, "Learning to press")

@@ -167,11 +167,17 @@ def test_state_interventions_refuse_bad_sources(checkpoints, tmp_path):
                                            f"++env_overrides={PAD}", f"out_dir={tmp_path}"])
 
 
-def test_demo_windows_per_step_keep_the_frame_budget():
+def test_demo_budgets_are_per_recipe_and_checked():
+    from omegaconf import OmegaConf
+
     demo = load_recipe("demo")
-    assert demo.windows_per_step(32, "paper") == 8 and demo.windows_per_step(32, "memory") == 2
-    with pytest.raises(ValueError, match="not a multiple"):
-        demo.windows_per_step(30, "memory")
+    cfg = OmegaConf.create({"training_sets": {"memory": {"budgets": {
+        "decision": {"steps": 40, "windows": 32}, "memory": {"steps": 10, "windows": 0}}}}})
+    assert demo.arm_budget(cfg, "memory", "decision") == (40, 32)
+    with pytest.raises(ValueError, match=r"budgets\.memory\.windows=0 is invalid: expected an int >= 1"):
+        demo.arm_budget(cfg, "memory", "memory")
+    with pytest.raises(ValueError, match="has no entry for recipe 'paper'"):
+        demo.arm_budget(cfg, "memory", "paper")
 
 
 @pytest.mark.slow
@@ -181,7 +187,8 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
     prints the same table."""
     out = tmp_path / "demo"
     overrides = [f"out_dir={out}", "~training_sets.memory.tasks", "+training_sets.memory.tasks={ButtonSequence-T1: s}",
-                 "training_sets.memory.steps=2", "policy=tiny", "demos_per_task=2", "frames_per_step=16",
+                 "training_sets.memory.budgets={decision: {steps: 2, windows: 4}, memory: {steps: 2, windows: 1}, "
+                 "paper: {steps: 2, windows: 2}}", "policy=tiny", "demos_per_task=2",
                  "episodes=2", "videos=1", "num_workers=0",
                  "train_overrides=['schedule.warmup_steps=1','val_fraction=0','progress=false']"]
     run_recipe("demo", overrides)
@@ -207,6 +214,7 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
     assert by_condition == {"full": 5 * 2, "reset_each_call": 2}  # arms x episodes; Reset for recast only
     assert len(list((out / "results" / "videos").glob("*.mp4"))) == 5
     assert "| train memory/recast_paper |" in first and "| total wall time" in first
+    assert (out / "results" / "learning_curves_memory.png").is_file() and "learning_curves_memory.png" in first
     run_recipe("demo", overrides)
     second = capsys.readouterr().out
     assert second.count("skipped (finished at step 2)") == 5
