@@ -22,6 +22,7 @@ import torch
 from recast_rl.envs.experts.base import GRIPPER_CLOSED, move_toward, unwrap
 from recast_rl.envs.tasks.button_base import (
     CAP_REST_TOP,
+    EXPERT_MAX_DWELL_CALLS,
     PRESS_THRESHOLD,
     ButtonTaskEnv,
 )
@@ -60,6 +61,8 @@ class ButtonExpert:
     #: registers (control steps): a robust press, so an imitation that undershoots by a few mm still registers
     press_overshoot: float = PRESS_OVERSHOOT
     press_hold_steps: int = PRESS_HOLD_STEPS
+    #: the dwell at home before each press: uniform over 0 .. max_dwell_calls policy calls
+    max_dwell_calls: int = EXPERT_MAX_DWELL_CALLS
 
     def __init__(self) -> None:
         self._rng = np.random.default_rng()
@@ -76,6 +79,12 @@ class ButtonExpert:
         self._presses_at_start = [0] * e
         self._hold_left = [0] * e
         self.decision_frame = torch.zeros(e, dtype=torch.bool)
+
+    def _draw_dwell(self, chunk_size: int) -> int:
+        """Env steps to wait at home before the next press: a uniform number of calls in 0 .. max_dwell_calls."""
+        if self.max_dwell_calls == 1:  # the default's own draw (demo stores stay as they were)
+            return chunk_size if self._rng.random() < DWELL_PROBABILITY else 0
+        return chunk_size * int(self._rng.integers(0, self.max_dwell_calls + 1))
 
     def _check(self, env: Any) -> ButtonTaskEnv:
         base = unwrap(env)
@@ -126,7 +135,7 @@ class ButtonExpert:
             home_err = np.linalg.norm(tcp[i] - self._home[i])
             if phase == Phase.TO_HOME and ready[i] and settled[i] and home_err < HOME_TOLERANCE:
                 phase = Phase.DWELL
-                self._dwell_left[i] = base.chunk_size if self._rng.random() < DWELL_PROBABILITY else 0
+                self._dwell_left[i] = self._draw_dwell(base.chunk_size)
             if phase == Phase.DWELL:
                 if self._dwell_left[i] > 0:
                     self._dwell_left[i] -= 1
@@ -165,3 +174,13 @@ class ButtonExpert:
                 targets[i] = approach
         self.decision_frame = torch.from_numpy(decision)
         return targets
+
+
+class IrregularTimingButtonExpert(ButtonExpert):
+    """The button expert with a dwell of 0, 1 or 2 calls before each press (the default: 0 or 1), so the
+    call index predicts the progress less well and a memory has to record presses rather than count
+    calls (docs/results.md, "What does the memory count"). Longest T1-T3 episode: 16 calls (128 steps) of
+    the 160-step limit. ``collect_demos.py expert=recast_rl.envs.experts.button_expert:IrregularTimingButtonExpert``.
+    """
+
+    max_dwell_calls = 2

@@ -51,9 +51,11 @@ class ExpertReport:
 
 
 def measure_expert(
-    task_id: str, episodes: int, first_seed: int = 0, max_episode_steps: int | None = None, **task_kwargs: Any
+    task_id: str, episodes: int, first_seed: int = 0, max_episode_steps: int | None = None, *,
+    expert: Any | None = None, **task_kwargs: Any
 ) -> ExpertReport:
-    """Run ``make_expert(task_id)`` for seeds ``first_seed .. first_seed + episodes - 1`` (state obs, CPU sim)."""
+    """Run ``expert`` (default ``make_expert(task_id)``) for seeds ``first_seed .. first_seed + episodes - 1``
+    (state obs, CPU sim)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     cfg = load_env_config(DEFAULT_CONFIGS[task_id]) if task_id in DEFAULT_CONFIGS else None
@@ -68,7 +70,7 @@ def measure_expert(
     env = gym.make(
         task_id, obs_mode="state", control_mode=control_mode, max_episode_steps=max_episode_steps, **task_kwargs
     )
-    expert = make_expert(task_id)
+    expert = make_expert(task_id) if expert is None else expert
     lengths, failed = [], []
     start = time.perf_counter()
     try:
