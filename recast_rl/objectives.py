@@ -74,7 +74,13 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     then the generation noise [B, H, d_a] (generated write source, all positions but the last).
     """
     _check_windows(policy, windows, burn_in)
-    batch, window = windows.batch_size
+    # trailing positions padded in every window (windows from the episode start, all episodes shorter)
+    # add no loss and feed no later loss: the unroll stops after the last valid one (bit-for-bit the same
+    # losses; the steps list is that much shorter)
+    valid = windows.get(keys.WINDOW_MASK).any(0).nonzero()
+    window = max(int(valid.max()) + 1 if valid.numel() else 1, burn_in + 1)
+    windows = windows[:, :window]
+    batch = windows.batch_size[0]
     cfg = policy.config.expert
     device = policy.expert.slots.device
     contexts = _frame_contexts(policy.encode(windows.reshape(-1)), window)  # encoded once per frame
@@ -169,6 +175,9 @@ def reduce_frame_losses(steps: list[FrameStep], windows: TensorDictBase, *, burn
         per_frame = error.sum((-1, -2)) / num_entries.clamp(min=1)  # [R, B]
         sums.append((per_frame * valid).sum())
         counts.append(valid.sum() * replicas)
+    missing = windows.batch_size[1] - len(steps)  # trailing all-padded positions the unroll skipped
+    zero = torch.zeros((), device=device)
+    sums, counts = sums + [zero] * missing, counts + [zero.long()] * missing
     sums_t, counts_t = torch.stack(sums), torch.stack(counts)  # [T] each
     trained = slice(burn_in, None)
     num_trained = counts_t[trained].sum()

@@ -167,6 +167,27 @@ def test_padded_entries_are_left_out_and_each_frame_is_normalised_by_its_valid_e
     assert torch.isnan(loss(tail)["loss_last_frame"])
 
 
+@pytest.mark.parametrize("write_source", ["noised", "generated"])
+def test_trailing_positions_padded_everywhere_are_not_unrolled(write_source):
+    """Windows whose last positions are padded in every window: the unroll stops after the last valid one,
+    and loss and per-frame losses equal those of the same windows cut there (NaN on the cut positions)."""
+    policy = _policy("shared")
+    windows = _windows(batch=2, window=5)
+    window_mask = torch.tensor([[True, True, True, False, False], [True, True, False, False, False]])
+    padded = make_windows(windows[keys.TASK_STATE], windows[keys.ACTION_CHUNK], window_mask=window_mask)
+    cut = make_windows(windows[keys.TASK_STATE][:, :3], windows[keys.ACTION_CHUNK][:, :3],
+                       window_mask=window_mask[:, :3])
+    loss = _loss(policy, replicas=2, write_source=write_source)
+    assert len(loss.unroll(padded)) == 3
+    loss.generator.manual_seed(7)
+    out = loss(padded)
+    loss.generator.manual_seed(7)
+    reference = loss(cut)
+    torch.testing.assert_close(out["loss_flow"], reference["loss_flow"], rtol=0, atol=0)
+    torch.testing.assert_close(out["loss_per_frame"][:3], reference["loss_per_frame"], rtol=0, atol=0)
+    assert out["loss_per_frame"].shape == (5,) and torch.isnan(out["loss_per_frame"][3:]).all()
+
+
 def test_burn_in_positions_advance_the_state_without_loss_or_graph():
     policy = _policy("shared")
     windows = _windows(batch=2, window=3)
