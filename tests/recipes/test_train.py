@@ -105,6 +105,8 @@ def test_smoke_run_writes_a_loadable_checkpoint(button_store, tmp_path):
 
     figure = load_recipe("plot_runs").main([str(out), str(out), "--out", str(tmp_path / "both.png")])
     assert figure.stat().st_size > 10_000
+    with pytest.raises(ValueError, match=r"eval\.every > 0"):  # this run recorded no closed-loop success
+        load_recipe("plot_runs").main([str(out), "--success", "--out", str(tmp_path / "success.png")])
 
 
 @pytest.mark.parametrize(
