@@ -1,8 +1,9 @@
 """Collect scripted-expert demonstrations into a demo store (resumable).
 
     python recipes/collect_demos.py env=ButtonSequence episodes=200 out=demos/buttons
-    python recipes/collect_demos.py 'env=[ButtonSequence,ButtonCount]' episodes=100 out=demos/memory
+    python recipes/collect_demos.py 'envs=[ButtonSequence,ButtonCount]' episodes=100 out=demos/memory
     python recipes/collect_demos.py env=SO101ButtonSequence episodes=200 out=demos/so101 obs_mode=rgb
+    python recipes/collect_demos.py env=PushCube env.max_episode_steps=80 out=demos/push   # an env field
 
 One stored frame per env step (the per-step env: base env + StepCounter, no ChunkedActions), so
 training can use windows of stride 1 or H. Rerunning the same command after an interruption
@@ -13,25 +14,31 @@ those of the real arm. See docs/data.md.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import hydra
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from recast_rl import recipe_help
 from recast_rl.data.collect import CollectStats, collect_demos
-from recast_rl.envs.config import EnvConfig, load_env_configs
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
 from recast_rl.threads import set_threads
 
 logger = logging.getLogger("collect_demos")
+recipe_help.register()
+register_env_groups()
 
 
 def make_env_configs(cfg: DictConfig) -> list[EnvConfig]:
-    names = list(cfg.env) if isinstance(cfg.env, ListConfig) else [cfg.env]
-    overrides = OmegaConf.to_container(cfg.env_overrides, resolve=True)
-    if cfg.obs_mode is not None:
-        overrides["obs_mode"] = cfg.obs_mode
-    return list(load_env_configs(names, overrides, OmegaConf.to_container(cfg.task_overrides, resolve=True)).values())
+    """``env=A`` and/or ``envs=[B,C]`` composed (``obs_mode``, when set, for every env); the old ``env=[A,B]``
+    still read."""
+    configs = composed_env_configs(cfg, example="envs=[ButtonSequence,ButtonCount]", with_env=True)
+    if cfg.obs_mode is None:
+        return list(configs.values())
+    return [EnvConfig.from_dict({**dataclasses.asdict(c), "obs_mode": cfg.obs_mode}) for c in configs.values()]
 
 
 def make_progress(env_cfgs: list[EnvConfig], episodes: int):

@@ -37,6 +37,7 @@ import hydra
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
+from recast_rl import recipe_help
 from recast_rl.atomic import write_text_atomic
 from recast_rl.checkpoint import CheckpointError, read_checkpoint_metadata
 from recast_rl.envs.config import load_env_configs
@@ -45,6 +46,7 @@ from recast_rl.evaluation.probe import ProbeResult
 from recast_rl.evaluation.suite import write_results
 
 logger = logging.getLogger("demo")
+recipe_help.register()
 RECIPES = Path(__file__).resolve().parent
 
 

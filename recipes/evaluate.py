@@ -2,12 +2,13 @@
 
     python recipes/evaluate.py '+policies.base=[runs/base/checkpoints/best]' \
         '+policies.recast=[runs/recast_s0/checkpoints/best,runs/recast_s1/checkpoints/best]' \
-        'tasks=[ButtonSequence-T1,ButtonCount,PushCube]' episodes=50 'conditions=[full,reset_each_call]' \
+        'envs=[ButtonSequence-T1,ButtonCount,PushCube]' episodes=50 'conditions=[full,reset_each_call]' \
         probe=true out_dir=results/eval
+    python recipes/evaluate.py ... 'envs=[ButtonSequence-T1,PushCube]' envs.PushCube.obs_mode=state  # one env's field
 
 Every policy meets the same scene seeds (``seed .. seed + episodes - 1``) and the same generation
 noise; several checkpoints under one label (training seeds) are pooled. ``held_out=true`` adds
-``held_out_tasks`` after checking that none of their programs is in any policy's training store.
+``held_out_envs`` after checking that none of their programs is in any policy's training store.
 """
 
 from __future__ import annotations
@@ -19,11 +20,13 @@ from pathlib import Path
 from typing import Any
 
 import hydra
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig
 from tqdm import tqdm
 
+from recast_rl import recipe_help
 from recast_rl.data import DemoStore
-from recast_rl.envs.config import EnvConfig, load_env_configs
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
 from recast_rl.envs.tasks.config_ceiling import episode_program_probabilities, memoryless_ceiling_for
 from recast_rl.envs.tasks.programs import instruction_text
 from recast_rl.evaluation.conditions import CONDITIONS
@@ -34,6 +37,8 @@ from recast_rl.threads import set_threads
 from recast_rl.validation import require
 
 logger = logging.getLogger("evaluate")
+recipe_help.register()
+register_env_groups()
 
 
 def require_list(value: Any, name: str, example: str) -> None:
@@ -42,10 +47,13 @@ def require_list(value: Any, name: str, example: str) -> None:
             f"e.g. {example}")
 
 
-def task_configs(names, cfg: DictConfig, field: str = "tasks") -> dict[str, EnvConfig]:
-    require_list(names, field, "[ButtonSequence-T1, PushCube]")
-    return load_env_configs(names, OmegaConf.to_container(cfg.env_overrides, resolve=True),
-                            OmegaConf.to_container(cfg.task_overrides, resolve=True))
+def task_configs(cfg: DictConfig, held_out: bool = False) -> dict[str, EnvConfig]:
+    """The env configs composed at ``envs`` (``held_out_envs``); the old name lists ``tasks`` and
+    ``held_out_tasks`` are still read."""
+    if held_out:
+        return composed_env_configs(cfg, "held_out_envs", "held_out_tasks", example="'envs@held_out_envs=[A]'",
+                                    legacy_replaces=True)
+    return composed_env_configs(cfg, "envs", "tasks", example="envs=[ButtonSequence-T1,PushCube]")
 
 
 def training_instructions(policy: LoadedPolicy) -> set[str]:
@@ -98,10 +106,10 @@ def run(cfg: DictConfig, command: str) -> str:
     if unknown:
         raise ValueError(f"conditions {unknown}: evaluate.py runs 'full' and 'reset_each_call' "
                          "(the imported states are recipes/state_interventions.py's)")
-    tasks = task_configs(cfg.tasks, cfg)
+    tasks = task_configs(cfg)
     policies = load_policies(policy_specs(cfg), use_ema=cfg.use_ema)
     if cfg.held_out:
-        held = task_configs(cfg.held_out_tasks, cfg, "held_out_tasks")
+        held = task_configs(cfg, held_out=True)
         check_held_out(policies, held)
         tasks.update({f"{name} (held out)": c for name, c in held.items()})
     total = sum(len(tasks) * cfg.episodes * (len(cfg.conditions) if p.has_state else 1) for p in policies)

@@ -1,7 +1,7 @@
 """Roll out a checkpoint on the SO-101 (simulated or real) as in the paper's 20-trial protocol.
 
     python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b         # sim, 20 trials
-    python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b1 env=envs/SO101ButtonSequence-T1.yaml
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/b1 env.max_episode_steps=400
     python recipes/so101_rollout.py checkpoint=ckpt/buttons out=rollouts/real backend=lerobot \\
         '+backend_kwargs={port: /dev/ttyACM0, robot_id: so101, cameras: {wrist: {index_or_path: 0}}}' \\
         instruction="press the red button" max_episode_steps=600 max_relative_target=10 watchdog_s=0.5
@@ -43,11 +43,13 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, Resize, TransformedEnv
 
-from recast_rl import keys
-from recast_rl.envs.config import SO101_SIM, EnvConfig, load_env_config
+from recast_rl import keys, recipe_help
+from recast_rl.envs.config import SO101_SIM, EnvConfig
+from recast_rl.envs.config_groups import selected_env_config, selected_env_name
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
 
 logger = logging.getLogger("so101_rollout")
+recipe_help.register()
 
 #: ``success_fn(trial, rollout) -> bool``: the outcome of one trial (rollout ``[calls]``).
 SuccessFn = Callable[[int, TensorDictBase], bool]
@@ -196,25 +198,27 @@ def make_env(cfg: DictConfig, policy: TensorDictModuleBase) -> TransformedEnv:
 
 
 def sim_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
-    """The env config of a sim rollout, ``cfg.env`` (``envs/<name>.yaml`` or a YAML path), checked:
+    """The env config of a sim rollout, ``cfg.env`` (``env=NAME``, ``env.FIELD=VALUE``), checked:
     backend ``so101_sim``, the policy's chunk size, and no sim task options given elsewhere."""
     from recast_rl.envs.factory import require_policy_chunk_size
+
+    name = selected_env_name()
 
     if cfg.backend_kwargs:
         raise ValueError(
             f"backend_kwargs={OmegaConf.to_container(cfg.backend_kwargs)} given with backend=sim; the simulated "
-            f"task is built from the env config env={cfg.env!r}: set task options in that config's task_kwargs "
-            "(or point env= at a variant of it); backend_kwargs is for backend=lerobot"
+            f"task is built from the env config env={name}: set task options in that config's task_kwargs "
+            "(env.task_kwargs.KEY=VALUE, or env= another config); backend_kwargs is for backend=lerobot"
         )
     if cfg.instruction:
         raise ValueError(
             f"instruction={cfg.instruction!r} given with backend=sim; the fallback instruction is the env "
-            f"config's instructions[0] (env={cfg.env!r}) and the SO-101 tasks write their own"
+            f"config's instructions[0] (env={name}) and the SO-101 tasks write their own"
         )
-    env_cfg = load_env_config(str(cfg.env))
+    env_cfg = selected_env_config(cfg)
     if env_cfg.backend != SO101_SIM:
         raise ValueError(
-            f"env={cfg.env!r} has backend={env_cfg.backend!r}; backend=sim rolls out on SO101Env and needs an "
+            f"env={name} has backend={env_cfg.backend!r}; backend=sim rolls out on SO101Env and needs an "
             f"env config with backend {SO101_SIM!r} (e.g. env=SO101ButtonSequence)"
         )
     require_policy_chunk_size(env_cfg, policy)

@@ -1,6 +1,7 @@
 """The paper's state studies (Table 2, App. A.3-A.4) on one multi-task checkpoint (docs/evaluation.md).
 
     python recipes/state_interventions.py checkpoint=runs/recast/checkpoints/best \
+        'envs=[ButtonSequence-T1,ButtonSequence-T2,ButtonCount,PushCube]' envs.PushCube.obs_mode=state \
         '+groups={ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, ButtonCount: count, PushCube: manipulation}'
 
 Per target task, on the same seeds and noise: ``full``; ``reset_each_call`` (W_0 before every
@@ -21,8 +22,10 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from recast_rl import recipe_help
 from recast_rl.atomic import write_text_atomic
-from recast_rl.envs.config import EnvConfig, load_env_configs
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
 from recast_rl.envs.tasks.config_ceiling import memoryless_ceiling_for
 from recast_rl.evaluation.conditions import FULL, IMPORTED_CONDITIONS, OTHER_TASK, RESET_EACH_CALL, SIMILAR_TASK
 from recast_rl.evaluation.metrics import EpisodeRecord, summarize_all
@@ -33,6 +36,8 @@ from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, 
 from recast_rl.threads import set_threads
 
 logger = logging.getLogger("state_interventions")
+recipe_help.register()
+register_env_groups()
 
 
 def default_sources(groups: dict[str, str]) -> dict[str, dict[str, str | None]]:
@@ -94,13 +99,21 @@ def source_snapshots(policy: LoadedPolicy, tasks: dict[str, EnvConfig], needed: 
     return snapshots, records
 
 
+def task_configs(cfg: DictConfig, groups: dict[str, str]) -> dict[str, EnvConfig]:
+    """``envs=[A,B]`` composed, in ``groups`` order (one group per env); without ``envs``, the old
+    spelling: the envs named by the keys of ``groups``, read from their YAML files."""
+    tasks = composed_env_configs(cfg, legacy_names="groups")
+    if set(tasks) != set(groups):
+        raise ValueError(f"groups={groups} and envs={list(tasks)} name different envs: give one group per env")
+    return {t: tasks[t] for t in groups}
+
+
 def run(cfg: DictConfig, command: str) -> str:
     groups = {str(k): str(v) for k, v in OmegaConf.to_container(cfg.groups, resolve=True).items()}
     if len(groups) < 2:
         raise ValueError(f"groups={groups}: the state studies need at least two tasks")
     sources = resolve_sources(groups, OmegaConf.to_container(cfg.sources, resolve=True))
-    tasks = load_env_configs(groups, OmegaConf.to_container(cfg.env_overrides, resolve=True),
-                             OmegaConf.to_container(cfg.task_overrides, resolve=True))
+    tasks = task_configs(cfg, groups)
     (policy,) = load_policies([PolicySpec("policy", (str(cfg.checkpoint),))], use_ema=cfg.use_ema)
     if not policy.has_state:
         raise ValueError(f"checkpoint {cfg.checkpoint} is a Matched Base (no fast state): nothing to intervene on")

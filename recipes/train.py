@@ -2,6 +2,7 @@
 
     python recipes/train.py data=demos/buttons env=ButtonSequence policy=small memory=shared out_dir=outputs/runs/shared
     python recipes/train.py data=demos/buttons env=ButtonSequence memory=none recipe=memory out_dir=outputs/runs/base
+    python recipes/train.py ... env=ButtonSequence env.obs_mode=state eval.every=100  # closed-loop eval, state obs
     python recipes/train.py ... out_dir=outputs/runs/shared resume=true           # continue a killed run
     torchrun --nproc_per_node=2 recipes/train.py data=... device=cuda     # DistributedDataParallel
 
@@ -25,8 +26,11 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
+from recast_rl import recipe_help
 from recast_rl.checkpoint import load_training_state, save_checkpoint
 from recast_rl.data import DemoStore
+from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.config_groups import selected_env_config
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.threads import set_threads
 from recast_rl.train.curves import LossHistory, plot_curves
@@ -56,6 +60,7 @@ from recast_rl.train.setup import (
 from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger("train")
+recipe_help.register()
 
 #: config entries a resumed run may change (everything else must equal the saved config)
 RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval", "threads")
@@ -101,10 +106,16 @@ def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo):
     return get_logger(cfg.logger, logger_name=str(run.root / "logs"), experiment_name="train", **kwargs)
 
 
+def eval_env_config(cfg: DictConfig) -> EnvConfig | None:
+    """The env config ``env=NAME`` (and ``env.FIELD=VALUE``) composed, validated; None without ``env``."""
+    return selected_env_config(cfg, cfg.eval.env_overrides, legacy_key="eval.env_overrides")
+
+
 def configured_tasks(cfg: DictConfig) -> dict[str, str] | None:
     if cfg.tasks is not None:
         return {str(k): str(v) for k, v in OmegaConf.to_container(cfg.tasks, resolve=True).items()}
-    return {str(cfg.env): str(cfg.env)} if cfg.env is not None else None
+    env_cfg = eval_env_config(cfg)  # checked here, before anything is written
+    return {env_cfg.name: env_cfg.name} if env_cfg is not None else None
 
 
 def check_run_dir(cfg: DictConfig, run: RunDir, config: dict) -> None:
@@ -343,15 +354,14 @@ def main(cfg: DictConfig) -> None:
 
 
 def closed_loop(cfg: DictConfig, policy, log, step: int) -> None:
-    from recast_rl.envs.config import load_env_config
     from recast_rl.train.closed_loop import closed_loop_success
 
-    if cfg.env is None:
+    env_cfg = eval_env_config(cfg)
+    if env_cfg is None:
         raise ValueError("eval.every > 0 needs env= (the env config to roll the policy out in)")
-    env_cfg = load_env_config(cfg.env, OmegaConf.to_container(cfg.eval.env_overrides, resolve=True))
     result = closed_loop_success(env_cfg, policy, episodes=cfg.eval.episodes, seed=cfg.eval.seed)
     logger.info("step %d: closed-loop success %.2f over %d episodes of %s", step, result["success_rate"],
-                cfg.eval.episodes, cfg.env)
+                cfg.eval.episodes, env_cfg.name)
     if log is not None:
         log.log_scalar("eval/success_rate", result["success_rate"], step=step)
 

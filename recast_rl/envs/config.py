@@ -1,6 +1,8 @@
 """Environment configs: one dataclass, one YAML per environment in the top-level ``envs/`` folder.
 
-``load_env_config("PickCube")`` reads ``envs/PickCube.yaml``; recipes select it with ``env=NAME``.
+``load_env_config("PickCube")`` reads ``envs/PickCube.yaml``; recipes select it with ``env=PickCube``
+(``envs=[PickCube,PushCube]`` for several), a Hydra config group (:mod:`recast_rl.envs.config_groups`).
+The package reads the folder as ``recast_rl/configs/env`` (a link in the source tree, a copy in the wheel).
 Every length is in env steps (one ManiSkill control step); a policy call runs ``chunk_size`` of them.
 
 ``backend`` picks the TorchRL env: ``physx_cpu`` / ``physx_cuda`` build a
@@ -18,10 +20,12 @@ from typing import Any
 
 import yaml
 
-from recast_rl.envs.vulkan import PROJECT_ROOT
 from recast_rl.validation import is_positive_int, require
 
-ENVS_DIR = PROJECT_ROOT / "envs"
+#: the recipes' Hydra search path (``pkg://recast_rl.configs``): ``env/`` (the env configs) and ``recipes/``
+#: (the recipe configs); in the source tree both are links to the top-level ``envs/`` and ``recipes/configs/``
+CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
+ENVS_DIR = CONFIGS_DIR / "env"
 OBS_MODES: tuple[str, ...] = ("state", "rgb", "rgb+state")
 SO101_SIM = "so101_sim"
 #: low-dim observations ``pad_to`` may widen
@@ -177,8 +181,8 @@ def available_env_configs(envs_dir: Path = ENVS_DIR) -> list[str]:
     return sorted(p.stem for p in envs_dir.glob("*.yaml"))
 
 
-def load_env_config(name: str | Path, overrides: dict[str, Any] | None = None, envs_dir: Path = ENVS_DIR) -> EnvConfig:
-    """Load ``envs/<name>.yaml`` (or a path to a YAML file), then apply ``overrides``."""
+def read_env_fields(name: str | Path, envs_dir: Path = ENVS_DIR) -> dict[str, Any]:
+    """The fields of ``envs/<name>.yaml`` (or of a path to a YAML file), ``name`` set to the file stem."""
     path = Path(name)
     if path.suffix not in (".yaml", ".yml"):
         path = envs_dir / f"{name}.yaml"
@@ -189,18 +193,28 @@ def load_env_config(name: str | Path, overrides: dict[str, Any] | None = None, e
     data = yaml.safe_load(path.read_text()) or {}
     if not isinstance(data, dict):
         raise ValueError(f"{path} holds a {type(data).__name__}; expected a mapping of EnvConfig fields")
-    data.setdefault("name", path.stem)
-    data.update(overrides or {})
-    return EnvConfig.from_dict(data)
+    return {"name": path.stem, **data}
+
+
+def load_env_config(name: str | Path, overrides: dict[str, Any] | None = None, envs_dir: Path = ENVS_DIR) -> EnvConfig:
+    """Load ``envs/<name>.yaml`` (or a path to a YAML file), then apply ``overrides``."""
+    return EnvConfig.from_dict({**read_env_fields(name, envs_dir), **(overrides or {})})
+
+
+def env_configs_from_fields(fields: Mapping[str, Mapping[str, Any]], overrides: Mapping[str, Any] | None = None,
+                            task_overrides: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, EnvConfig]:
+    """``{name: config}`` from each env's fields, with ``overrides`` (every env), then
+    ``task_overrides[name]`` (that env only, e.g. its ``pad_offset``) on top."""
+    task_overrides = dict(task_overrides or {})
+    unknown = sorted(set(task_overrides) - set(fields))
+    if unknown:
+        raise ValueError(f"task_overrides names {unknown}, which are not among the tasks {list(fields)}")
+    return {str(n): EnvConfig.from_dict({**dict(f), **dict(overrides or {}), **dict(task_overrides.get(n) or {})})
+            for n, f in fields.items()}
 
 
 def load_env_configs(names: Iterable[str], overrides: Mapping[str, Any] | None = None,
                      task_overrides: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, EnvConfig]:
     """``{name: config}``: each ``envs/<name>.yaml`` with ``overrides`` (every task), then
     ``task_overrides[name]`` (that task only, e.g. its ``pad_offset``) on top."""
-    names = [str(n) for n in names]
-    task_overrides = dict(task_overrides or {})
-    unknown = sorted(set(task_overrides) - set(names))
-    if unknown:
-        raise ValueError(f"task_overrides names {unknown}, which are not among the tasks {names}")
-    return {n: load_env_config(n, {**dict(overrides or {}), **dict(task_overrides.get(n) or {})}) for n in names}
+    return env_configs_from_fields({str(n): read_env_fields(str(n)) for n in names}, overrides, task_overrides)

@@ -1,7 +1,12 @@
 # recipes/collect_demos.py: scripted-expert demos into one demo store (docs/data.md).
-#   python recipes/collect_demos.py env=ButtonSequence episodes=200 out=demos/buttons
-#   python recipes/collect_demos.py 'env=[ButtonSequence,ButtonCount]' episodes=100 out=demos/memory
-env: ???               # env config name(s) (envs/NAME.yaml) or YAML path(s); a list puts several tasks in one store
+#   python recipes/collect_demos.py env=ButtonSequence env.max_episode_steps=200 episodes=200 out=demos/buttons
+#   python recipes/collect_demos.py 'envs=[ButtonSequence,ButtonCount]' envs.ButtonCount.obs_mode=state episodes=100 out=demos/memory
+defaults:
+  - env: null          # one env config (envs/NAME.yaml): env=A env.FIELD=VALUE (env=[A,B] is the deprecated envs=[A,B])
+  - envs: []           # several, one task each in the store: envs=[A,B] envs.A.FIELD=VALUE
+  - _self_
+  - override hydra/job_logging: stdout   # log to the terminal only (no collect_demos.log in the cwd)
+
 episodes: 10           # stored episodes per env (a rerun resumes until this many are stored)
 out: ???               # store directory; an existing store is resumed (same H and schema)
 chunk_size: null       # H of the stored action chunks; null: the env configs' chunk_size (must agree)
@@ -11,16 +16,16 @@ seed: 0                # first reset seed of an env new to the store (resumes co
 max_attempts: null     # per env and call; null: 10 x episodes
 pad_to: {}             # zero-pad low-dim fields so several tasks share a schema, e.g. {task_state: 32}
 expert: null           # "module:Class" overriding recast_rl.envs.experts.make_expert(task_id)
-env_overrides: {}      # extra EnvConfig fields for every env, e.g. {max_episode_steps: 200}
-task_overrides: {}     # {env name: EnvConfig fields} for one env only, e.g. {PushCube: {pad_offset: {task_state: 18}}}
+env_overrides: {}      # deprecated (a FutureWarning): EnvConfig fields for every env; use envs.NAME.FIELD=VALUE
+task_overrides: {}     # deprecated (a FutureWarning): {env name: EnvConfig fields}; use envs.NAME.FIELD=VALUE
 threads: 1             # torch intra-op threads of this process (null: torch's default); simulator workers use 1
 log_level: INFO
 
-defaults:
-  - _self_
-  - override hydra/job_logging: stdout   # log to the terminal only (no collect_demos.log in the cwd)
-
 hydra:
+  searchpath: [pkg://recast_rl.configs]   # the env configs: groups env / envs (recast_rl/envs/config_groups.py)
+  help:                # `python recipes/collect_demos.py --help`: the recipe's docstring, these options, its config groups
+    app_name: collect_demos
+    template: ${recipe_help:collect_demos}
   run:
     dir: .             # write nothing next to the store
   output_subdir: null

@@ -38,6 +38,9 @@ python: null                  # interpreter for the stages; null: this one
 log_level: INFO
 
 hydra:
+  help:                # `python recipes/demo.py --help`: the recipe's docstring, these options, its config groups
+    app_name: demo
+    template: ${recipe_help:demo}
   run:
     dir: .
   output_subdir: null

@@ -1,12 +1,18 @@
 # recipes/evaluate.py: roll checkpoints out through a TorchRL Collector and report (docs/evaluation.md).
 #   python recipes/evaluate.py '+policies.base=[runs/base/checkpoints/best]' '+policies.recast=[runs/recast/checkpoints/best]' \
-#       'tasks=[ButtonSequence-T1,PushCube]' episodes=50 out_dir=results/eval
+#       'envs=[ButtonSequence-T1,PushCube]' envs.PushCube.obs_mode=state episodes=50 out_dir=results/eval
+defaults:
+  - envs: []           # the evaluated env configs (envs/NAME.yaml): envs=[A,B] envs.A.FIELD=VALUE
+  - envs@held_out_envs: [ButtonSequence]   # held_out=true: also these; 'envs@held_out_envs=[A]' held_out_envs.A.FIELD=VALUE
+  - _self_
+  - override hydra/job_logging: stdout
+
 policies: {}           # label -> list of checkpoints (one per training seed; their episodes are pooled)
-tasks: ???             # env config names (envs/NAME.yaml) evaluated
-held_out: false        # also evaluate held_out_tasks, checking their programs are absent from every policy's training store
-held_out_tasks: [ButtonSequence]
-env_overrides: {}      # EnvConfig fields for every task, e.g. {obs_mode: state, pad_to: {task_state: 32}}
-task_overrides: {}     # {env name: EnvConfig fields} for one task only, e.g. {PushCube: {pad_offset: {task_state: 18}}}
+held_out: false        # also evaluate held_out_envs, checking their programs are absent from every policy's training store
+tasks: null            # deprecated (a FutureWarning): env config names evaluated, e.g. tasks=[A,B]; use envs=[A,B]
+held_out_tasks: null   # deprecated (a FutureWarning): held-out env config names; use 'envs@held_out_envs=[A]'
+env_overrides: {}      # deprecated (a FutureWarning): EnvConfig fields for every task; use envs.NAME.FIELD=VALUE
+task_overrides: {}     # deprecated (a FutureWarning): {env name: EnvConfig fields}; use envs.NAME.FIELD=VALUE
 episodes: 20           # per policy, condition and task
 seed: 100000           # scene seeds seed .. seed + episodes - 1 (demos are collected from seed 0 upwards)
 noise_seed: 0          # generation noise: a function of (noise_seed, episode seed, call), the same for every policy
@@ -20,11 +26,11 @@ title: Evaluation
 threads: 1             # torch intra-op threads of this process (null: torch's default); simulator workers use 1
 log_level: INFO
 
-defaults:
-  - _self_
-  - override hydra/job_logging: stdout
-
 hydra:
+  searchpath: [pkg://recast_rl.configs]   # the env configs: groups env / envs (recast_rl/envs/config_groups.py)
+  help:                # `python recipes/evaluate.py --help`: the recipe's docstring, these options, its config groups
+    app_name: evaluate
+    template: ${recipe_help:evaluate}
   run:
     dir: .
   output_subdir: null

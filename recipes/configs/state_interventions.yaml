@@ -1,13 +1,19 @@
 # recipes/state_interventions.py: the state studies on one multi-task checkpoint (docs/evaluation.md).
 #   python recipes/state_interventions.py checkpoint=runs/recast/checkpoints/best \
+#       'envs=[ButtonSequence-T1,ButtonSequence-T2,ButtonCount,PushCube]' \
 #       '+groups={ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, ButtonCount: count, PushCube: manipulation}'
+defaults:
+  - envs: []           # the evaluated env configs (envs/NAME.yaml): envs=[A,B] envs.A.FIELD=VALUE
+  - _self_
+  - override hydra/job_logging: stdout
+
 checkpoint: ???        # one multi-task RecastVLA (or layer-local) checkpoint
-groups: ???            # {env config name: group}: the evaluated tasks and which are similar (same group)
+groups: ???            # {env config name: group}, one entry per env of envs: which tasks are similar (same group)
 sources: {}            # optional {target: {similar_task: SOURCE, other_task: SOURCE}}; default: the next task of
                        #   the target's group (similar) and the first task of the next group (other), in `groups` order
 source_seed: 900000    # each source rollout's scene seed (fixed before any target episode; kept whatever its outcome)
-env_overrides: {}      # EnvConfig fields for every task, e.g. {obs_mode: state, pad_to: {task_state: 32}}
-task_overrides: {}     # {env name: EnvConfig fields} for one task only, e.g. {PushCube: {pad_offset: {task_state: 18}}}
+env_overrides: {}      # deprecated (a FutureWarning): EnvConfig fields for every task; use envs.NAME.FIELD=VALUE
+task_overrides: {}     # deprecated (a FutureWarning): {env name: EnvConfig fields}; use envs.NAME.FIELD=VALUE
 episodes: 20
 seed: 100000
 noise_seed: 0
@@ -17,11 +23,11 @@ out_dir: results/state_interventions
 threads: 1             # torch intra-op threads of this process (null: torch's default); simulator workers use 1
 log_level: INFO
 
-defaults:
-  - _self_
-  - override hydra/job_logging: stdout
-
 hydra:
+  searchpath: [pkg://recast_rl.configs]   # the env configs: groups env / envs (recast_rl/envs/config_groups.py)
+  help:                # `python recipes/state_interventions.py --help`: the recipe's docstring, these options, its config groups
+    app_name: state_interventions
+    template: ${recipe_help:state_interventions}
   run:
     dir: .
   output_subdir: null

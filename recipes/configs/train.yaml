@@ -1,13 +1,15 @@
 # recipes/train.py: train a RecastVLA policy (or Matched Base, memory=none) on a demo store (docs/training.md).
 #   python recipes/train.py data=demos/buttons env=ButtonSequence policy=small memory=shared recipe=paper out_dir=runs/x
+#   python recipes/train.py ... env=ButtonSequence env.obs_mode=state eval.every=100   # an env field, the Hydra way
 #   torchrun --nproc_per_node=2 recipes/train.py data=... device=cuda        # DistributedDataParallel
 defaults:
+  - env: null         # env config (envs/NAME.yaml), e.g. env=PushCube env.max_episode_steps=80: names the task
+                       #   (tasks: null -> {env: env}) and is the closed-loop eval env
   - recipe: paper      # paper: T=4, stride 1, R=4, noised writes | memory: T=16 from the episode start, stride H, R=2, generated writes
   - _self_
   - override hydra/job_logging: stdout
 
 data: ???              # demo store directory (recipes/collect_demos.py)
-env: null              # env config name (envs/NAME.yaml): names the task (tasks: null -> {env: env}) and is the closed-loop eval env
 tasks: null            # {task name in the store: group}; null: {env: env} if env is set, else every task of the store
 val_fraction: 0.1      # held-out episodes per task (DemoStore.split_episodes); 0 disables validation and the best checkpoint
 split_seed: 0
@@ -56,10 +58,14 @@ eval:                  # optional closed-loop evaluation of the EMA policy in `e
   every: 0             # steps; 0: off
   episodes: 4
   seed: 10000
-  env_overrides: {}    # EnvConfig fields, e.g. +eval.env_overrides.obs_mode=state
+  env_overrides: {}    # deprecated (a FutureWarning): set the env's fields directly, e.g. env.obs_mode=state
 log_level: INFO
 
 hydra:
+  searchpath: [pkg://recast_rl.configs]   # the env configs: groups env / envs (recast_rl/envs/config_groups.py)
+  help:                # `python recipes/train.py --help`: the recipe's docstring, these options, its config groups
+    app_name: train
+    template: ${recipe_help:train}
   run:
     dir: .
   output_subdir: null

@@ -132,7 +132,7 @@ def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the
 # --- item 6 in the recipe configs: a str where evaluate.py expects a list -------------------------------------
 @pytest.mark.parametrize(("overrides", "message"), [
     (["tasks=PushCube", "+policies.base=[ckpt]"], r"tasks='PushCube' is invalid: expected a list, not a str, e\.g\. "
-                                                  r"\[ButtonSequence-T1, PushCube\]"),
+                                                  r"envs=\[ButtonSequence-T1,PushCube\]"),
     (["tasks=[PushCube]", "+policies.base=runs/x/checkpoints/best"],
      r"policies\.base='runs/x/checkpoints/best' is invalid: expected a list, not a str, e\.g\. "
      r"'\+policies\.base=\[runs/x/checkpoints/best\]'"),
@@ -144,14 +144,11 @@ def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the
 def test_evaluate_refuses_a_str_where_a_list_is_expected(tmp_path, overrides, message, monkeypatch):
     """``tasks=PushCube`` was iterated letter by letter (env config 'P' not found); a str checkpoint path
     became one checkpoint per character."""
-    from hydra import compose, initialize_config_dir
-
     from recast_rl.evaluation import suite
-    from tests.support.recipes import RECIPES, load_recipe
+    from tests.support.recipes import compose_recipe, load_recipe
 
     monkeypatch.setattr(suite, "load_policy", lambda *a, **k: pytest.fail("a checkpoint was loaded"))
-    with initialize_config_dir(config_dir=str(RECIPES / "configs"), version_base=None):
-        cfg = compose("evaluate", overrides=[f"out_dir={tmp_path / 'eval'}", *overrides])
+    cfg = compose_recipe("evaluate", [f"out_dir={tmp_path / 'eval'}", *overrides])
     recipe = load_recipe("evaluate")
     if "held_out=true" in overrides:  # the policies load before the held-out check: give them a stand-in
         monkeypatch.setattr(recipe, "load_policies", lambda *a, **k: [])

@@ -9,13 +9,12 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-from omegaconf import OmegaConf
+from omegaconf import open_dict
 
 from recast_rl import keys
-from tests.support.recipes import load_recipe
+from tests.support.recipes import compose_recipe, load_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = ROOT / "recipes" / "configs" / "so101_rollout.yaml"
 MAX_STEPS = 12  # env steps per trial: 3 policy calls of H=4 (tiny preset)
 #: the shipped SO-101 demo config, resized for the tiny policy: H=4 (its task's hold too), state only, 12 steps
 STATE_ONLY = {"obs_mode": "state", "chunk_size": 4, "max_episode_steps": MAX_STEPS, "camera_size": [32, 32]}
@@ -36,13 +35,24 @@ def _env_yaml(path: Path, fields: dict, **task_kwargs) -> Path:
     return path
 
 
-def _config(tmp_path: Path, checkpoint: Path, env: Path | str | dict, **overrides):
-    """The recipe's config; ``env`` a YAML path or name, or the fields of a SO101ButtonSequence variant."""
-    if isinstance(env, dict):
-        env = _env_yaml(tmp_path / "envs" / "SO101ButtonSequence-test.yaml", env)
-    cfg = OmegaConf.load(CONFIG)
-    cfg.merge_with({"checkpoint": str(checkpoint), "out": str(tmp_path / "out"), "trials": 2, "env": str(env)})
-    cfg.merge_with(overrides)
+def _env_overrides(fields: dict, **task_kwargs) -> list[str]:
+    """``env=SO101ButtonSequence`` with ``fields`` replaced (task chunk_size = chunk_size), the Hydra way."""
+    data = yaml.safe_load((ROOT / "envs" / "SO101ButtonSequence.yaml").read_text())
+    chunk = fields.get("chunk_size", data["chunk_size"])
+    fields = {**fields, "task_kwargs": {**data["task_kwargs"], "chunk_size": chunk, **task_kwargs}}
+    flow = {k: yaml.safe_dump(v, default_flow_style=True, width=10_000).strip().removesuffix("\n...")
+            for k, v in fields.items()}
+    return ["env=SO101ButtonSequence", *(f"env.{k}={v}" for k, v in flow.items())]
+
+
+def _config(tmp_path: Path, checkpoint: Path, env: str | dict, task_kwargs: dict | None = None, **overrides):
+    """The recipe's config, composed as ``hydra.main`` does; ``env`` an env config name, or the fields of a
+    SO101ButtonSequence variant (``env.FIELD=VALUE`` overrides, ``task_kwargs`` added to its task's)."""
+    env_args = [f"env={env}"] if isinstance(env, str) else _env_overrides(env, **(task_kwargs or {}))
+    cfg = compose_recipe("so101_rollout", [f"checkpoint={checkpoint}", f"out={tmp_path / 'out'}", "trials=2",
+                                           *env_args])
+    with open_dict(cfg):
+        cfg.merge_with(overrides)
     return cfg
 
 
@@ -85,11 +95,9 @@ def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(che
     from recast_rl.envs.tasks.programs import ProgramDistribution
 
     recipe = _recipe()
-    env_yaml = _env_yaml(
-        tmp_path / "SO101ButtonSequence-L2.yaml", STATE_ONLY, program_distribution={"lengths": [2], "exclude": ["T1"]}
-    )
+    two = {"program_distribution": {"lengths": [2], "exclude": ["T1"]}}
     policy = load_policy(checkpoint)
-    cfg = _config(tmp_path, checkpoint, env_yaml, record_lerobot=True, max_relative_target=3.0)
+    cfg = _config(tmp_path, checkpoint, STATE_ONLY, two, record_lerobot=True, max_relative_target=3.0)
     env = recipe.make_env(cfg, policy)
     try:
         recorder = env.base_env.backend
@@ -106,7 +114,7 @@ def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(che
             assert task.program_length.tolist() == [2]
     finally:
         env.close()
-    env = recipe.make_env(_config(tmp_path, checkpoint, env_yaml, max_episode_steps=8), policy)
+    env = recipe.make_env(_config(tmp_path, checkpoint, STATE_ONLY, two, max_episode_steps=8), policy)
     try:
         assert isinstance(env.base_env.backend, SO101SimBackend) and env.transform[0].max_steps == 8
     finally:
@@ -123,7 +131,7 @@ def test_sim_rollout_refuses_what_would_run_another_task(checkpoint, tmp_path):
     with pytest.raises(ValueError, match=r"policy chunk_size=4 differs"):
         recipe.run_trials(_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
     assert not (tmp_path / "out").exists()  # refused before the trial log is started: out= stays reusable
-    with pytest.raises(ValueError, match=r"env='ButtonSequence' has backend='physx_cpu'.*'so101_sim'"):
+    with pytest.raises(ValueError, match=r"env=ButtonSequence has backend='physx_cpu'.*'so101_sim'"):
         recipe.make_env(_config(tmp_path, checkpoint, "ButtonSequence"), policy)
     t1 = {"task_kwargs": {"sequence": "T1"}}  # the old way to pick the task: now the env config's job
     with pytest.raises(

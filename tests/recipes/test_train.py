@@ -304,8 +304,8 @@ def test_checkpoint_json_is_plain(button_store, tmp_path):
 @pytest.mark.slow
 def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_path):
     out = tmp_path / "run"
-    overrides = ["+eval.env_overrides.obs_mode=state", "+eval.env_overrides.max_episode_steps=40",
-                 "+eval.env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}"]
+    overrides = ["env.obs_mode=state", "env.max_episode_steps=40",  # env fields, the Hydra way
+                 "env.task_kwargs={chunk_size: 8, sequence: [orange]}"]
     _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
           "eval.every=2", "eval.episodes=2", *overrides])
     with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate.csv") as f:

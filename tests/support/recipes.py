@@ -8,6 +8,10 @@ from pathlib import Path
 from types import ModuleType
 
 from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, open_dict
+
+from recast_rl.envs.config_groups import register_env_groups
 
 RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 
@@ -21,9 +25,19 @@ def load_recipe(name: str) -> ModuleType:
     return module
 
 
+def compose_recipe(name: str, overrides: list[str]) -> DictConfig:
+    """``recipes/configs/<name>.yaml`` with ``overrides``, as ``hydra.main`` composes it: HydraConfig set
+    (it names the chosen ``env``), the ``envs`` group registered, the ``hydra`` node removed."""
+    register_env_groups()
+    with initialize_config_dir(config_dir=str(RECIPES / "configs"), version_base=None):
+        cfg = compose(name, overrides=overrides, return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
+
+
 def run_recipe(name: str, overrides: list[str]) -> None:
     """``python recipes/<name>.py *overrides``, in this process (config ``recipes/configs/<name>.yaml``)."""
     recipe = load_recipe(name)
-    with initialize_config_dir(config_dir=str(RECIPES / "configs"), version_base=None):
-        cfg = compose(name, overrides=overrides)
-    recipe.main(cfg)
+    recipe.main(compose_recipe(name, overrides))
