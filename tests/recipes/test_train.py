@@ -301,6 +301,17 @@ def test_checkpoint_json_is_plain(button_store, tmp_path):
     assert meta["extra"]["best_val"] is None and not RunDir(out).best.exists()
 
 
+def test_the_env_config_node_is_recorded_with_its_field_overrides(button_store, tmp_path):
+    """``env=NAME env.FIELD=VALUE`` (issue 15 item 1): the run's config holds the composed env config."""
+    out = tmp_path / "run"
+    _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
+          "env.max_episode_steps=80"])
+    saved = RunDir(out).read_config()["env"]
+    assert saved["task_id"] == "ButtonSequence-v1" and saved["max_episode_steps"] == 80
+    assert read_checkpoint_metadata(RunDir(out).last)["extra"]["tasks"] == {
+        "ButtonSequence": {"task_id": 0, "group": "ButtonSequence"}}
+
+
 @pytest.mark.slow
 def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_path):
     out = tmp_path / "run"

@@ -1,0 +1,135 @@
+"""The env configs as Hydra config groups (``env=NAME env.FIELD=VALUE``, ``envs=[A,B] envs.A.FIELD=VALUE``)
+and each recipe's ``--help`` (issue 15 items 1-2)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra.errors import MissingConfigException
+from omegaconf import OmegaConf
+
+from recast_rl.envs.config import available_env_configs, load_env_config
+from recast_rl.envs.config_groups import composed_env_configs, selected_env_config
+from tests.support.recipes import compose_recipe, load_recipe
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _help(recipe: str) -> str:
+    done = subprocess.run([sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), "--help"], cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
+def test_one_env_is_a_config_node_whose_fields_override_the_hydra_way():
+    cfg = compose_recipe("train", ["data=x", "out_dir=y", "env=PushCube", "env.max_episode_steps=80"])
+    env = selected_env_config(cfg)
+    assert env == load_env_config("PushCube", {"max_episode_steps": 80})
+    assert env.name == "PushCube" and OmegaConf.select(cfg, "env.task_id") == "PushCube-v1"
+    assert selected_env_config(compose_recipe("train", ["data=x", "out_dir=y"])) is None  # env: null by default
+
+
+def test_an_unknown_env_lists_the_available_ones():
+    with pytest.raises(MissingConfigException, match=r"Could not find 'env/Nope'") as err:
+        compose_recipe("train", ["data=x", "out_dir=y", "env=Nope"])
+    assert all(name in str(err.value) for name in available_env_configs())
+
+
+def test_env_fields_are_still_validated_by_env_config():
+    cfg = compose_recipe("train", ["data=x", "out_dir=y", "env=PushCube", "env.max_episode_steps=0"])
+    with pytest.raises(ValueError, match=r"EnvConfig\.max_episode_steps=0 is invalid: expected an int >= 1"):
+        selected_env_config(cfg)
+    cfg = compose_recipe("train", ["data=x", "out_dir=y", "env=PushCube", "+env.horizon=3"])
+    with pytest.raises(ValueError, match=r"unknown EnvConfig fields \['horizon'\]"):
+        selected_env_config(cfg)
+
+
+def test_several_envs_are_a_list_of_the_group_each_at_its_name():
+    cfg = compose_recipe("evaluate", ["envs=[PushCube,ButtonSequence-T1]", "envs.PushCube.max_episode_steps=80",
+                                      "envs.ButtonSequence-T1.obs_mode=state"])
+    tasks = load_recipe("evaluate").task_configs(cfg)
+    assert list(tasks) == ["PushCube", "ButtonSequence-T1"]
+    assert tasks["PushCube"] == load_env_config("PushCube", {"max_episode_steps": 80})
+    assert tasks["ButtonSequence-T1"] == load_env_config("ButtonSequence-T1", {"obs_mode": "state"})
+    held = load_recipe("evaluate").task_configs(cfg, held_out=True)  # default: envs@held_out_envs=[ButtonSequence]
+    assert list(held) == ["ButtonSequence"]
+    cfg = compose_recipe("evaluate", ["envs=[PushCube]", "envs@held_out_envs=[ButtonSequence-T2]"])
+    assert list(load_recipe("evaluate").task_configs(cfg, held_out=True)) == ["ButtonSequence-T2"]
+
+
+def test_no_env_is_refused_with_the_available_ones():
+    with pytest.raises(ValueError, match=r"envs=\[\] is invalid: expected at least one env config, e\.g\. "
+                                         r"envs=\[ButtonSequence-T1,PushCube\]; available: \['ButtonCount'"):
+        composed_env_configs(compose_recipe("evaluate", []))
+
+
+def test_the_old_spellings_still_work_with_a_future_warning():
+    new = load_recipe("evaluate").task_configs(compose_recipe("evaluate", [
+        "envs=[PushCube,ButtonSequence-T1]", "envs.PushCube.obs_mode=state", "envs.ButtonSequence-T1.obs_mode=state",
+        "envs.PushCube.max_episode_steps=30", "+envs.PushCube.pad_to={task_state: 36}"]))  # +: a field the YAML lacks
+    with pytest.warns(FutureWarning, match=r"naming the envs by tasks=\['PushCube', 'ButtonSequence-T1'\] is "
+                                           r"deprecated.*use envs=\[PushCube,ButtonSequence-T1\]"):
+        old = load_recipe("evaluate").task_configs(compose_recipe("evaluate", [
+            "tasks=[PushCube,ButtonSequence-T1]", "++env_overrides={obs_mode: state}",
+            "++task_overrides={PushCube: {max_episode_steps: 30, pad_to: {task_state: 36}}}"]))
+    assert old == new
+    with pytest.warns(FutureWarning, match=r"eval\.env_overrides=\{'obs_mode': 'state'\} is deprecated.*env\.FIELD"):
+        env = load_recipe("train").eval_env_config(compose_recipe("train", [
+            "data=x", "out_dir=y", "env=PushCube", "+eval.env_overrides.obs_mode=state"]))
+    assert env == load_env_config("PushCube", {"obs_mode": "state"})
+    with pytest.warns(FutureWarning, match=r"env=\[PushCube,PickCube\] is deprecated.*use envs=\[PushCube,PickCube\]"):
+        configs = load_recipe("collect_demos").make_env_configs(compose_recipe("collect_demos", [
+            "env=[PushCube,PickCube]", "out=x"]))
+    assert [c.name for c in configs] == ["PushCube", "PickCube"]
+    assert configs[1] == load_env_config("PickCube")  # not PickCube's fields merged over PushCube's
+
+
+def test_both_spellings_at_once_or_lost_fields_are_refused():
+    with pytest.raises(ValueError, match=r"tasks=\['PickCube'\] is invalid: expected unset when "
+                                         r"envs=\['PushCube'\] names the envs"):
+        composed_env_configs(compose_recipe("evaluate", ["envs=[PushCube]", "tasks=[PickCube]"]), legacy_names="tasks")
+    cfg = compose_recipe("collect_demos", ["env=[PushCube,PickCube]", "env.max_episode_steps=80", "out=x"])
+    with pytest.raises(ValueError, match=r"expected one name when env fields are set \(\['env\.max_episode_steps=80'"
+                                         r"\]\); for several envs use envs=\[PushCube,PickCube\]"):
+        load_recipe("collect_demos").make_env_configs(cfg)
+    cfg = compose_recipe("collect_demos", ["env=PushCube", "envs=[PushCube]", "out=x"])
+    with pytest.raises(ValueError, match=r"env=\['PushCube'\] is invalid: expected env configs not also in envs"):
+        load_recipe("collect_demos").make_env_configs(cfg)
+    cfg = compose_recipe("state_interventions", ["checkpoint=c", "envs=[PushCube,PickCube]",
+                                                 "+groups={PushCube: a, StackCube: b}"])
+    with pytest.raises(ValueError, match=r"groups=\{'PushCube': 'a', 'StackCube': 'b'\} and envs=\['PushCube', "
+                                         r"'PickCube'\] name different envs"):
+        load_recipe("state_interventions").task_configs(cfg, {"PushCube": "a", "StackCube": "b"})
+
+
+def test_collect_demos_takes_one_env_and_several():
+    configs = load_recipe("collect_demos").make_env_configs(compose_recipe("collect_demos", [
+        "env=PushCube", "env.max_episode_steps=80", "envs=[PickCube]", "envs.PickCube.chunk_size=4", "out=x",
+        "obs_mode=state"]))
+    assert configs == [load_env_config("PushCube", {"max_episode_steps": 80, "obs_mode": "state"}),
+                       load_env_config("PickCube", {"chunk_size": 4, "obs_mode": "state"})]
+
+
+def test_train_help_shows_the_recipe_its_options_and_the_env_configs():
+    text = _help("train")
+    assert text.startswith("train: Train a RecastVLA policy")  # the docstring
+    assert "data: ???              # demo store directory (recipes/collect_demos.py)" in text  # options + comments
+    assert "hydra:" not in text and "override hydra/job_logging" not in text
+    groups = text.split("== Config groups ==")[1]
+    assert ", ".join(available_env_configs()) in groups and "decision, memory, paper" in groups
+    assert "budget" not in text  # the demo's group is not train's
+
+
+@pytest.mark.parametrize(("recipe", "own", "others"), [
+    ("collect_demos", ["env (", "envs ("], ["recipe (", "budget ("]),
+    ("evaluate", ["envs (", "envs@held_out_envs ("], ["recipe (", "budget ("]),
+    ("demo", ["budget ("], ["recipe (", "env ("]),
+])
+def test_each_recipe_help_lists_its_own_config_groups(recipe, own, others):
+    groups = _help(recipe).split("== Config groups ==")[1]
+    assert all(g in groups for g in own) and not any(g in groups for g in others)
