@@ -25,6 +25,7 @@ from recast_rl import recipe_help
 from recast_rl.data.collect import CollectStats, collect_demos
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
+from recast_rl.sweep import check_sweep_output
 from recast_rl.threads import set_threads
 
 logger = logging.getLogger("collect_demos")
@@ -59,6 +60,7 @@ def make_progress(env_cfgs: list[EnvConfig], episodes: int):
 @hydra.main(config_path="configs", config_name="collect_demos", version_base=None)
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    check_sweep_output(cfg, "out")
     set_threads(cfg.threads)
     env_cfgs = make_env_configs(cfg)
     results = collect_demos(

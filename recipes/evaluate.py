@@ -33,6 +33,7 @@ from recast_rl.evaluation.conditions import CONDITIONS
 from recast_rl.evaluation.probe import progress_probe
 from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes
 from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, record_videos, run_suite, write_results
+from recast_rl.sweep import check_sweep_output
 from recast_rl.threads import set_threads
 from recast_rl.validation import require
 
@@ -131,6 +132,7 @@ def run(cfg: DictConfig, command: str) -> str:
 @hydra.main(config_path="configs", config_name="evaluate", version_base=None)
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
+    check_sweep_output(cfg, "out_dir")
     set_threads(cfg.threads)
     text = run(cfg, "python recipes/evaluate.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     print(text)  # the results table is this recipe's output

@@ -47,6 +47,7 @@ from recast_rl import keys, recipe_help
 from recast_rl.envs.config import SO101_SIM, EnvConfig
 from recast_rl.envs.config_groups import selected_env_config, selected_env_name
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
+from recast_rl.sweep import check_sweep_output
 
 logger = logging.getLogger("so101_rollout")
 recipe_help.register()
@@ -203,7 +204,6 @@ def sim_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
     from recast_rl.envs.factory import require_policy_chunk_size
 
     name = selected_env_name()
-
     if cfg.backend_kwargs:
         raise ValueError(
             f"backend_kwargs={OmegaConf.to_container(cfg.backend_kwargs)} given with backend=sim; the simulated "
@@ -461,6 +461,7 @@ def main(cfg: DictConfig) -> None:
 
     from recast_rl.checkpoint import load_policy
 
+    check_sweep_output(cfg, "out")
     torch.manual_seed(cfg.seed)
     if cfg.torch_threads is not None:
         torch.set_num_threads(cfg.torch_threads)

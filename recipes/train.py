@@ -32,6 +32,7 @@ from recast_rl.data import DemoStore
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.config_groups import selected_env_config
 from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.sweep import check_sweep_output
 from recast_rl.threads import set_threads
 from recast_rl.train.curves import LossHistory, plot_curves
 from recast_rl.train.distributed import (
@@ -177,6 +178,7 @@ def main(cfg: DictConfig) -> None:
             "optim.betas", OmegaConf.to_container(betas) if isinstance(betas, ListConfig) else betas,
             "a list of two floats in [0, 1), e.g. [0.9, 0.95]")
     check_logger(cfg)
+    check_sweep_output(cfg, "out_dir")  # -m: one out_dir per job
     set_threads(cfg.threads)
     info = init_distributed(cfg.device)
     logging.basicConfig(level=cfg.log_level if info.is_main else logging.WARNING, force=True,

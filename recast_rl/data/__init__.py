@@ -8,6 +8,7 @@ from recast_rl.data.demo_store import (
     InstructionText,
     StoreCorruptedError,
     StoreMismatchError,
+    StoreNotFoundError,
     TaskInfo,
 )
 from recast_rl.data.schema import FieldSpec, SchemaError, make_schema, schema_from_episode
@@ -24,6 +25,7 @@ __all__ = [
     "SchemaError",
     "StoreCorruptedError",
     "StoreMismatchError",
+    "StoreNotFoundError",
     "TaskInfo",
     "action_chunks",
     "make_schema",

@@ -58,6 +58,10 @@ class StoreCorruptedError(RuntimeError):
     """The store on disk is damaged: unreadable metadata, missing or short files, inconsistent rows."""
 
 
+class StoreNotFoundError(FileNotFoundError):
+    """No demo store at the path: it does not exist, or holds no committed store (no ``metadata.json``)."""
+
+
 class StoreMismatchError(SchemaError):
     """The store is intact but was opened with another chunk size H or schema than it holds."""
 
@@ -221,6 +225,7 @@ class DemoStore:
                 mask ending with its episode, the episodes' task and instruction ids); reads 6 small columns.
 
         Raises:
+            StoreNotFoundError: no store at ``path`` (missing, or no ``metadata.json`` committed there).
             StoreCorruptedError: unreadable metadata, missing/short files, inconsistent row counts.
             StoreMismatchError: another H or schema than the store holds.
         """
@@ -264,8 +269,11 @@ class DemoStore:
     @staticmethod
     def _read_metadata(path: Path) -> dict:
         file = path / METADATA
+        if not path.exists():
+            raise StoreNotFoundError(f"no demo store at {path}: the path does not exist (collect one with "
+                                     "recipes/collect_demos.py, or check data=/the path)")
         if not file.is_file():
-            raise StoreCorruptedError(f"{file} does not exist: {path} is not a demo store (or was never committed)")
+            raise StoreNotFoundError(f"{file} does not exist: {path} is not a demo store (or was never committed)")
         meta = read_json_record(file, record_format=FORMAT, version=VERSION, error=StoreCorruptedError,
                                 what="the store's commit record")
         required = {

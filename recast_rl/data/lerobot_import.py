@@ -69,7 +69,7 @@ class LeRobotImportReport:
 
 def read_info(root: str | os.PathLike) -> dict:
     """``meta/info.json`` of a LeRobot dataset, with its version checked."""
-    root = Path(root)
+    root = Path(root).expanduser()
     file = root / "meta" / "info.json"
     if not file.is_file():
         raise LeRobotFormatError(f"{file} does not exist: {root} is not a LeRobot dataset root")
@@ -295,8 +295,22 @@ def _images(frames_hwc: np.ndarray, image_size: tuple[int, int] | None, where: s
     return images
 
 
+def dataset_root(root: str | os.PathLike | None, repo_id: str | None) -> Path:
+    """``root`` with ``~`` expanded; ``None``: LeRobot's own location of ``repo_id``,
+    ``lerobot.utils.constants.HF_LEROBOT_HOME / repo_id`` (``$HF_LEROBOT_HOME``, by default
+    ``~/.cache/huggingface/lerobot``), where ``LeRobotDataset(repo_id)`` keeps it."""
+    if root is not None:
+        return Path(root).expanduser()
+    if repo_id is None:
+        raise ValueError("root=None needs repo_id (the dataset is then read from LeRobot's HF_LEROBOT_HOME / repo_id); "
+                         "pass root= the dataset directory or repo_id=")
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    return Path(HF_LEROBOT_HOME).expanduser() / repo_id
+
+
 def import_lerobot_dataset(
-    root: str | os.PathLike,
+    root: str | os.PathLike | None,
     store: DemoStore | str | os.PathLike,
     *,
     feature_map: Mapping[NestedKey, str] | None = None,
@@ -310,20 +324,21 @@ def import_lerobot_dataset(
     """Append the episodes of a local LeRobot dataset to a demo store.
 
     Args:
-        root: the dataset directory (the one holding ``meta/info.json``); read offline.
+        root: the dataset directory (the one holding ``meta/info.json``; ``~`` is expanded); read
+            offline. ``None``: LeRobot's own copy of ``repo_id`` (:func:`dataset_root`).
         store: an open writable :class:`DemoStore`, or a path: an existing store is opened (its H
             and schema must match), a new one is created with ``chunk_size`` and the schema of the
             first imported episode.
         feature_map: store key -> LeRobot feature name; default :func:`so101_feature_map`.
             Video and image features must map to ``images/<camera>`` keys, the rest elsewhere.
         repo_id: the dataset's name for LeRobot (a label only: nothing is downloaded); defaults to
-            ``local/<root dir name>``.
+            ``local/<root dir name>``. With ``root=None`` it also names the folder read.
         task: the task name in the store; defaults to ``repo_id``.
         episodes: the ``episode_index`` values to import (default all, in order).
         image_size: ``(H, W)`` to resize every camera to (antialiased); default as recorded.
         success: the success flag stored for every imported episode (LeRobot records none).
     """
-    root = Path(root)
+    root = dataset_root(root, repo_id)
     info = read_info(root)
     repo_id = repo_id or f"local/{root.name}"
     mapping = _check_feature_map(feature_map or so101_feature_map(info), info["features"], root)

@@ -36,6 +36,9 @@ hydra:
     template: ${recipe_help:so101_rollout}
   run:
     dir: .
+  sweep:              # -m: only Hydra's record of the sweep (multirun.yaml) goes here; each job writes
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}   #   to its own out_dir (interpolate the swept keys)
+    subdir: .
   output_subdir: null
   job:
     chdir: false

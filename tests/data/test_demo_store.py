@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from recast_rl import keys
-from recast_rl.data import DemoStore, SchemaError, StoreCorruptedError, StoreMismatchError
+from recast_rl.data import DemoStore, SchemaError, StoreCorruptedError, StoreMismatchError, StoreNotFoundError
 from recast_rl.data.demo_store import METADATA
 
 
@@ -104,8 +104,16 @@ def test_bad_json_is_reported(filled_store, store_path):
 
 
 def test_missing_metadata_is_reported(tmp_path):
-    with pytest.raises(StoreCorruptedError, match=r"metadata\.json does not exist"):
+    with pytest.raises(StoreNotFoundError, match=r"metadata\.json does not exist") as err:
         DemoStore.open(tmp_path)
+    assert not isinstance(err.value, StoreCorruptedError)  # missing, not damaged (issue 15 item 5)
+
+
+def test_a_missing_store_path_is_not_found_not_corrupted(tmp_path):
+    with pytest.raises(StoreNotFoundError, match=r"no demo store at .*nope: the path does not exist") as err:
+        DemoStore.open(tmp_path / "nope")
+    assert isinstance(err.value, FileNotFoundError) and not isinstance(err.value, StoreCorruptedError)
+    assert not (tmp_path / "nope").exists()  # opening did not create it
 
 
 def _edit_meta(store_path, **changes):

@@ -120,6 +120,22 @@ def test_import_values_boundaries_chunks_instructions(imported):
     assert task.name == "local/so101_buttons" and task.info["fps"] == FPS and task.info["source"] == "lerobot"
 
 
+def test_a_home_relative_root_and_lerobot_s_own_root(lerobot_root, tmp_path, monkeypatch):
+    """``"~/..."`` (docs/so101.md's example) is expanded; ``root=None`` reads ``HF_LEROBOT_HOME / repo_id``."""
+    from lerobot.utils import constants
+
+    monkeypatch.setenv("HOME", str(lerobot_root.parent))
+    home = import_lerobot_dataset("~/so101_buttons", tmp_path / "home", chunk_size=H, episodes=[0])
+    monkeypatch.setattr(constants, "HF_LEROBOT_HOME", lerobot_root.parents[1])
+    repo_id = f"{lerobot_root.parent.name}/{lerobot_root.name}"
+    default = import_lerobot_dataset(None, tmp_path / "default", chunk_size=H, episodes=[0], repo_id=repo_id)
+    assert home.frames == default.frames > 0
+    assert DemoStore.open(tmp_path / "default").tasks[0].name == repo_id
+    with pytest.raises(ValueError, match=r"root=None needs repo_id"):
+        import_lerobot_dataset(None, tmp_path / "none", chunk_size=H)
+    assert not (tmp_path / "none").exists()
+
+
 def test_import_subset_and_resize(lerobot_root, tmp_path):
     path = tmp_path / "store"
     report = import_lerobot_dataset(lerobot_root, path, chunk_size=2, episodes=[2, 0], image_size=(16, 24))
