@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from tensordict import NonTensorData, NonTensorStack, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor, nn
+from torch import Tensor
 from torchrl.data import Composite, Unbounded
 
 from recast_rl import keys
@@ -65,6 +65,16 @@ class RecastPolicy(TensorDictModuleBase):
 
     Reads ``images/<camera>``, ``proprio``, ``task_state``, ``instruction``, ``is_init`` and
     ``fast_state``; writes ``action`` [*B, H, d_a] and ``("next", "fast_state")``.
+
+    Examples:
+        >>> import torch
+        >>> _ = torch.manual_seed(0)
+        >>> policy = RecastPolicy.from_preset("tiny", action_dim=4, proprio_dim=6)  # H=4, shared memory
+        >>> chunk = policy.act({"proprio": torch.zeros(6), "instruction": "press blue twice"})
+        >>> tuple(chunk.shape)  # one call: H actions; the fast state moved on inside the policy
+        (4, 4)
+        >>> sorted(name for _, name in policy.state_keys)
+        ['b1', 'b2', 'w1', 'w2']
     """
 
     def __init__(self, config: PolicyConfig, encoder: VisionLanguageEncoder) -> None:
@@ -227,7 +237,7 @@ class RecastPolicy(TensorDictModuleBase):
         ``observation`` maps ``images`` ({camera: uint8 [C, H, W]}), ``proprio``, ``task_state``
         and ``instruction`` (str) to values, unbatched or with a leading batch dim.
         """
-        obs, unbatched = _observation_tensordict(observation, self.encoder)
+        obs, unbatched = _observation_tensordict(observation)
         batch = obs.batch_size[0]
         obs.set(keys.IS_INIT, torch.full((batch, 1), self._control_needs_init, dtype=torch.bool))
         if self.state_keys:
@@ -259,7 +269,7 @@ def _instructions(obs: TensorDictBase) -> list[str]:
     return texts
 
 
-def _observation_tensordict(observation: Mapping[str, Any], encoder: nn.Module) -> tuple[TensorDict, bool]:
+def _observation_tensordict(observation: Mapping[str, Any]) -> tuple[TensorDict, bool]:
     """A raw observation dict -> TensorDict [B]. A str instruction means one unbatched env."""
     instruction = observation.get(keys.INSTRUCTION)
     if isinstance(instruction, str):

@@ -1,11 +1,11 @@
 """Collect scripted-expert demonstrations into a demo store (resumable).
 
-    python recipes/collect_demos.py env=ButtonSequence episodes=200 out=demos/buttons
-    python recipes/collect_demos.py 'envs=[ButtonSequence,ButtonCount]' episodes=100 out=demos/memory
-    python recipes/collect_demos.py env=SO101ButtonSequence episodes=200 out=demos/so101 obs_mode=rgb
-    python recipes/collect_demos.py env=PushCube env.max_episode_steps=80 out=demos/push   # an env field
+    python recipes/collect_demos.py env=ButtonSequence episodes=200 out_dir=demos/buttons
+    python recipes/collect_demos.py 'envs=[ButtonSequence,ButtonCount]' episodes=100 out_dir=demos/memory
+    python recipes/collect_demos.py env=SO101ButtonSequence episodes=200 out_dir=demos/so101 obs_mode=rgb
+    python recipes/collect_demos.py env=PushCube env.max_episode_steps=80 out_dir=demos/push   # an env field
 
-One stored frame per env step (the per-step env: base env + StepCounter, no ChunkedActions), so
+One stored frame per env step (the per-step env: ``make_env(cfg, per_step=True)``, no ChunkedActions), so
 training can use windows of stride 1 or H. Rerunning the same command after an interruption
 resumes: finished episodes are kept, a half-written one is discarded. An ``so101_sim`` env config
 (SO101ButtonSequence) collects through SO101Env: ``proprio`` and ``action`` in LeRobot units [6],
@@ -22,11 +22,12 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from recast_rl import recipe_help
-from recast_rl.data.collect import CollectStats, collect_demos
+from recast_rl.collect import CollectStats, collect_demos
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
 from recast_rl.sweep import check_sweep_output
 from recast_rl.threads import set_threads
+from recast_rl.validation import refuse_renamed
 
 logger = logging.getLogger("collect_demos")
 recipe_help.register()
@@ -60,11 +61,12 @@ def make_progress(env_cfgs: list[EnvConfig], episodes: int):
 @hydra.main(config_path="configs", config_name="collect_demos", version_base=None)
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
-    check_sweep_output(cfg, "out")
+    refuse_renamed(cfg, "out", "out_dir")
+    check_sweep_output(cfg, "out_dir")  # -m: one store per job
     set_threads(cfg.threads)
     env_cfgs = make_env_configs(cfg)
     results = collect_demos(
-        cfg.out,
+        cfg.out_dir,
         env_cfgs,
         cfg.episodes,
         chunk_size=cfg.chunk_size,

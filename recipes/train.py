@@ -29,8 +29,8 @@ from tqdm import tqdm
 from recast_rl import recipe_help
 from recast_rl.checkpoint import load_training_state, save_checkpoint
 from recast_rl.data import DemoStore
-from recast_rl.envs.config import EnvConfig
-from recast_rl.envs.config_groups import selected_env_config
+from recast_rl.envs.config import EnvConfig, load_env_config
+from recast_rl.envs.config_groups import deprecated, selected_env_config
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.sweep import check_sweep_output
 from recast_rl.threads import set_threads
@@ -112,6 +112,29 @@ def eval_env_config(cfg: DictConfig) -> EnvConfig | None:
     return selected_env_config(cfg, cfg.eval.env_overrides, legacy_key="eval.env_overrides")
 
 
+def eval_env_configs(cfg: DictConfig) -> dict[str, EnvConfig]:
+    """The closed-loop eval envs ``{task: config}``: ``eval.tasks=[A,B]``, each ``envs/<name>.yaml`` with
+    ``eval.task_fields`` on top; ``eval.tasks=null``, the ``env`` node (:func:`eval_env_config`). Refused
+    when that names no env, and ``eval.task_fields`` without ``eval.tasks`` (never silently unused)."""
+    if cfg.eval.tasks is None:
+        require(not cfg.eval.task_fields, "eval.task_fields", OmegaConf.to_container(cfg.eval.task_fields),
+                "{} with eval.tasks=null (it sets the fields of the eval.tasks envs; the env node's are "
+                "env.FIELD=VALUE)")
+        env_cfg = eval_env_config(cfg)
+        require(env_cfg is not None, "eval.tasks", None,
+                "env config names, e.g. eval.tasks=[ButtonSequence,ButtonCount], or env=NAME (eval.every > 0 "
+                "rolls the policy out in them)")
+        return {env_cfg.name: env_cfg}
+    tasks = cfg.eval.tasks  # a str would be read letter by letter
+    require(isinstance(tasks, ListConfig) and len(tasks) > 0, "eval.tasks", tasks,
+            "a non-empty list of env config names, e.g. eval.tasks=[ButtonSequence,ButtonCount]")
+    fields = OmegaConf.to_container(cfg.eval.task_fields, resolve=True)
+    legacy = OmegaConf.to_container(cfg.eval.env_overrides, resolve=True)
+    if legacy:
+        deprecated(f"eval.env_overrides={legacy}", "eval.task_fields, the same fields: +eval.task_fields.FIELD=VALUE")
+    return {str(t): load_env_config(str(t), {**fields, **legacy}) for t in tasks}
+
+
 def configured_tasks(cfg: DictConfig) -> dict[str, str] | None:
     if cfg.tasks is not None:
         return {str(k): str(v) for k, v in OmegaConf.to_container(cfg.tasks, resolve=True).items()}
@@ -178,6 +201,8 @@ def main(cfg: DictConfig) -> None:
             "optim.betas", OmegaConf.to_container(betas) if isinstance(betas, ListConfig) else betas,
             "a list of two floats in [0, 1), e.g. [0.9, 0.95]")
     check_logger(cfg)
+    if cfg.eval.every:
+        eval_env_configs(cfg)  # the closed-loop eval envs, checked before anything is written
     check_sweep_output(cfg, "out_dir")  # -m: one out_dir per job
     set_threads(cfg.threads)
     info = init_distributed(cfg.device)
@@ -339,7 +364,8 @@ def main(cfg: DictConfig) -> None:
                 log.log_scalar("val/loss", val, step=step)
             logger.info("step %d: val loss %.4f (EMA)%s", step, val, " best" if is_best else "")
         if cfg.eval.every and info.is_main and step % cfg.eval.every == 0:
-            closed_loop(cfg, ema.module, log, step)
+            for task, rate in closed_loop(cfg, ema.module, log, step).items():
+                history.success.setdefault(task, []).append((step, rate))
         # every rank enters checkpoint() at the same steps (it gathers RNG states); only rank 0 writes
         if val_step:
             is_best = bool(gather_objects(info, is_best)[0])  # rank 0 validated
@@ -355,17 +381,19 @@ def main(cfg: DictConfig) -> None:
     close_distributed(info)
 
 
-def closed_loop(cfg: DictConfig, policy, log, step: int) -> None:
+def closed_loop(cfg: DictConfig, policy, log, step: int) -> dict[str, float]:
+    """The EMA policy's success rate in every closed-loop eval env (:func:`eval_env_configs`): ``{task: rate}``."""
     from recast_rl.train.closed_loop import closed_loop_success
 
-    env_cfg = eval_env_config(cfg)
-    if env_cfg is None:
-        raise ValueError("eval.every > 0 needs env= (the env config to roll the policy out in)")
-    result = closed_loop_success(env_cfg, policy, episodes=cfg.eval.episodes, seed=cfg.eval.seed)
-    logger.info("step %d: closed-loop success %.2f over %d episodes of %s", step, result["success_rate"],
-                cfg.eval.episodes, env_cfg.name)
-    if log is not None:
-        log.log_scalar("eval/success_rate", result["success_rate"], step=step)
+    rates = {}
+    for task, env_cfg in eval_env_configs(cfg).items():
+        result = closed_loop_success(env_cfg, policy, episodes=cfg.eval.episodes, seed=cfg.eval.seed)
+        rates[task] = result["success_rate"]
+        logger.info("step %d: closed-loop success %.2f over %d episodes of %s", step, result["success_rate"],
+                    cfg.eval.episodes, task)
+        if log is not None:
+            log.log_scalar(f"eval/success_rate/{task}", result["success_rate"], step=step)
+    return rates
 
 
 def run_label(cfg: DictConfig) -> str:

@@ -1,6 +1,6 @@
 # recipes/collect_demos.py: scripted-expert demos into one demo store (docs/data.md).
-#   python recipes/collect_demos.py env=ButtonSequence env.max_episode_steps=200 episodes=200 out=demos/buttons
-#   python recipes/collect_demos.py 'envs=[ButtonSequence,ButtonCount]' envs.ButtonCount.obs_mode=state episodes=100 out=demos/memory
+#   python recipes/collect_demos.py env=ButtonSequence env.max_episode_steps=200 episodes=200 out_dir=demos/buttons
+#   python recipes/collect_demos.py 'envs=[ButtonSequence,ButtonCount]' envs.ButtonCount.obs_mode=state episodes=100 out_dir=demos/memory
 defaults:
   - env: null          # one env config (envs/NAME.yaml): env=A env.FIELD=VALUE (env=[A,B] is the deprecated envs=[A,B])
   - envs: []           # several, one task each in the store: envs=[A,B] envs.A.FIELD=VALUE
@@ -8,7 +8,8 @@ defaults:
   - override hydra/job_logging: stdout   # log to the terminal only (no collect_demos.log in the cwd)
 
 episodes: 10           # stored episodes per env (a rerun resumes until this many are stored)
-out: ???               # store directory; an existing store is resumed (same H and schema)
+out_dir: ???           # store directory; an existing store is resumed (same H and schema)
+out: null              # the old name of out_dir: refused with a message
 chunk_size: null       # H of the stored action chunks; null: the env configs' chunk_size (must agree)
 obs_mode: null         # override the env configs' obs_mode (state | rgb | rgb+state); images are stored only with rgb
 keep_failures: false   # also store failed episodes (episode_success=False)

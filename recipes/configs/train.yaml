@@ -54,11 +54,13 @@ val_batches: 4         # validation batches of batch_size windows
 checkpoint_every: 200  # last-checkpoint interval (steps); also written at the end
 logger: csv            # csv | tensorboard | wandb | null
 progress: true         # tqdm bar
-eval:                  # optional closed-loop evaluation of the EMA policy in `env` (slow: real sim)
-  every: 0             # steps; 0: off
+eval:                  # optional closed-loop evaluation of the EMA policy (slow: real sim); the success rate per
+  every: 0             #   task goes into curves.json (learning curves). steps; 0: off
+  tasks: null          # env config names evaluated, e.g. [ButtonSequence,ButtonCount]; null: the env node (env=NAME)
+  task_fields: {}      # EnvConfig fields for every eval.tasks env, e.g. +eval.task_fields.obs_mode=state (tasks null: env.FIELD=VALUE)
   episodes: 4
   seed: 10000
-  env_overrides: {}    # deprecated (a FutureWarning): set the env's fields directly, e.g. env.obs_mode=state
+  env_overrides: {}    # deprecated (a FutureWarning): env.FIELD=VALUE (tasks null) or eval.task_fields (eval.tasks)
 log_level: INFO
 
 hydra:

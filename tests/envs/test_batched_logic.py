@@ -98,12 +98,12 @@ def test_specs_are_batched(batched_env):
     assert env.batch_size == (N,)
     td = env.reset()
     assert td.get(keys.PROPRIO).shape == (N, 5) and td.get(keys.TASK_STATE).shape == (N, 1)
-    assert td.get(keys.eval_flag_key("is_moved")).shape == (N, 1)
+    assert td.get(keys.eval_info_key("is_moved")).shape == (N, 1)
     assert env.eval_integers == ("moves",)
-    moves = td.get(keys.eval_flag_key("moves"))
+    moves = td.get(keys.eval_info_key("moves"))
     assert moves.dtype == torch.int64 and moves.shape == (N, 1)
-    assert env.observation_spec[keys.eval_flag_key("moves")].dtype == torch.int64
-    assert keys.eval_flag_key("elapsed_steps") not in env.observation_spec.keys(True)
+    assert env.observation_spec[keys.eval_info_key("moves")].dtype == torch.int64
+    assert keys.eval_info_key("elapsed_steps") not in env.observation_spec.keys(True)
     assert td[keys.INSTRUCTION] == [""] * N
 
 
@@ -131,27 +131,28 @@ def test_done_mid_chunk_freezes_that_env_while_others_finish(batched_env):
     assert sim.elapsed.tolist() == [2, 4, 4]
     assert out.get(keys.PROPRIO)[:, 0].tolist() == pytest.approx([1.0, 0.4, 0.4])
     assert out.get(keys.SUCCESS).squeeze(-1).tolist() == [True, False, False]
-    assert out.get(keys.eval_flag_key("moves")).squeeze(-1).tolist() == [2, 4, 4]  # env 0's value at its done
+    assert out.get(keys.eval_info_key("moves")).squeeze(-1).tolist() == [2, 4, 4]  # env 0's value at its done
+
+
+def _one_chunk(env, counter: StepCounter, env0: float, others: float):
+    """One chunk of 4 steps through ``counter`` + ChunkedActions: env 0 acts ``env0``, the others ``others``."""
+    chunked = TransformedEnv(env, Compose(counter, ChunkedActions()))
+    td = chunked.reset()
+    chunk = torch.full((N, 4, 2), others)
+    chunk[0] = env0
+    return chunked.step(td.set(keys.ACTION, chunk))["next"]
 
 
 def test_torchrl_step_counter_counts_masked_steps(batched_env):
     """Why ChunkStepCounter exists: torchrl's StepCounter adds the steps an env was masked out of."""
     env, _ = batched_env
-    chunked = TransformedEnv(env, Compose(StepCounter(max_steps=100), ChunkedActions()))
-    td = chunked.reset()
-    chunk = torch.full((N, 4, 2), 0.1)
-    chunk[0] = 0.5
-    out = chunked.step(td.set(keys.ACTION, chunk))["next"]
+    out = _one_chunk(env, StepCounter(max_steps=100), 0.5, 0.1)
     assert out.get(keys.STEP_COUNT).squeeze(-1).tolist() == [4, 4, 4]
 
 
 def test_truncation_of_one_env_survives_masked_steps(batched_env):
     env, _ = batched_env
-    chunked = TransformedEnv(env, Compose(ChunkStepCounter(max_steps=3), ChunkedActions()))
-    td = chunked.reset()
-    chunk = torch.full((N, 4, 2), 0.0)
-    chunk[0] = 0.5  # env 0 succeeds at step 2; envs 1 and 2 truncate at step 3
-    out = chunked.step(td.set(keys.ACTION, chunk))["next"]
+    out = _one_chunk(env, ChunkStepCounter(max_steps=3), 0.5, 0.0)  # env 0 succeeds at step 2; 1 and 2 truncate at 3
     assert out.get(keys.STEP_COUNT).squeeze(-1).tolist() == [2, 3, 3]
     assert out.get(keys.DONE).squeeze(-1).tolist() == [True, True, True]
     assert out.get(keys.TRUNCATED).squeeze(-1).tolist() == [False, True, True]
@@ -161,10 +162,6 @@ def test_truncation_of_one_env_survives_masked_steps(batched_env):
 def test_masked_steps_earn_no_reward(batched_env):
     """Env 0 succeeds (reward 1) at step 2; the two steps it is masked out of add nothing."""
     env, _ = batched_env
-    chunked = TransformedEnv(env, Compose(ChunkStepCounter(max_steps=100), ChunkedActions()))
-    td = chunked.reset()
-    chunk = torch.full((N, 4, 2), 0.1)
-    chunk[0] = 0.5
-    rewards = chunked.step(td.set(keys.ACTION, chunk))["next"].get(keys.REWARD)  # [N, 4, 1] stacked
+    rewards = _one_chunk(env, ChunkStepCounter(max_steps=100), 0.5, 0.1).get(keys.REWARD)  # [N, 4, 1] stacked
     assert rewards[0].squeeze(-1).tolist() == [0.0, 1.0, 0.0, 0.0]
     assert rewards[1:].abs().sum() == 0

@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 
 from recast_rl.envs.config import available_env_configs, load_env_config
 from recast_rl.envs.config_groups import composed_env_configs, selected_env_config
-from tests.support.recipes import compose_recipe, load_recipe
+from tests.support.recipes import compose_recipe, load_recipe, run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -84,7 +84,7 @@ def test_the_old_spellings_still_work_with_a_future_warning():
     assert env == load_env_config("PushCube", {"obs_mode": "state"})
     with pytest.warns(FutureWarning, match=r"env=\[PushCube,PickCube\] is deprecated.*use envs=\[PushCube,PickCube\]"):
         configs = load_recipe("collect_demos").make_env_configs(compose_recipe("collect_demos", [
-            "env=[PushCube,PickCube]", "out=x"]))
+            "env=[PushCube,PickCube]", "out_dir=x"]))
     assert [c.name for c in configs] == ["PushCube", "PickCube"]
     assert configs[1] == load_env_config("PickCube")  # not PickCube's fields merged over PushCube's
 
@@ -93,11 +93,11 @@ def test_both_spellings_at_once_or_lost_fields_are_refused():
     with pytest.raises(ValueError, match=r"tasks=\['PickCube'\] is invalid: expected unset when "
                                          r"envs=\['PushCube'\] names the envs"):
         composed_env_configs(compose_recipe("evaluate", ["envs=[PushCube]", "tasks=[PickCube]"]), legacy_names="tasks")
-    cfg = compose_recipe("collect_demos", ["env=[PushCube,PickCube]", "env.max_episode_steps=80", "out=x"])
+    cfg = compose_recipe("collect_demos", ["env=[PushCube,PickCube]", "env.max_episode_steps=80", "out_dir=x"])
     with pytest.raises(ValueError, match=r"expected one name when env fields are set \(\['env\.max_episode_steps=80'"
                                          r"\]\); for several envs use envs=\[PushCube,PickCube\]"):
         load_recipe("collect_demos").make_env_configs(cfg)
-    cfg = compose_recipe("collect_demos", ["env=PushCube", "envs=[PushCube]", "out=x"])
+    cfg = compose_recipe("collect_demos", ["env=PushCube", "envs=[PushCube]", "out_dir=x"])
     with pytest.raises(ValueError, match=r"env=\['PushCube'\] is invalid: expected env configs not also in envs"):
         load_recipe("collect_demos").make_env_configs(cfg)
     cfg = compose_recipe("state_interventions", ["checkpoint=c", "envs=[PushCube,PickCube]",
@@ -109,10 +109,46 @@ def test_both_spellings_at_once_or_lost_fields_are_refused():
 
 def test_collect_demos_takes_one_env_and_several():
     configs = load_recipe("collect_demos").make_env_configs(compose_recipe("collect_demos", [
-        "env=PushCube", "env.max_episode_steps=80", "envs=[PickCube]", "envs.PickCube.chunk_size=4", "out=x",
+        "env=PushCube", "env.max_episode_steps=80", "envs=[PickCube]", "envs.PickCube.chunk_size=4", "out_dir=x",
         "obs_mode=state"]))
     assert configs == [load_env_config("PushCube", {"max_episode_steps": 80, "obs_mode": "state"}),
                        load_env_config("PickCube", {"chunk_size": 4, "obs_mode": "state"})]
+
+
+def test_train_eval_tasks_are_env_configs_by_name_with_the_task_fields():
+    """``eval.tasks=[A,B]``: each env config by name with ``eval.task_fields``; null: the ``env`` node."""
+    train, base = load_recipe("train"), ["data=x", "out_dir=y", "env=PushCube", "env.max_episode_steps=80"]
+    cfg = compose_recipe("train", [*base, "eval.tasks=[ButtonSequence,ButtonCount]",
+                                   "+eval.task_fields.obs_mode=state"])
+    assert train.eval_env_configs(cfg) == {name: load_env_config(name, {"obs_mode": "state"})
+                                           for name in ("ButtonSequence", "ButtonCount")}
+    assert train.eval_env_configs(compose_recipe("train", base)) == {
+        "PushCube": load_env_config("PushCube", {"max_episode_steps": 80})}
+    with pytest.warns(FutureWarning, match=r"eval\.env_overrides=\{'max_episode_steps': 40\} is deprecated.*"
+                                           r"use eval\.task_fields, the same fields: \+eval\.task_fields\.FIELD=VALUE"):
+        legacy = train.eval_env_configs(compose_recipe("train", [
+            *base, "eval.tasks=[ButtonCount]", "+eval.task_fields.obs_mode=state",
+            "+eval.env_overrides.max_episode_steps=40"]))
+    assert legacy == {"ButtonCount": load_env_config("ButtonCount", {"obs_mode": "state", "max_episode_steps": 40})}
+
+
+def test_train_refuses_a_bad_eval_task_before_anything_is_written(tmp_path):
+    train, base = load_recipe("train"), ["data=x", "out_dir=y"]
+    with pytest.raises(FileNotFoundError, match=r"env config 'Nope' not found at .*Nope\.yaml; available: "
+                                                r"\['ButtonCount'"):
+        train.eval_env_configs(compose_recipe("train", [*base, "eval.tasks=[ButtonCount,Nope]"]))
+    with pytest.raises(ValueError, match=r"eval\.tasks='ButtonCount' is invalid: expected a non-empty list of env "
+                                         r"config names, e\.g\. eval\.tasks=\[ButtonSequence,ButtonCount\]"):
+        train.eval_env_configs(compose_recipe("train", [*base, "eval.tasks=ButtonCount"]))  # not letter by letter
+    with pytest.raises(ValueError, match=r"eval\.tasks=None is invalid: expected env config names.*or env=NAME"):
+        train.eval_env_configs(compose_recipe("train", base))  # neither eval.tasks nor env
+    with pytest.raises(ValueError, match=r"eval\.task_fields=\{'obs_mode': 'state'\} is invalid: expected \{\} with "
+                                         r"eval\.tasks=null .*env\.FIELD=VALUE"):
+        train.eval_env_configs(compose_recipe("train", [*base, "env=PushCube", "+eval.task_fields.obs_mode=state"]))
+    with pytest.raises(FileNotFoundError, match=r"env config 'Nope' not found"):  # at launch: no store read yet
+        run_recipe("train", [f"data={tmp_path / 'store'}", f"out_dir={tmp_path / 'run'}", "eval.every=2",
+                             "eval.tasks=[Nope]"])
+    assert not (tmp_path / "run").exists()
 
 
 def test_train_help_shows_the_recipe_its_options_and_the_env_configs():

@@ -12,9 +12,13 @@ from recast_rl.sweep import swept_keys
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _train(cwd: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(ROOT / "recipes" / "train.py"), *args], cwd=cwd, capture_output=True,
+def _launch(recipe: str, cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), *args], cwd=cwd, capture_output=True,
                           env={**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}, text=True, timeout=180)
+
+
+def _train(cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    return _launch("train", cwd, *args)
 
 
 def _written(folder: Path) -> list[str]:
@@ -43,3 +47,16 @@ def test_a_sweep_whose_out_dir_interpolates_the_seed_passes_the_check(tmp_path):
     assert done.returncode != 0 and "-m sweep" not in done.stderr
     assert "StoreNotFoundError" in done.stderr and f"no demo store at {tmp_path / 'store'}" in done.stderr
     assert _written(tmp_path) == ["multirun.yaml"]
+
+
+def test_collect_demos_sweeps_check_out_dir_and_the_old_out_is_refused_by_its_new_name(tmp_path):
+    """``out`` (null, kept only to name ``out_dir=`` in its refusal) is not the folder the sweep check reads."""
+    store, old, new = tmp_path / "store", tmp_path / "old", tmp_path / "new"
+    old.mkdir(), new.mkdir()
+    done = _launch("collect_demos", old, "-m", "seed=0,1", "env=PushCube", f"out={store}")
+    assert done.returncode != 0 and "-m sweep" not in done.stderr
+    assert f"out='{store}' is no longer an option: it was renamed out_dir=" in done.stderr
+    done = _launch("collect_demos", new, "-m", "seed=0,1", "env=PushCube", f"out_dir={store}")
+    assert done.returncode != 0
+    assert f"out_dir='{store}' is the same folder for every job of this -m sweep over ['seed']" in done.stderr
+    assert not store.exists() and _written(old) == _written(new) == ["multirun.yaml"]

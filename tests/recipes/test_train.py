@@ -39,7 +39,7 @@ TINY = ["policy=tiny", "batch_size=2", "val_fraction=0.34", "schedule.warmup_ste
 @pytest.fixture(scope="session")
 def button_store(tmp_path_factory) -> Path:
     """Two tasks in one store (state obs, H=8): 4 one-press ButtonSequence and 3 one-press ButtonCount demos."""
-    from recast_rl.data.collect import collect_demos  # here: DDP workers import this module without the sim
+    from recast_rl.collect import collect_demos  # here: DDP workers import this module without the sim
     from recast_rl.envs.config import load_env_config
 
     path = tmp_path_factory.mktemp("train") / "store"
@@ -319,9 +319,10 @@ def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_
                  "~env.task_kwargs.program_distribution", "+env.task_kwargs.sequence=[orange]"]
     _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
           "eval.every=2", "eval.episodes=2", *overrides])
-    with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate.csv") as f:
+    with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate" / "ButtonSequence.csv") as f:
         rows = list(csv.reader(f))
     assert len(rows) == 1 and rows[0][0] == "2" and float(rows[0][1]) in (0.0, 0.5, 1.0)
+    assert LossHistory.load(out).success == {"ButtonSequence": [(2, float(rows[0][1]))]}  # the learning curve
 
 
 def test_ema_ramps_its_decay_and_copies_buffers():
