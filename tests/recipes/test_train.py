@@ -313,10 +313,14 @@ def test_the_env_config_node_is_recorded_with_its_field_overrides(button_store, 
 
 
 @pytest.mark.slow
-def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_path):
+@pytest.mark.parametrize("overrides", [
+    ["env.obs_mode=state", "env.max_episode_steps=40",  # eval.tasks null: the env node's fields: one press
+     "~env.task_kwargs.program_distribution", "+env.task_kwargs.sequence=[orange]"],
+    ["eval.tasks=[ButtonSequence]", "+eval.task_fields.obs_mode=state", "+eval.task_fields.max_episode_steps=40",
+     "+eval.task_fields.task_kwargs={sequence: [orange]}"],  # each eval.tasks env by name, with task_fields
+], ids=["env_node", "eval_tasks"])
+def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_path, overrides):
     out = tmp_path / "run"
-    overrides = ["env.obs_mode=state", "env.max_episode_steps=40",  # env fields, the Hydra way: one press
-                 "~env.task_kwargs.program_distribution", "+env.task_kwargs.sequence=[orange]"]
     _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
           "eval.every=2", "eval.episodes=2", *overrides])
     with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate" / "ButtonSequence.csv") as f:
