@@ -1,7 +1,7 @@
 """Roll out a checkpoint on the SO-101 (simulated or real) as in the paper's 20-trial protocol.
 
     python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/b         # sim, 20 trials
-    python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/b1 env=envs/SO101ButtonSequence-T1.yaml
+    python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/b1 env.max_episode_steps=400
     python recipes/so101_rollout.py checkpoint=ckpt/buttons out_dir=rollouts/real backend=lerobot \\
         '+backend_kwargs={port: /dev/ttyACM0, robot_id: so101, cameras: {wrist: {index_or_path: 0}}}' \\
         instruction="press the red button" max_episode_steps=600 max_relative_target=10 watchdog_s=0.5
@@ -42,8 +42,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Resize, TransformedEnv
 
-from recast_rl import keys
-from recast_rl.envs.config import SO101_REAL, SO101_SIM, EnvConfig, load_env_config
+from recast_rl import keys, recipe_help
+from recast_rl.envs.config import SO101_REAL, SO101_SIM, EnvConfig
+from recast_rl.envs.config_groups import selected_env_config, selected_env_name
 from recast_rl.envs.so101.recorder import StepRecorder
 from recast_rl.evaluation.trials import (
     ReadyFn,
@@ -54,9 +55,12 @@ from recast_rl.evaluation.trials import (
     run_trial,
     sim_success,
 )
+from recast_rl.sweep import check_sweep_output
 from recast_rl.validation import refuse_renamed
 
 logger = logging.getLogger("so101_rollout")
+recipe_help.register()
+
 
 def safety_options(cfg: DictConfig) -> dict[str, Any]:
     """SO101Env's safety options from the recipe config (the same for the simulator and the real arm)."""
@@ -123,25 +127,26 @@ def hardware_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvCon
 
 
 def sim_env_config(cfg: DictConfig, policy: TensorDictModuleBase) -> EnvConfig:
-    """The env config of a sim rollout, ``cfg.env`` (``envs/<name>.yaml`` or a YAML path), checked:
+    """The env config of a sim rollout, ``cfg.env`` (``env=NAME``, ``env.FIELD=VALUE``), checked:
     backend ``so101_sim``, the policy's chunk size, and no sim task options given elsewhere."""
     from recast_rl.envs.factory import require_policy_chunk_size
 
+    name = selected_env_name()
     if cfg.backend_kwargs:
         raise ValueError(
             f"backend_kwargs={OmegaConf.to_container(cfg.backend_kwargs)} given with backend=sim; the simulated "
-            f"task is built from the env config env={cfg.env!r}: set task options in that config's task_kwargs "
-            "(or point env= at a variant of it); backend_kwargs is for backend=lerobot"
+            f"task is built from the env config env={name}: set task options in that config's task_kwargs "
+            "(env.task_kwargs.KEY=VALUE, or env= another config); backend_kwargs is for backend=lerobot"
         )
     if cfg.instruction:
         raise ValueError(
             f"instruction={cfg.instruction!r} given with backend=sim; the fallback instruction is the env "
-            f"config's instructions[0] (env={cfg.env!r}) and the SO-101 tasks write their own"
+            f"config's instructions[0] (env={name}) and the SO-101 tasks write their own"
         )
-    env_cfg = load_env_config(str(cfg.env))
+    env_cfg = selected_env_config(cfg)
     if env_cfg.backend != SO101_SIM:
         raise ValueError(
-            f"env={cfg.env!r} has backend={env_cfg.backend!r}; backend=sim rolls out on SO101Env and needs an "
+            f"env={name} has backend={env_cfg.backend!r}; backend=sim rolls out on SO101Env and needs an "
             f"env config with backend {SO101_SIM!r} (e.g. env=SO101ButtonSequence)"
         )
     require_policy_chunk_size(env_cfg, policy)
@@ -284,6 +289,7 @@ def run_trials(
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
     refuse_renamed(cfg, "out", "out_dir")
+    check_sweep_output(cfg, "out_dir")  # -m: one trial log per job
     from tqdm import tqdm
 
     from recast_rl.checkpoint import load_policy

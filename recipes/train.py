@@ -2,6 +2,7 @@
 
     python recipes/train.py data=demos/buttons env=ButtonSequence policy=small memory=shared out_dir=outputs/runs/shared
     python recipes/train.py data=demos/buttons env=ButtonSequence memory=none recipe=memory out_dir=outputs/runs/base
+    python recipes/train.py ... env=ButtonSequence env.obs_mode=state eval.every=100  # closed-loop eval, state obs
     python recipes/train.py ... out_dir=outputs/runs/shared resume=true           # continue a killed run
     torchrun --nproc_per_node=2 recipes/train.py data=... device=cuda     # DistributedDataParallel
 
@@ -25,9 +26,13 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
+from recast_rl import recipe_help
 from recast_rl.checkpoint import load_training_state, save_checkpoint
 from recast_rl.data import DemoStore
+from recast_rl.envs.config import EnvConfig, load_env_config
+from recast_rl.envs.config_groups import deprecated, selected_env_config
 from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.sweep import check_sweep_output
 from recast_rl.threads import set_threads
 from recast_rl.train.curves import LossHistory, plot_curves
 from recast_rl.train.distributed import (
@@ -56,6 +61,7 @@ from recast_rl.train.setup import (
 from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger("train")
+recipe_help.register()
 
 #: config entries a resumed run may change (everything else must equal the saved config)
 RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval", "threads")
@@ -101,10 +107,39 @@ def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo):
     return get_logger(cfg.logger, logger_name=str(run.root / "logs"), experiment_name="train", **kwargs)
 
 
+def eval_env_config(cfg: DictConfig) -> EnvConfig | None:
+    """The env config ``env=NAME`` (and ``env.FIELD=VALUE``) composed, validated; None without ``env``."""
+    return selected_env_config(cfg, cfg.eval.env_overrides, legacy_key="eval.env_overrides")
+
+
+def eval_env_configs(cfg: DictConfig) -> dict[str, EnvConfig]:
+    """The closed-loop eval envs ``{task: config}``: ``eval.tasks=[A,B]``, each ``envs/<name>.yaml`` with
+    ``eval.task_fields`` on top; ``eval.tasks=null``, the ``env`` node (:func:`eval_env_config`). Refused
+    when that names no env, and ``eval.task_fields`` without ``eval.tasks`` (never silently unused)."""
+    if cfg.eval.tasks is None:
+        require(not cfg.eval.task_fields, "eval.task_fields", OmegaConf.to_container(cfg.eval.task_fields),
+                "{} with eval.tasks=null (it sets the fields of the eval.tasks envs; the env node's are "
+                "env.FIELD=VALUE)")
+        env_cfg = eval_env_config(cfg)
+        require(env_cfg is not None, "eval.tasks", None,
+                "env config names, e.g. eval.tasks=[ButtonSequence,ButtonCount], or env=NAME (eval.every > 0 "
+                "rolls the policy out in them)")
+        return {env_cfg.name: env_cfg}
+    tasks = cfg.eval.tasks  # a str would be read letter by letter
+    require(isinstance(tasks, ListConfig) and len(tasks) > 0, "eval.tasks", tasks,
+            "a non-empty list of env config names, e.g. eval.tasks=[ButtonSequence,ButtonCount]")
+    fields = OmegaConf.to_container(cfg.eval.task_fields, resolve=True)
+    legacy = OmegaConf.to_container(cfg.eval.env_overrides, resolve=True)
+    if legacy:
+        deprecated(f"eval.env_overrides={legacy}", "eval.task_fields, the same fields: +eval.task_fields.FIELD=VALUE")
+    return {str(t): load_env_config(str(t), {**fields, **legacy}) for t in tasks}
+
+
 def configured_tasks(cfg: DictConfig) -> dict[str, str] | None:
     if cfg.tasks is not None:
         return {str(k): str(v) for k, v in OmegaConf.to_container(cfg.tasks, resolve=True).items()}
-    return {str(cfg.env): str(cfg.env)} if cfg.env is not None else None
+    env_cfg = eval_env_config(cfg)  # checked here, before anything is written
+    return {env_cfg.name: env_cfg.name} if env_cfg is not None else None
 
 
 def check_run_dir(cfg: DictConfig, run: RunDir, config: dict) -> None:
@@ -166,6 +201,9 @@ def main(cfg: DictConfig) -> None:
             "optim.betas", OmegaConf.to_container(betas) if isinstance(betas, ListConfig) else betas,
             "a list of two floats in [0, 1), e.g. [0.9, 0.95]")
     check_logger(cfg)
+    if cfg.eval.every:
+        eval_env_configs(cfg)  # the closed-loop eval envs, checked before anything is written
+    check_sweep_output(cfg, "out_dir")  # -m: one out_dir per job
     set_threads(cfg.threads)
     info = init_distributed(cfg.device)
     logging.basicConfig(level=cfg.log_level if info.is_main else logging.WARNING, force=True,
@@ -344,18 +382,13 @@ def main(cfg: DictConfig) -> None:
 
 
 def closed_loop(cfg: DictConfig, policy, log, step: int) -> dict[str, float]:
-    """The EMA policy's success rate in every ``eval.tasks`` env (``[env]`` when null): ``{task: rate}``."""
-    from recast_rl.envs.config import load_env_config
+    """The EMA policy's success rate in every closed-loop eval env (:func:`eval_env_configs`): ``{task: rate}``."""
     from recast_rl.train.closed_loop import closed_loop_success
 
-    tasks = list(cfg.eval.tasks) if cfg.eval.tasks is not None else [cfg.env]
-    if tasks == [None]:
-        raise ValueError("eval.every > 0 needs env= or eval.tasks= (the env configs to roll the policy out in)")
     rates = {}
-    for task in tasks:
-        env_cfg = load_env_config(task, OmegaConf.to_container(cfg.eval.env_overrides, resolve=True))
+    for task, env_cfg in eval_env_configs(cfg).items():
         result = closed_loop_success(env_cfg, policy, episodes=cfg.eval.episodes, seed=cfg.eval.seed)
-        rates[str(task)] = result["success_rate"]
+        rates[task] = result["success_rate"]
         logger.info("step %d: closed-loop success %.2f over %d episodes of %s", step, result["success_rate"],
                     cfg.eval.episodes, task)
         if log is not None:

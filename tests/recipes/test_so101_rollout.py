@@ -17,7 +17,6 @@ from tests.support.so101 import (
     rollout_config,
     rollout_recipe,
     save_tiny_checkpoint,
-    so101_env_yaml,
 )
 
 
@@ -47,11 +46,9 @@ def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(che
     from recast_rl.envs.tasks.programs import ProgramDistribution
 
     recipe = rollout_recipe()
-    env_yaml = so101_env_yaml(
-        tmp_path / "SO101ButtonSequence-L2.yaml", STATE_ONLY, program_distribution={"lengths": [2], "exclude": ["T1"]}
-    )
+    two = {"program_distribution": {"lengths": [2], "exclude": ["T1"]}}
     policy = load_policy(checkpoint)
-    cfg = rollout_config(tmp_path, checkpoint, env_yaml, record_lerobot=True, max_relative_target=3.0)
+    cfg = rollout_config(tmp_path, checkpoint, STATE_ONLY, two, record_lerobot=True, max_relative_target=3.0)
     env = recipe.make_rollout_env(cfg, policy)
     try:
         recorder = env.base_env.backend
@@ -68,7 +65,7 @@ def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(che
             assert task.program_length.tolist() == [2]
     finally:
         env.close()
-    env = recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, env_yaml, max_episode_steps=8), policy)
+    env = recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, STATE_ONLY, two, max_episode_steps=8), policy)
     try:
         assert isinstance(env.base_env.backend, SO101SimBackend) and env.transform[0].max_steps == 8
     finally:
@@ -85,7 +82,7 @@ def test_sim_rollout_refuses_what_would_run_another_task(checkpoint, tmp_path):
     with pytest.raises(ValueError, match=r"policy chunk_size=4 differs"):
         recipe.run_trials(rollout_config(tmp_path, checkpoint, "SO101ButtonSequence"), policy)
     assert not (tmp_path / "out").exists()  # refused before the trial log is started: out_dir= stays reusable
-    with pytest.raises(ValueError, match=r"env='ButtonSequence' has backend='physx_cpu'.*'so101_sim'"):
+    with pytest.raises(ValueError, match=r"env=ButtonSequence has backend='physx_cpu'.*'so101_sim'"):
         recipe.make_rollout_env(rollout_config(tmp_path, checkpoint, "ButtonSequence"), policy)
     t1 = {"task_kwargs": {"sequence": "T1"}}  # the old way to pick the task: now the env config's job
     with pytest.raises(

@@ -303,11 +303,26 @@ def test_checkpoint_json_is_plain(button_store, tmp_path):
     assert meta["extra"]["best_val"] is None and not RunDir(out).best.exists()
 
 
-@pytest.mark.slow
-def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_path):
+def test_the_env_config_node_is_recorded_with_its_field_overrides(button_store, tmp_path):
+    """``env=NAME env.FIELD=VALUE`` (issue 15 item 1): the run's config holds the composed env config."""
     out = tmp_path / "run"
-    overrides = ["+eval.env_overrides.obs_mode=state", "+eval.env_overrides.max_episode_steps=40",
-                 "+eval.env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}"]
+    _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
+          "env.max_episode_steps=80"])
+    saved = RunDir(out).read_config()["env"]
+    assert saved["task_id"] == "ButtonSequence-v1" and saved["max_episode_steps"] == 80
+    assert read_checkpoint_metadata(RunDir(out).last)["extra"]["tasks"] == {
+        "ButtonSequence": {"task_id": 0, "group": "ButtonSequence"}}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("overrides", [
+    ["env.obs_mode=state", "env.max_episode_steps=40",  # eval.tasks null: the env node's fields: one press
+     "~env.task_kwargs.program_distribution", "+env.task_kwargs.sequence=[orange]"],
+    ["eval.tasks=[ButtonSequence]", "+eval.task_fields.obs_mode=state", "+eval.task_fields.max_episode_steps=40",
+     "+eval.task_fields.task_kwargs={sequence: [orange]}"],  # each eval.tasks env by name, with task_fields
+], ids=["env_node", "eval_tasks"])
+def test_closed_loop_eval_rolls_the_ema_policy_out_in_the_env(button_store, tmp_path, overrides):
+    out = tmp_path / "run"
     _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
           "eval.every=2", "eval.episodes=2", *overrides])
     with open(out / "logs" / "train" / "scalars" / "eval" / "success_rate" / "ButtonSequence.csv") as f:

@@ -6,12 +6,11 @@ from pathlib import Path
 
 import torch
 import yaml
-from omegaconf import OmegaConf
+from omegaconf import open_dict
 
-from tests.support.recipes import load_recipe
+from tests.support.recipes import compose_recipe, load_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = ROOT / "recipes" / "configs" / "so101_rollout.yaml"
 MAX_STEPS = 12  # env steps per trial: 3 policy calls of H=4 (tiny preset)
 #: the shipped SO-101 demo config, resized for the tiny policy: H=4 (its task's hold too), state only, 12 steps
 STATE_ONLY = {"obs_mode": "state", "chunk_size": 4, "max_episode_steps": MAX_STEPS, "camera_size": [32, 32]}
@@ -33,13 +32,24 @@ def so101_env_yaml(path: Path, fields: dict, **task_kwargs) -> Path:
     return path
 
 
-def rollout_config(tmp_path: Path, checkpoint: Path, env: Path | str | dict, **overrides):
-    """The recipe's config; ``env`` a YAML path or name, or the fields of a SO101ButtonSequence variant."""
-    if isinstance(env, dict):
-        env = so101_env_yaml(tmp_path / "envs" / "SO101ButtonSequence-test.yaml", env)
-    cfg = OmegaConf.load(CONFIG)
-    cfg.merge_with({"checkpoint": str(checkpoint), "out_dir": str(tmp_path / "out"), "trials": 2, "env": str(env)})
-    cfg.merge_with(overrides)
+def so101_env_overrides(fields: dict, **task_kwargs) -> list[str]:
+    """``env=SO101ButtonSequence`` with ``fields`` replaced and ``task_kwargs`` added to its task's, the
+    Hydra way (``env.FIELD=VALUE``)."""
+    data = yaml.safe_load((ROOT / "envs" / "SO101ButtonSequence.yaml").read_text())
+    fields = {**fields, "task_kwargs": {**data["task_kwargs"], **task_kwargs}}
+    flow = {k: yaml.safe_dump(v, default_flow_style=True, width=10_000).strip().removesuffix("\n...")
+            for k, v in fields.items()}
+    return ["env=SO101ButtonSequence", *(f"env.{k}={v}" for k, v in flow.items())]
+
+
+def rollout_config(tmp_path: Path, checkpoint: Path, env: str | dict, task_kwargs: dict | None = None, **overrides):
+    """The recipe's config, composed as ``hydra.main`` does; ``env`` an env config name, or the fields of a
+    SO101ButtonSequence variant (``env.FIELD=VALUE`` overrides, ``task_kwargs`` added to its task's)."""
+    env_args = [f"env={env}"] if isinstance(env, str) else so101_env_overrides(env, **(task_kwargs or {}))
+    cfg = compose_recipe("so101_rollout", [f"checkpoint={checkpoint}", f"out_dir={tmp_path / 'out'}", "trials=2",
+                                           *env_args])
+    with open_dict(cfg):
+        cfg.merge_with(overrides)
     return cfg
 
 
