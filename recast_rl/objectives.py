@@ -89,7 +89,8 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                                 generator=generator)  # [R, B, H, d_a]
             clean = targets[:, t]  # [B, H, d_a]
             actions_tau = flow.interpolate(clean, noise, tau)  # [R, B, H, d_a]
-            v, write_features = policy.velocity(windows[:, t], actions_tau, tau, state, context=contexts[t])
+            # the expert directly: the frame's context is already encoded (no windows[:, t] TensorDict)
+            v, write_features = policy.expert(actions_tau, tau, contexts[t], memory, state)
             generation_noise = None
             next_state = state
             if t < window - 1 and memory.has_state:
