@@ -108,11 +108,11 @@ class DiTBlock(nn.Module):
         hidden = int(config.mlp_ratio * width)
         self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, width))
 
-    def forward(self, x: Tensor, modulation: Tensor,
+    def forward(self, x: Tensor, shift: Tensor, scale: Tensor,
                 context_kv: tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
-        """x [S, L, D]; modulation [S, 2, D] (this block's rows of ``ActionExpert.modulations``: shift and
-        1 + scale); context_kv (keys, values [S, heads, Lk, hd], mask [S, Lk]) for a cross block."""
-        shift, scale = modulation[:, 0, None], modulation[:, 1, None]  # [S, 1, D] each
+        """x [S, L, D]; shift, scale [S, 1, D] (this block's adaLN shift and 1 + scale, from
+        ``ActionExpert.modulations``); context_kv (keys, values [S, heads, Lk, hd], mask [S, Lk]) for a
+        cross block."""
         h = torch.addcmul(shift, F.layer_norm(x, self.norm.normalized_shape, eps=self.norm.eps), scale)
         if self.cross:
             keys, values, mask = context_kv
@@ -197,7 +197,8 @@ class ActionExpert(nn.Module):
         n, width = self.config.num_slots, self.config.width
         if modulations is None:
             modulations = self.modulations(tau)
-        modulations = modulations.reshape(c * b, len(self.blocks), 2, width)  # [C·B, blocks, 2, D]
+        # shift and 1 + scale of every block, [C·B, 1, D] each, in block order
+        shift_scale = modulations.reshape(c * b, 2 * len(self.blocks), 1, width).unbind(1)
         actions = F.linear(noisy_actions, self.action_in.weight, self.action_in.bias) + self.action_pos  # [C, B, H, D]
         slots = self.slots.expand(c, b, n, width)  # [C, B, N, D]
         x = torch.cat([slots, actions], dim=2).reshape(c * b, n + horizon, width)  # [C·B, N+H, D]
@@ -207,10 +208,10 @@ class ActionExpert(nn.Module):
         for site in range(self.num_sites):
             cross, self_block = self.blocks[2 * site], self.blocks[2 * site + 1]
             kv = (_repeat_evals(context.keys[site], c), _repeat_evals(context.values[site], c), mask)
-            x = cross(x, modulations[:, 2 * site], kv)
+            x = cross(x, *shift_scale[4 * site:4 * site + 2], kv)
             slots_read = memory.read(x[:, :n].reshape(c, b, n, width), fields, site)  # [C, B, N, D]
             x = torch.cat([slots_read.reshape(c * b, n, width), x[:, n:]], dim=1)
-            x = self_block(x, modulations[:, 2 * site + 1])
+            x = self_block(x, *shift_scale[4 * site + 2:4 * site + 4])
             write_features.append(x[:, :n].reshape(c, b, n, width))
         out_norm = F.layer_norm(x[:, n:], self.out_norm.normalized_shape, self.out_norm.weight, self.out_norm.bias,
                                 self.out_norm.eps)

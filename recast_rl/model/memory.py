@@ -9,7 +9,7 @@
 
 All three share one interface::
 
-    read(h [*C, B, N, D], state, site) -> h~ [*C, B, N, D]
+    read(h [*C, B, N, D], state (or its fields, state_fields(state)), site) -> h~ [*C, B, N, D]
     update(state, write_features [C, J, B, N, D], tau [C, B]) -> next state
     initial_state(batch_size) -> TensorDict [B]     reset(state, mask [B]) -> TensorDict [B]
 
