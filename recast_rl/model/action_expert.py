@@ -67,7 +67,7 @@ class Attention(nn.Module):
     def project_kv(self, source: Tensor) -> tuple[Tensor, Tensor]:
         """[B, L, D_kv] -> keys, values [B, heads, L, head_dim]."""
         b, length, _ = source.shape
-        kv = self.kv(source).view(b, length, 2, self.num_heads, self.head_dim)
+        kv = F.linear(source, self.kv.weight, self.kv.bias).view(b, length, 2, self.num_heads, self.head_dim)
         return kv[:, :, 0].transpose(1, 2), kv[:, :, 1].transpose(1, 2)
 
     def forward(self, x: Tensor, keys: Tensor, values: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -76,14 +76,6 @@ class Attention(nn.Module):
         q = F.linear(x, self.q.weight, self.q.bias).view(s, length, self.num_heads, self.head_dim).transpose(1, 2)
         attn_mask = None if mask is None else mask[:, None, None, :]  # [S, 1, 1, Lk]
         return self._attend(q, keys, values, attn_mask)
-
-    def self_attention(self, x: Tensor) -> Tensor:
-        """Attention of x [S, L, D] over itself, its q, k and v from one GEMM: -> [S, L, D]."""
-        s, length, _ = x.shape
-        weight = torch.cat([self.q.weight, self.kv.weight])  # [3D, D]: rows q | k | v
-        bias = torch.cat([self.q.bias, self.kv.bias])
-        qkv = F.linear(x, weight, bias).view(s, length, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
-        return self._attend(qkv[0], qkv[1], qkv[2], None)  # q, k, v [S, heads, L, hd]
 
     def _attend(self, q: Tensor, keys: Tensor, values: Tensor, attn_mask: Tensor | None) -> Tensor:
         """q [S, heads, Lq, hd] -> the output projection of the attended values [S, Lq, D]."""
@@ -118,7 +110,7 @@ class DiTBlock(nn.Module):
             keys, values, mask = context_kv
             x = x + self.attn(h, keys, values, mask)
         else:
-            x = x + self.attn.self_attention(h)
+            x = x + self.attn(h, *self.attn.project_kv(h))
         up, act, down = self.mlp
         hidden = F.layer_norm(x, self.mlp_norm.normalized_shape, self.mlp_norm.weight, self.mlp_norm.bias,
                               self.mlp_norm.eps)
@@ -166,14 +158,15 @@ class ActionExpert(nn.Module):
     def modulations(self, tau: Tensor) -> Tensor:
         """Every block's adaLN shift and 1 + scale for flow times tau [*S] -> [*S, num_blocks, 2, D].
 
-        The τ embedding's MLP runs once and all blocks' modulation layers as one GEMM (their weights
-        stacked), instead of once per block.
+        The Euler sampler calls this once for all K flow times. The blocks' modulation layers stay
+        separate GEMMs: concatenating their weights would copy them at every call and, with a graph,
+        keep the copy for backward (at the paper width ~75 MB per forward).
         """
         embedding = timestep_embedding(tau, self.config.time_embed_dim)  # [*S, E], float32
         cond = self.time_mlp(embedding.to(self.slots.dtype))  # [*S, D]
-        weight = torch.cat([block.modulation.weight for block in self.blocks])  # [num_blocks·2D, D]
-        bias = torch.cat([block.modulation.bias for block in self.blocks])
-        shift_scale = F.linear(cond, weight, bias).unflatten(-1, (len(self.blocks), 2, self.config.width))
+        shift_scale = torch.stack([F.linear(cond, block.modulation.weight, block.modulation.bias)
+                                   for block in self.blocks], dim=-2)  # [*S, num_blocks, 2D]
+        shift_scale = shift_scale.unflatten(-1, (2, self.config.width))  # [*S, num_blocks, 2, D]
         return shift_scale + self._one_plus_scale.to(shift_scale.dtype)  # [*S, num_blocks, 2, D]
 
     @property
