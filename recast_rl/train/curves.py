@@ -77,12 +77,7 @@ def plot_curves(runs: Sequence[tuple[str, LossHistory]], out: str | Path, *, tit
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def plot_success_curves(runs: Sequence[tuple[str, LossHistory]], out: str | Path, *, title: str = "") -> Path:
@@ -111,6 +106,13 @@ def plot_success_curves(runs: Sequence[tuple[str, LossHistory]], out: str | Path
     axes[0][-1].legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
+    return _save(fig, out)
+
+
+def _save(fig, out: str | Path) -> Path:
+    """Lay out, write ``out`` (PNG, parents created) and close ``fig``."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
