@@ -277,11 +277,11 @@ def evaluate(stages: Stages, cfg: DictConfig, training_set: str, runs: dict[str,
         jobs.append((f"evaluate {training_set} ({group})", "evaluate.py", [
             f"++policies={yaml_flow(policies)}", f"tasks=[{','.join(tasks)}]",
             *overrides_for_envs(cfg, tasks, privileged), f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
-            f"num_workers={cfg.num_workers}", f"conditions=[{','.join(conditions)}]",
+            f"processes={cfg.processes}", f"num_workers={cfg.num_workers}", f"conditions=[{','.join(conditions)}]",
             f"probe={str(cfg.probe and group == 'plain').lower()}", f"videos={cfg.videos if group != 'reset' else 0}",
             f"threads={cfg.threads}", f"out_dir={folder / group}",
             f"title='Evaluation of the {training_set} training set ({group})'"]))
-    for job in jobs:  # each evaluation already runs num_workers simulator processes
+    for job in jobs:  # each evaluation already runs `processes` processes
         stages.run(*job)
 
 
@@ -289,7 +289,7 @@ def state_studies(stages: Stages, cfg: DictConfig, training_set: str, checkpoint
     groups = OmegaConf.to_container(cfg.training_sets[training_set].tasks)
     stages.run("state studies", "state_interventions.py", [
         f"checkpoint={checkpoint}", f"++groups={yaml_flow(groups)}", *overrides_for_envs(cfg, list(groups)),
-        f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}", f"num_workers={cfg.num_workers}", f"out_dir={results}",
+        f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}", f"processes={cfg.processes}", f"out_dir={results}",
     ])
 
 

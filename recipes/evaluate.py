@@ -111,7 +111,7 @@ def run(cfg: DictConfig, command: str) -> str:
     bar = tqdm(total=total, desc="evaluate", unit="episode")
     traces: dict[str, CallTrace] | None = {} if cfg.probe else None
     records = run_suite(policies, tasks, episodes=cfg.episodes, seed=cfg.seed, noise_seed=cfg.noise_seed,
-                        num_workers=cfg.num_workers, conditions=list(cfg.conditions),
+                        processes=cfg.processes, num_workers=cfg.num_workers, conditions=list(cfg.conditions),
                         on_episode=lambda r: bar.update(1), traces=traces)
     bar.close()
     probes = progress_probes(policies, traces) if traces is not None else None
@@ -120,7 +120,8 @@ def run(cfg: DictConfig, command: str) -> str:
     text, _ = write_results(out_dir, records, tasks, memoryless=memoryless, title=cfg.title, command=command,
                             probes=probes)
     if cfg.videos:
-        record_videos(policies, tasks, out_dir / "videos", count=cfg.videos, seed=cfg.seed, noise_seed=cfg.noise_seed)
+        record_videos(policies, tasks, out_dir / "videos", count=cfg.videos, seed=cfg.seed, noise_seed=cfg.noise_seed,
+                      processes=cfg.processes)
     return text
 
 

@@ -125,7 +125,7 @@ def run(cfg: DictConfig, command: str) -> str:
     imported = sum(s is not None for chosen in sources.values() for s in chosen.values())
     bar = tqdm(total=cfg.episodes * (2 * len(tasks) + imported), desc="state studies", unit="episode")
     records = run_suite([policy], tasks, episodes=cfg.episodes, seed=cfg.seed, noise_seed=cfg.noise_seed,
-                        num_workers=cfg.num_workers, conditions=[FULL, RESET_EACH_CALL],
+                        processes=cfg.processes, conditions=[FULL, RESET_EACH_CALL],
                         on_episode=lambda r: bar.update(1))
     for target, chosen in sources.items():
         for condition in IMPORTED_CONDITIONS:

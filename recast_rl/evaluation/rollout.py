@@ -65,6 +65,11 @@ class CallTrace:
     episode: list[int] = field(default_factory=list)  # the call's episode seed
     task: list[str] = field(default_factory=list)
 
+    def extend(self, other: CallTrace) -> None:
+        """Append ``other``'s calls after this trace's (shards merged in seed order)."""
+        for name in ("states", "progress", "call", "episode", "task"):
+            getattr(self, name).extend(getattr(other, name))
+
 
 def _flat_state(state: TensorDictBase) -> torch.Tensor:
     """A fast state [*B] -> [*B, S] (fields in key order)."""

@@ -35,7 +35,8 @@ from recast_rl.evaluation.report import (
     results_table,
     write_json,
 )
-from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes
+from recast_rl.evaluation.rollout import CallTrace
+from recast_rl.evaluation.shards import Shard, ShardResult, run_shards, seed_ranges
 from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger(__name__)
@@ -89,6 +90,7 @@ def run_suite(
     episodes: int,
     seed: int,
     noise_seed: int = 0,
+    processes: int = 0,
     num_workers: int = 0,
     conditions: Sequence[str] = (FULL,),
     on_episode: Callable[[EpisodeRecord], None] | None = None,
@@ -96,23 +98,42 @@ def run_suite(
 ) -> list[EpisodeRecord]:
     """Every policy x applicable condition x task on the same seeds and noise.
 
-    ``traces``: when given, each memory policy's ``full`` episodes on the tasks that publish progress
-    (those with a memoryless ceiling) are also traced call by call into ``traces[checkpoint]``, the
-    progress probe's input, in the same simulation (none is run again for the probe).
+    Args:
+        processes: evaluation processes, each running whole episodes (policy and simulator together,
+            :mod:`~recast_rl.evaluation.shards`); each (policy, condition, task) is cut into
+            ``processes`` seed ranges. 0: everything in this process. The records do not depend on it.
+        num_workers: simulator processes under each of them (a ParallelEnv; 0: none).
+        on_episode: called with each record when its shard finishes.
+        traces: when given, each memory policy's ``full`` episodes on the tasks that publish progress
+            (those with a memoryless ceiling) are also traced call by call into ``traces[checkpoint]``,
+            the progress probe's input, in the same simulation (none is run again for the probe).
     """
-    records: list[EpisodeRecord] = []
-    for p in policies:
+    shards = []
+    for index, p in enumerate(policies):
         for condition in conditions_for(p, conditions):
             for task, cfg in tasks.items():
-                logger.info("evaluating %s (%s) under %s on %s: %d episodes", p.label, p.checkpoint, condition,
-                            task, episodes)
                 traced = traces is not None and condition == FULL and p.has_state and publishes_progress(cfg)
-                records += evaluate_episodes(
-                    p.policy, cfg, task=task, policy_label=p.label, episodes=episodes, seed=seed,
-                    noise_seed=noise_seed, num_workers=num_workers, condition=condition, train_seed=p.train_seed,
-                    checkpoint=p.checkpoint, on_episode=on_episode,
-                    trace=traces.setdefault(p.checkpoint, CallTrace()) if traced else None,
-                )
+                shards += [Shard(index, p.label, condition, task, first, count, traced, p.train_seed, p.checkpoint)
+                           for first, count in seed_ranges(seed, episodes, max(processes, 1))]
+    logger.info("evaluating %d policies x conditions x %d tasks, %d episodes each: %d shards on %s",
+                len(policies), len(tasks), episodes, len(shards),
+                f"{processes} processes" if processes else "this process")
+
+    def finished(result: ShardResult) -> None:
+        s = result.shard
+        logger.info("%s under %s on %s, seeds %d-%d: %d/%d successes", s.label, s.condition, s.task, s.first_seed,
+                    s.first_seed + s.episodes - 1, sum(r.success for r in result.records), s.episodes)
+        if on_episode is not None:
+            for record in result.records:
+                on_episode(record)
+
+    results = run_shards(shards, [p.policy for p in policies], tasks, processes=processes, noise_seed=noise_seed,
+                         num_workers=num_workers, on_result=finished)
+    records: list[EpisodeRecord] = []
+    for result in results:  # shard order: policy, condition, task, seeds
+        records += result.records
+        if result.trace is not None:
+            traces.setdefault(result.shard.checkpoint, CallTrace()).extend(result.trace)
     return records
 
 
@@ -122,25 +143,32 @@ def publishes_progress(cfg: EnvConfig) -> bool:
 
 
 def record_videos(policies: Sequence[LoadedPolicy], tasks: Mapping[str, EnvConfig], out_dir: Path, *, count: int,
-                  seed: int, noise_seed: int = 0, fps: int = 4) -> list[Path]:
+                  seed: int, noise_seed: int = 0, fps: int = 4, processes: int = 0) -> list[Path]:
     """mp4s of the first ``count`` evaluation episodes of each (policy, task), one frame per call.
 
     The same seeds and noise as the evaluation, so each video shows an episode of the table. A policy
     without cameras is rolled out in ``rgb+state`` at 128x128 (it ignores the images: same episode).
+    ``processes``: as in :func:`run_suite` (one shard per policy and task).
     """
-    paths = []
-    for p in policies:
+    shards, video_tasks = [], {}
+    for index, p in enumerate(policies):
         for task, cfg in tasks.items():
-            video_cfg = cfg
+            env = task
             if not p.policy.encoder.cameras:
-                video_cfg = dataclasses.replace(cfg, obs_mode="rgb+state", camera_size=(128, 128))
-            frames: dict = {}
-            records = evaluate_episodes(p.policy, video_cfg, task=task, policy_label=p.label, episodes=count,
-                                        seed=seed, noise_seed=noise_seed, frames=frames)
-            for r in records:
-                outcome = "success" if r.success else r.failure
-                name = f"{p.label}_seed{p.train_seed}_{task}_ep{r.episode_seed}_{outcome}.mp4"
-                paths.append(write_mp4(frames[r.episode_seed], out_dir / name, fps=fps))
+                env = f"{task} (rendered)"
+                video_tasks[env] = dataclasses.replace(cfg, obs_mode="rgb+state", camera_size=(128, 128))
+            else:
+                video_tasks[env] = cfg
+            shards.append(Shard(index, p.label, FULL, task, seed, count, train_seed=p.train_seed,
+                                checkpoint=p.checkpoint, frames=True, env=env))
+    results = run_shards(shards, [p.policy for p in policies], video_tasks, processes=processes,
+                         noise_seed=noise_seed)
+    paths = []
+    for result in results:
+        for r in result.records:
+            outcome = "success" if r.success else r.failure
+            name = f"{r.policy}_seed{r.train_seed}_{r.task}_ep{r.episode_seed}_{outcome}.mp4"
+            paths.append(write_mp4(result.frames[r.episode_seed], out_dir / name, fps=fps))
     return paths
 
 

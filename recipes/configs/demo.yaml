@@ -32,7 +32,8 @@ train_overrides: [optim.lr=1e-3]   # extra train.py overrides for every arm (lr:
 parallel_jobs: 2              # train / collect processes at once; each gets `threads` torch threads
 threads: 1
 eval_seed: 100000             # evaluation scene seeds eval_seed .. eval_seed + episodes - 1 (demos use 0, 1, ...)
-num_workers: 2                # simulator processes while evaluating
+processes: 2                 # evaluation processes (each runs whole episodes: policy and simulator together)
+num_workers: 0               # simulator processes under each (0: the env in the evaluation process)
 python: null                  # interpreter for the stages; null: this one
 log_level: INFO
 

@@ -16,7 +16,8 @@ task_overrides: {}     # deprecated (a FutureWarning): {env name: EnvConfig fiel
 episodes: 20           # per policy, condition and task
 seed: 100000           # scene seeds seed .. seed + episodes - 1 (demos are collected from seed 0 upwards)
 noise_seed: 0          # generation noise: a function of (noise_seed, episode seed, call), the same for every policy
-num_workers: 2         # simulator processes (0: one env in this process)
+processes: 2           # evaluation processes, each running whole episodes (policy and simulator together)
+num_workers: 0         # simulator processes under each (a ParallelEnv, batched policy calls; 0: none)
 conditions: [full]     # add reset_each_call for the Full vs Reset diagnostic (memory policies only)
 probe: false           # linear probe of task progress from W_t (memory policies, tasks that publish progress)
 videos: 1              # mp4s of the first episodes per (policy, task); 0: none

@@ -17,7 +17,8 @@ task_overrides: {}     # deprecated (a FutureWarning): {env name: EnvConfig fiel
 episodes: 20
 seed: 100000
 noise_seed: 0
-num_workers: 2
+processes: 2           # evaluation processes for Full and Reset (each runs whole episodes: recast_rl/evaluation/shards.py)
+num_workers: 2         # simulator processes of the imported-state conditions (a ParallelEnv)
 use_ema: true
 out_dir: results/state_interventions
 threads: 1             # torch intra-op threads of this process (null: torch's default); simulator workers use 1

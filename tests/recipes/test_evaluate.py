@@ -46,7 +46,7 @@ def checkpoints(two_task_store, tmp_path_factory) -> dict[str, Path]:
 def test_evaluate_writes_the_table_records_and_videos(checkpoints, tmp_path, capsys):
     out = tmp_path / "eval"
     run_recipe("evaluate", [f"++policies={{base: [{checkpoints['none']}], recast: [{checkpoints['shared']}]}}",
-                            "tasks=[PushCube]", "episodes=2", "seed=500", "num_workers=0", f"++env_overrides={PAD}",
+                            "tasks=[PushCube]", "episodes=2", "seed=500", "processes=0", f"++env_overrides={PAD}",
                             "conditions=[full,reset_each_call]", "videos=1", f"out_dir={out}"])
     records = [EpisodeRecord.from_dict(r) for r in json.loads((out / "episodes.json").read_text())]
     runs = sorted({(r.policy, r.condition) for r in records})
@@ -74,7 +74,7 @@ def test_reset_each_call_reads_w0_at_every_call(checkpoints, tmp_path):
     size of one update from W_0; under full the state accumulates and later calls differ."""
     out = tmp_path / "eval"
     run_recipe("evaluate", [f"++policies={{recast: [{checkpoints['shared']}]}}", "tasks=[ButtonSequence-T1]",
-                            "episodes=1", "num_workers=0", f"++env_overrides={PAD}", "videos=0",
+                            "episodes=1", "processes=0", f"++env_overrides={PAD}", "videos=0",
                             "conditions=[full,reset_each_call]", f"out_dir={out}"])
     records = {r["condition"]: r for r in json.loads((out / "episodes.json").read_text())}
     full, reset = records["full"]["drift"], records["reset_each_call"]["drift"]
@@ -87,18 +87,18 @@ def test_reset_each_call_reads_w0_at_every_call(checkpoints, tmp_path):
 def test_probe_reads_the_full_episodes_without_simulating_them_again(checkpoints, tmp_path, monkeypatch):
     """probe=true: the probe's trace is recorded while the suite runs the ``full`` episodes (one simulation
     per policy x condition x task, as without the probe), and the results show the probe."""
-    from recast_rl.evaluation import suite
+    from recast_rl.evaluation import shards
 
-    runs, evaluate_episodes = [], suite.evaluate_episodes
+    runs, evaluate_episodes = [], shards.evaluate_episodes
 
     def counted(policy, cfg, **kwargs):  # the real evaluation, counted
         runs.append((kwargs["task"], kwargs["condition"], kwargs["trace"] is not None))
         return evaluate_episodes(policy, cfg, **kwargs)
 
-    monkeypatch.setattr(suite, "evaluate_episodes", counted)
+    monkeypatch.setattr(shards, "evaluate_episodes", counted)  # processes=0: in this process
     out = tmp_path / "eval"
     overrides = [f"++policies={{recast: [{checkpoints['shared']}]}}", "tasks=[ButtonSequence-T1]", "episodes=2",
-                 "num_workers=0", "++env_overrides={obs_mode: state, pad_to: {task_state: 32}, max_episode_steps: 40}",
+                 "processes=0", "++env_overrides={obs_mode: state, pad_to: {task_state: 32}, max_episode_steps: 40}",
                  "videos=0", "probe=true", f"out_dir={out}"]
     run_recipe("evaluate", [*overrides, "conditions=[full,reset_each_call]"])
     assert runs == [("ButtonSequence-T1", "full", True), ("ButtonSequence-T1", "reset_each_call", False)]
@@ -115,7 +115,7 @@ def test_probe_reads_the_full_episodes_without_simulating_them_again(checkpoints
 def test_held_out_refuses_trained_programs(checkpoints, tmp_path):
     with pytest.raises(ValueError, match="are in the training store"):
         run_recipe("evaluate", [f"++policies={{base: [{checkpoints['none']}]}}", "tasks=[PushCube]", "episodes=1",
-                                "num_workers=0", f"++env_overrides={PAD}", "held_out=true",
+                                "processes=0", f"++env_overrides={PAD}", "held_out=true",
                                 "held_out_tasks=[ButtonSequence-T1]", f"out_dir={tmp_path}"])
 
 
@@ -133,7 +133,7 @@ def test_held_out_programs_are_checked_against_the_store(checkpoints, two_task_s
 def test_state_interventions_import_the_source_state(checkpoints, tmp_path, capsys):
     out = tmp_path / "studies"
     run_recipe("state_interventions", [f"checkpoint={checkpoints['shared']}", f"++groups={TASKS}", "episodes=2",
-                                       "num_workers=0", f"++env_overrides={PAD}", f"out_dir={out}"])
+                                       "processes=0", "num_workers=0", f"++env_overrides={PAD}", f"out_dir={out}"])
     text = (out / "results.md").read_text()
     assert "| task | full | reset_each_call | other_task |" in text  # no similar task in a one-task group
     assert "(from ButtonSequence-T1)" in text and "(from PushCube)" in text
