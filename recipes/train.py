@@ -18,7 +18,9 @@ import importlib.util
 import logging
 import math
 import time
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import hydra
 import torch
@@ -59,6 +61,11 @@ from recast_rl.train.setup import (
     window_data,
 )
 from recast_rl.validation import is_positive_int, require
+
+if TYPE_CHECKING:
+    from torchrl.data import TensorDictReplayBuffer
+
+    from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger("train")
 recipe_help.register()
@@ -160,25 +167,58 @@ def check_run_dir(cfg: DictConfig, run: RunDir, config: dict) -> None:
                          "resume with the saved config (config.yaml) or start a new out_dir")
 
 
+@dataclass(frozen=True)
+class RecipeSpec:
+    """The recipe's window and loss settings, resolved once (``recipe.stride=null`` -> H): every window
+    buffer (train, validation, the freezing probe) and every loss of the run is made from it."""
+
+    window: int  # T: windows of T calls (a window_schedule's T are <= it)
+    batch_size: int  # B: windows per optimiser step, per rank
+    stride: int  # frames between a window's consecutive calls
+    anchor: str  # where windows start: "random", "start" (episode starts) or "call" (decision frames)
+    strict_length: bool  # True: episodes shorter than a window are skipped; False: one padded, masked window
+    replicas: int  # noise draws per window in the flow-matching loss
+    write_source: str  # what the memory writes: "noised" or "generated" actions
+    burn_in: int  # leading calls of a window written to memory but not in the loss
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig, *, chunk_size: int) -> RecipeSpec:
+        """``cfg.recipe`` and ``cfg.batch_size``; ``chunk_size`` (the policy's H) is the default stride."""
+        recipe = cfg.recipe
+        return cls(window=recipe.window, batch_size=cfg.batch_size,
+                   stride=recipe.stride if recipe.stride is not None else chunk_size, anchor=recipe.anchor,
+                   strict_length=recipe.strict_length, replicas=recipe.replicas, write_source=recipe.write_source,
+                   burn_in=recipe.burn_in)
+
+    def windows(self, store: DemoStore, policy: RecastPolicy, episodes: torch.Tensor, generator: torch.Generator,
+                *, window: int | None = None, balance_by: dict[int, str] | None = None) -> TensorDictReplayBuffer:
+        """The [B, T] window buffer over ``episodes`` (T = ``window``, default :attr:`window`)."""
+        return window_data(store, policy, window=self.window if window is None else window,
+                           batch_size=self.batch_size, stride=self.stride, anchor=self.anchor,
+                           strict_length=self.strict_length, episodes=episodes, generator=generator,
+                           balance_by=balance_by)
+
+    def loss(self, policy: torch.nn.Module, generator: torch.Generator) -> SequentialFlowMatchingLoss:
+        """The sequential flow-matching loss of ``policy``, drawing its noise with ``generator``."""
+        return SequentialFlowMatchingLoss(policy, replicas=self.replicas, write_source=self.write_source,
+                                          burn_in=self.burn_in, generator=generator)
+
+
 class Validator:
     """Mean ``loss_flow`` of the EMA policy on fixed held-out windows and noise (reseeded per call)."""
 
-    def __init__(self, cfg: DictConfig, store: DemoStore, ema_policy, episodes: torch.Tensor,
-                 stride: int, device: torch.device, balance_by: dict[int, str] | None) -> None:
+    def __init__(self, cfg: DictConfig, spec: RecipeSpec, store: DemoStore, ema_policy: torch.nn.Module,
+                 episodes: torch.Tensor, device: torch.device, balance_by: dict[int, str] | None) -> None:
         self.seed = cfg.seed + VAL_SEED_OFFSET
         self.batches = cfg.val_batches
         self.data_gen = torch.Generator()
         self.noise_gen = torch.Generator(device=device)
-        self.data = window_data(store, ema_policy, window=cfg.recipe.window, batch_size=cfg.batch_size,
-                                stride=stride, anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
-                                episodes=episodes, generator=self.data_gen, balance_by=balance_by)
-        self.loss = SequentialFlowMatchingLoss(ema_policy, replicas=cfg.recipe.replicas,
-                                               write_source=cfg.recipe.write_source, burn_in=cfg.recipe.burn_in,
-                                               generator=self.noise_gen)
+        self.data = spec.windows(store, ema_policy, episodes, self.data_gen, balance_by=balance_by)
+        self.loss = spec.loss(ema_policy, self.noise_gen)
         self.device = device
 
     @torch.no_grad()
-    def __call__(self, autocast) -> float:
+    def __call__(self, autocast: Callable[[], torch.autocast]) -> float:
         self.data_gen.manual_seed(self.seed)
         self.noise_gen.manual_seed(self.seed + 1)
         total = 0.0
@@ -234,12 +274,12 @@ def main(cfg: DictConfig) -> None:
     norm = install_normalization(policy, store, train_episodes)
     policy.to(device)
     ema = make_ema(policy, cfg.ema.decay, warmup=cfg.ema.warmup)
-    stride = cfg.recipe.stride if cfg.recipe.stride is not None else policy.config.expert.chunk_size
+    spec = RecipeSpec.from_config(cfg, chunk_size=policy.config.expert.chunk_size)
     logger.info("store %s: tasks %s, %d train / %d val episodes; policy %s/%s (%.2fM params), H=%d, "
                 "windows T=%d stride %d anchor %s; normaliser from %s", store.path, task_map,
                 train_episodes.numel(), val_episodes.numel(), cfg.policy, cfg.memory,
                 sum(p.numel() for p in policy.parameters()) / 1e6, policy.config.expert.chunk_size,
-                cfg.recipe.window, stride, cfg.recipe.anchor, norm)
+                spec.window, spec.stride, spec.anchor, norm)
 
     # data and noise RNGs: rank-offset seeds (each rank samples its own windows)
     generators = {"data": torch.Generator().manual_seed(info.seed(cfg.seed)),
@@ -247,32 +287,24 @@ def main(cfg: DictConfig) -> None:
     window_schedule = WindowSchedule.parse(OmegaConf.to_container(cfg.window_schedule, resolve=True)
                                            if cfg.window_schedule is not None else None, cfg.recipe.window)
     # T in calls when the stride is H (the schedule's T are <= recipe.window)
-    check_window_fits(store, train_episodes, cfg.recipe.window, stride, strict_length=cfg.recipe.strict_length)
+    check_window_fits(store, train_episodes, spec.window, spec.stride, strict_length=spec.strict_length)
     inner_lr_warmup = InnerLrWarmup(cfg.memory_schedule.inner_lr_warmup_steps,
                                     cfg.memory_schedule.inner_lr_warmup_start)
-    train_data = {t: window_data(store, policy, window=t, batch_size=cfg.batch_size, stride=stride,
-                                 anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
-                                 episodes=train_episodes, generator=generators["data"], balance_by=balance_by)
+    train_data = {t: spec.windows(store, policy, train_episodes, generators["data"], window=t, balance_by=balance_by)
                   for t in window_schedule.windows}  # one window buffer per T of the curriculum
 
     # loss; parameters the loss never reaches are frozen (a probe batch with its own RNGs), then optimiser
-    def make_loss(generator: torch.Generator) -> SequentialFlowMatchingLoss:
-        return SequentialFlowMatchingLoss(policy, replicas=cfg.recipe.replicas, write_source=cfg.recipe.write_source,
-                                          burn_in=cfg.recipe.burn_in, generator=generator)
-
-    probe_data = window_data(store, policy, window=cfg.recipe.window, batch_size=cfg.batch_size, stride=stride,
-                             anchor=cfg.recipe.anchor, strict_length=cfg.recipe.strict_length,
-                             episodes=train_episodes, generator=torch.Generator().manual_seed(cfg.seed))
-    frozen = freeze_unused_parameters(policy, make_loss(torch.Generator(device=device).manual_seed(cfg.seed)),
+    probe_data = spec.windows(store, policy, train_episodes, torch.Generator().manual_seed(cfg.seed))
+    frozen = freeze_unused_parameters(policy, spec.loss(policy, torch.Generator(device=device).manual_seed(cfg.seed)),
                                       probe_data.sample().to(device))
     if frozen:
         logger.info("frozen %d parameters the loss does not use: %s", len(frozen), frozen)
-    loss_module = make_loss(generators["noise"])
+    loss_module = spec.loss(policy, generators["noise"])
     optimizer = make_optimizer(policy, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay,
                                betas=tuple(cfg.optim.betas))
     scheduler = make_scheduler(optimizer, warmup_steps=cfg.schedule.warmup_steps, total_steps=cfg.steps,
                                min_lr_ratio=cfg.schedule.min_lr_ratio)
-    validate = (Validator(cfg, store, ema.module, val_episodes, stride, device, balance_by)
+    validate = (Validator(cfg, spec, store, ema.module, val_episodes, device, balance_by)
                 if val_episodes.numel() else None)
 
     # every check passed: only now config.yaml and logs/ are written (a refused config leaves out_dir as it was)

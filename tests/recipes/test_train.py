@@ -149,6 +149,41 @@ def test_warmup_cosine_schedule():
         WarmupCosine(warmup=4, total=4, min_ratio=0.1)
 
 
+def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monkeypatch):
+    """``RecipeSpec``: ``recipe`` + ``batch_size`` resolved once (stride null -> H), every window buffer and
+    loss of the run made from it (no store: ``window_data`` is recorded, not run)."""
+    from dataclasses import FrozenInstanceError
+
+    from recast_rl.policy import RecastPolicy
+    from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM
+    from tests.support.recipes import compose_recipe
+
+    train = load_recipe("train")
+    paper = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "batch_size=3"]),
+                                         chunk_size=8)
+    assert paper == train.RecipeSpec(window=4, batch_size=3, stride=1, anchor="random", strict_length=True,
+                                     replicas=4, write_source="noised", burn_in=0)
+    memory = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "recipe=memory"]),
+                                          chunk_size=8)
+    assert (memory.window, memory.batch_size, memory.stride, memory.anchor, memory.strict_length) == (
+        16, 8, 8, "start", False)  # stride: null -> the policy's H
+    with pytest.raises(FrozenInstanceError):
+        memory.window = 2
+
+    calls = []
+    monkeypatch.setattr(train, "window_data", lambda store, policy, **kwargs: calls.append(kwargs))
+    episodes, generator = torch.tensor([0, 2]), torch.Generator()
+    memory.windows("store", "policy", episodes, generator)
+    memory.windows("store", "policy", episodes, generator, window=6, balance_by={0: "a"})
+    shared = {"batch_size": 8, "stride": 8, "anchor": "start", "strict_length": False, "episodes": episodes,
+              "generator": generator}
+    assert calls == [{"window": 16, **shared, "balance_by": None}, {"window": 6, **shared, "balance_by": {0: "a"}}]
+
+    policy = RecastPolicy.from_preset("tiny", "none", action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM)
+    loss = memory.loss(policy, generator)
+    assert (loss.replicas, loss.write_source, loss.burn_in, loss.generator) == (2, "generated", 0, generator)
+
+
 def test_rng_capture_restores_every_generator():
     import random
 
