@@ -6,7 +6,9 @@
     python recipes/train.py ... out_dir=outputs/runs/shared resume=true           # continue a killed run
     torchrun --nproc_per_node=2 recipes/train.py data=... device=cuda     # DistributedDataParallel
 
-Reads top-down: logger, seed, data, policy, loss, optimiser, loop. Validation uses the EMA
+``main`` reads top-down as a list of steps: checks, process and run dir, seed, data, policy and EMA,
+the recipe's ``RecipeSpec`` (built once: every window buffer and loss is made from it), window
+buffers, loss, optimiser, resume, loop (``train_loop``), final log. Validation uses the EMA
 weights on held-out episodes with fixed windows and noise; ``checkpoints/last`` is written every
 ``checkpoint_every`` steps and at the end, ``checkpoints/best`` at each validation improvement.
 See docs/training.md.
@@ -19,7 +21,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import hydra
@@ -63,7 +65,10 @@ from recast_rl.train.setup import (
 from recast_rl.validation import is_positive_int, require
 
 if TYPE_CHECKING:
+    from torch.optim.lr_scheduler import LRScheduler
+    from torch.optim.swa_utils import AveragedModel
     from torchrl.data import TensorDictReplayBuffer
+    from torchrl.record.loggers import Logger
 
     from recast_rl.policy import RecastPolicy
 
@@ -100,7 +105,7 @@ def check_logger(cfg: DictConfig) -> None:
                           "install it or use logger=csv")
 
 
-def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo):
+def make_logger(cfg: DictConfig, run: RunDir, info: DistInfo) -> Logger | None:
     """The TorchRL logger of ``cfg.logger`` (``main`` has run :func:`check_logger` before anything was written)."""
     if cfg.logger in (None, "", "none"):
         return None
@@ -228,9 +233,10 @@ class Validator:
         return total / self.batches
 
 
-# --- the run ----------------------------------------------------------------------------------------
-@hydra.main(config_path="configs", config_name="train", version_base=None)
-def main(cfg: DictConfig) -> None:
+# --- setup: checks, data, policy ---------------------------------------------------------------------
+def check_config(cfg: DictConfig) -> None:
+    """Every refusal that needs no store: precision, the positive ints, ``optim.betas``, the logger, the
+    closed-loop eval envs, the sweep's out_dir (before anything is read or written)."""
     if cfg.precision not in ("fp32", "bf16"):
         raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
     for name, expected in POSITIVE_INTS.items():  # refused here, not deep in the buffer or at step val_every
@@ -244,17 +250,30 @@ def main(cfg: DictConfig) -> None:
     if cfg.eval.every:
         eval_env_configs(cfg)  # the closed-loop eval envs, checked before anything is written
     check_sweep_output(cfg, "out_dir")  # -m: one out_dir per job
+
+
+def start_process(cfg: DictConfig) -> DistInfo:
+    """Torch threads, the torchrun process group (if any) and logging (rank 0 at ``log_level``)."""
     set_threads(cfg.threads)
     info = init_distributed(cfg.device)
     logging.basicConfig(level=cfg.log_level if info.is_main else logging.WARNING, force=True,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    device = info.device
-    config = OmegaConf.to_container(cfg, resolve=True)
-    run = RunDir(cfg.out_dir)
-    check_run_dir(cfg, run, config)
-    torch.manual_seed(cfg.seed)  # the same initial weights on every rank
+    return info
 
-    # data: tasks, train/val split, normalisation statistics from the train split
+
+@dataclass(frozen=True)
+class Demos:
+    """The demo store and the episodes this run trains and validates on."""
+
+    store: DemoStore
+    task_map: dict[str, dict[str, Any]]  # task name -> {"task_id", "group"}
+    train_episodes: torch.Tensor  # [N_train] episode ids
+    val_episodes: torch.Tensor  # [N_val] episode ids (empty: no validation)
+    balance_by: dict[int, str] | None  # episode id -> the group windows are balanced over (balance=none: None)
+
+
+def load_demos(cfg: DictConfig) -> Demos:
+    """The store, its tasks (``tasks`` or ``env``), the train/val split and the balance groups."""
     store = DemoStore.open(cfg.data)
     task_map = resolve_tasks(store, configured_tasks(cfg))
     split = store.split_episodes(cfg.val_fraction, cfg.split_seed)
@@ -264,153 +283,285 @@ def main(cfg: DictConfig) -> None:
     if cfg.val_fraction > 0 and val_episodes.numel() == 0:
         raise ValueError(f"val_fraction={cfg.val_fraction} holds out no episode (each task needs >= 2 episodes); "
                          "collect more demos or pass val_fraction=0")
+    return Demos(store, task_map, train_episodes, val_episodes, balance_by)
 
-    # policy sized from the store, EMA copy
+
+def make_policy(cfg: DictConfig, demos: Demos, device: torch.device) -> tuple[RecastPolicy, dict[str, Any]]:
+    """The policy sized from the store, its normaliser fitted on the train split, on ``device``; and the
+    normaliser's summary (frames per field)."""
     overrides = OmegaConf.to_container(cfg.policy_overrides, resolve=True)
-    policy = policy_for_store(store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size,
+    policy = policy_for_store(demos.store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size,
                               memory_flavour=cfg.memory_flavour,
                               encoder_overrides=OmegaConf.to_container(cfg.encoder_overrides, resolve=True),
                               **overrides)
-    norm = install_normalization(policy, store, train_episodes)
+    norm = install_normalization(policy, demos.store, demos.train_episodes)
     policy.to(device)
-    ema = make_ema(policy, cfg.ema.decay, warmup=cfg.ema.warmup)
-    spec = RecipeSpec.from_config(cfg, chunk_size=policy.config.expert.chunk_size)
+    return policy, norm
+
+
+def log_setup(cfg: DictConfig, demos: Demos, policy: RecastPolicy, spec: RecipeSpec, norm: dict[str, Any]) -> None:
+    """One line: the store's tasks and split, the policy and its size, the windows, the normaliser."""
     logger.info("store %s: tasks %s, %d train / %d val episodes; policy %s/%s (%.2fM params), H=%d, "
-                "windows T=%d stride %d anchor %s; normaliser from %s", store.path, task_map,
-                train_episodes.numel(), val_episodes.numel(), cfg.policy, cfg.memory,
+                "windows T=%d stride %d anchor %s; normaliser from %s", demos.store.path, demos.task_map,
+                demos.train_episodes.numel(), demos.val_episodes.numel(), cfg.policy, cfg.memory,
                 sum(p.numel() for p in policy.parameters()) / 1e6, policy.config.expert.chunk_size,
                 spec.window, spec.stride, spec.anchor, norm)
 
-    # data and noise RNGs: rank-offset seeds (each rank samples its own windows)
-    generators = {"data": torch.Generator().manual_seed(info.seed(cfg.seed)),
-                  "noise": torch.Generator(device=device).manual_seed(info.seed(cfg.seed) + 1)}
-    window_schedule = WindowSchedule.parse(OmegaConf.to_container(cfg.window_schedule, resolve=True)
-                                           if cfg.window_schedule is not None else None, cfg.recipe.window)
-    # T in calls when the stride is H (the schedule's T are <= recipe.window)
-    check_window_fits(store, train_episodes, spec.window, spec.stride, strict_length=spec.strict_length)
-    inner_lr_warmup = InnerLrWarmup(cfg.memory_schedule.inner_lr_warmup_steps,
-                                    cfg.memory_schedule.inner_lr_warmup_start)
-    train_data = {t: spec.windows(store, policy, train_episodes, generators["data"], window=t, balance_by=balance_by)
-                  for t in window_schedule.windows}  # one window buffer per T of the curriculum
 
-    # loss; parameters the loss never reaches are frozen (a probe batch with its own RNGs), then optimiser
-    probe_data = spec.windows(store, policy, train_episodes, torch.Generator().manual_seed(cfg.seed))
-    frozen = freeze_unused_parameters(policy, spec.loss(policy, torch.Generator(device=device).manual_seed(cfg.seed)),
-                                      probe_data.sample().to(device))
+# --- windows, loss, optimiser, resume --------------------------------------------------------------
+def make_generators(cfg: DictConfig, info: DistInfo) -> dict[str, torch.Generator]:
+    """The data and noise RNGs: rank-offset seeds (each rank samples its own windows)."""
+    return {"data": torch.Generator().manual_seed(info.seed(cfg.seed)),
+            "noise": torch.Generator(device=info.device).manual_seed(info.seed(cfg.seed) + 1)}
+
+
+def parse_window_schedule(cfg: DictConfig, spec: RecipeSpec) -> WindowSchedule:
+    """``window_schedule`` parsed (null: the recipe's T throughout)."""
+    return WindowSchedule.parse(OmegaConf.to_container(cfg.window_schedule, resolve=True)
+                                if cfg.window_schedule is not None else None, spec.window)
+
+
+def freeze_what_the_loss_leaves(spec: RecipeSpec, demos: Demos, policy: RecastPolicy, seed: int,
+                                device: torch.device) -> None:
+    """Freeze the parameters the loss never reaches, found by one probe batch with its own RNGs."""
+    probe_data = spec.windows(demos.store, policy, demos.train_episodes, torch.Generator().manual_seed(seed))
+    probe_loss = spec.loss(policy, torch.Generator(device=device).manual_seed(seed))
+    frozen = freeze_unused_parameters(policy, probe_loss, probe_data.sample().to(device))
     if frozen:
         logger.info("frozen %d parameters the loss does not use: %s", len(frozen), frozen)
-    loss_module = spec.loss(policy, generators["noise"])
+
+
+def make_optimisation(cfg: DictConfig, policy: RecastPolicy) -> tuple[torch.optim.Optimizer, LRScheduler]:
+    """AdamW over the trainable parameters and its warmup + cosine schedule over ``steps``."""
     optimizer = make_optimizer(policy, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay,
                                betas=tuple(cfg.optim.betas))
     scheduler = make_scheduler(optimizer, warmup_steps=cfg.schedule.warmup_steps, total_steps=cfg.steps,
                                min_lr_ratio=cfg.schedule.min_lr_ratio)
-    validate = (Validator(cfg, spec, store, ema.module, val_episodes, device, balance_by)
-                if val_episodes.numel() else None)
+    return optimizer, scheduler
+
+
+@dataclass
+class Progress:
+    """Where the run stands: the step it starts after, the loss history, the best validation loss."""
+
+    start_step: int = 0
+    history: LossHistory = field(default_factory=LossHistory)
+    best_val: float = math.inf
+
+
+def resume_progress(run: RunDir, info: DistInfo, policy: RecastPolicy, ema: AveragedModel,
+                    optimizer: torch.optim.Optimizer, scheduler: LRScheduler,
+                    generators: dict[str, torch.Generator]) -> Progress:
+    """Load ``checkpoints/last`` into the policy, EMA, optimiser, schedule and this rank's generators."""
+    state = load_training_state(run.last, policy=policy, ema_policy=ema, optimizer=optimizer,
+                                scheduler=scheduler)
+    progress = Progress(start_step=state["step"], history=LossHistory.from_dict(state["extra"]["history"]),
+                        best_val=state["extra"]["best_val"] if state["extra"]["best_val"] is not None else math.inf)
+    rank_states = state["extra"]["rng_ranks"]
+    if rank_states != info.world_size:
+        raise ValueError(f"the checkpoint was written by {rank_states} ranks, this run has {info.world_size}: "
+                         "resume with the same number of processes")
+    prefix = f"rank{info.rank}."
+    restore_rng({k[len(prefix):]: v for k, v in state["rng_state"].items() if k.startswith(prefix)}, generators)
+    logger.info("resumed %s at step %d", run.last.resolve().name, progress.start_step)
+    return progress
+
+
+def distributed_loss(cfg: DictConfig, info: DistInfo, loss_module: torch.nn.Module) -> torch.nn.Module:
+    """The loss as the loop calls it: DDP-wrapped under torchrun (after resume: DDP broadcasts rank 0's weights)."""
+    if not info.enabled:
+        return loss_module
+    device = info.device
+    return DistributedDataParallel(loss_module, device_ids=[device] if device.type == "cuda" else None,
+                                   find_unused_parameters=cfg.find_unused_parameters)
+
+
+# --- the run ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Training:
+    """Everything the loop and its checkpoints use, built once by :func:`main`."""
+
+    cfg: DictConfig
+    config: dict[str, Any]  # cfg resolved: config.yaml and every checkpoint's train_config
+    info: DistInfo
+    run: RunDir
+    demos: Demos
+    policy: RecastPolicy
+    ema: AveragedModel
+    norm: dict[str, Any]  # the normaliser's summary, stored in every checkpoint
+    generators: dict[str, torch.Generator]  # "data", "noise": saved and restored with each checkpoint
+    window_schedule: WindowSchedule
+    inner_lr_warmup: InnerLrWarmup
+    train_data: dict[int, TensorDictReplayBuffer]  # T -> its [B, T] window buffer
+    train_loss: torch.nn.Module  # the loss module, DDP-wrapped under torchrun
+    optimizer: torch.optim.Optimizer
+    scheduler: LRScheduler
+    validate: Validator | None  # None without validation episodes
+    log: Logger | None  # None with logger=null and on ranks > 0
+    progress: Progress
+
+    def autocast(self) -> torch.autocast:
+        """bf16 autocast with ``precision=bf16``, a no-op with ``fp32``."""
+        return torch.autocast(self.info.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
+
+
+@hydra.main(config_path="configs", config_name="train", version_base=None)
+def main(cfg: DictConfig) -> None:
+    """Checks, data, policy, windows and loss, optimiser, resume, loop (the module docstring)."""
+    check_config(cfg)
+    info = start_process(cfg)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    run = RunDir(cfg.out_dir)
+    check_run_dir(cfg, run, config)
+    torch.manual_seed(cfg.seed)  # the same initial weights on every rank
+
+    demos = load_demos(cfg)  # tasks, train/val split
+    policy, norm = make_policy(cfg, demos, info.device)  # normalisation statistics from the train split
+    ema = make_ema(policy, cfg.ema.decay, warmup=cfg.ema.warmup)
+    spec = RecipeSpec.from_config(cfg, chunk_size=policy.config.expert.chunk_size)
+    log_setup(cfg, demos, policy, spec, norm)
+
+    generators = make_generators(cfg, info)
+    window_schedule = parse_window_schedule(cfg, spec)
+    # T in calls when the stride is H (the schedule's T are <= recipe.window)
+    check_window_fits(demos.store, demos.train_episodes, spec.window, spec.stride, strict_length=spec.strict_length)
+    inner_lr_warmup = InnerLrWarmup(cfg.memory_schedule.inner_lr_warmup_steps,
+                                    cfg.memory_schedule.inner_lr_warmup_start)
+    train_data = {t: spec.windows(demos.store, policy, demos.train_episodes, generators["data"], window=t,
+                                  balance_by=demos.balance_by)
+                  for t in window_schedule.windows}  # one window buffer per T of the curriculum
+    freeze_what_the_loss_leaves(spec, demos, policy, cfg.seed, info.device)
+    loss_module = spec.loss(policy, generators["noise"])
+    optimizer, scheduler = make_optimisation(cfg, policy)
+    validate = (Validator(cfg, spec, demos.store, ema.module, demos.val_episodes, info.device, demos.balance_by)
+                if demos.val_episodes.numel() else None)
 
     # every check passed: only now config.yaml and logs/ are written (a refused config leaves out_dir as it was)
     if info.is_main:
         run.write_config(config)
     log = make_logger(cfg, run, info)
-    start_step, history, best_val = 0, LossHistory(), math.inf
-    if cfg.resume:
-        state = load_training_state(run.last, policy=policy, ema_policy=ema, optimizer=optimizer,
-                                    scheduler=scheduler)
-        start_step = state["step"]
-        history = LossHistory.from_dict(state["extra"]["history"])
-        best_val = state["extra"]["best_val"] if state["extra"]["best_val"] is not None else math.inf
-        rank_states = state["extra"]["rng_ranks"]
-        if rank_states != info.world_size:
-            raise ValueError(f"the checkpoint was written by {rank_states} ranks, this run has {info.world_size}: "
-                             "resume with the same number of processes")
-        prefix = f"rank{info.rank}."
-        restore_rng({k[len(prefix):]: v for k, v in state["rng_state"].items() if k.startswith(prefix)}, generators)
-        logger.info("resumed %s at step %d", run.last.resolve().name, start_step)
-    train_loss = loss_module
-    if info.enabled:
-        train_loss = DistributedDataParallel(loss_module, device_ids=[device] if device.type == "cuda" else None,
-                                             find_unused_parameters=cfg.find_unused_parameters)
+    progress = (resume_progress(run, info, policy, ema, optimizer, scheduler, generators) if cfg.resume
+                else Progress())
+    training = Training(cfg=cfg, config=config, info=info, run=run, demos=demos, policy=policy, ema=ema, norm=norm,
+                        generators=generators, window_schedule=window_schedule, inner_lr_warmup=inner_lr_warmup,
+                        train_data=train_data, train_loss=distributed_loss(cfg, info, loss_module),
+                        optimizer=optimizer, scheduler=scheduler, validate=validate, log=log, progress=progress)
+    train_loop(training)
+    finish(training)
 
-    def autocast():
-        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
 
-    def checkpoint(step: int, *, last: bool, best: bool) -> None:
-        gathered = gather_objects(info, (capture_rng(generators), parameter_digest(policy)))  # collective
-        if not info.is_main:
-            return
-        rng, digests = [g[0] for g in gathered], [g[1] for g in gathered]
-        if len(set(digests)) != 1:
-            raise RuntimeError(f"step {step}: the ranks' parameters differ (sha256 {digests}); DDP lost sync")
-        target = run.step_path(step)
-        save_checkpoint(target, policy=policy, ema_policy=ema, optimizer=optimizer, scheduler=scheduler,
-                        step=step, train_config=config,
-                        extra={"tasks": task_map, "store": store_fingerprint(store), "history": history.to_dict(),
-                               "best_val": None if math.isinf(best_val) else best_val,
-                               "rng_ranks": info.world_size, "rank_param_sha256": digests, "normalization": norm},
-                        rng_state={f"rank{r}.{k}": v for r, states in enumerate(rng) for k, v in states.items()})
-        if best:
-            run.point("best", target)
-        if last:
-            run.point("last", target)
-        run.prune()
-        history.save(run.root)
-        plot_curves([(run_label(cfg), history)], run.root / "curves.png", title=str(run.root))
-
-    bar = tqdm(total=cfg.steps, initial=start_step, desc="train", unit="step",
-               disable=not (cfg.progress and info.is_main))
-    tick, tick_step = time.perf_counter(), start_step
-    for step in range(start_step + 1, cfg.steps + 1):
-        window = window_schedule.window_at(step)
-        if policy.memory.has_state:
-            policy.memory.step_scale = inner_lr_warmup.scale_at(step)
-        windows = train_data[window].sample().to(device)  # [B, T]
-        with autocast():
-            loss = train_loss(windows)["loss_flow"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.optim.grad_clip is not None:
-            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.optim.grad_clip)
-        optimizer.step()
-        scheduler.step()
-        ema.update_parameters(policy)
-
+# --- the loop ---------------------------------------------------------------------------------------
+def train_loop(t: Training) -> None:
+    """Steps ``start_step + 1 .. steps``: optimise, log, validate / evaluate, checkpoint."""
+    cfg = t.cfg
+    bar = tqdm(total=cfg.steps, initial=t.progress.start_step, desc="train", unit="step",
+               disable=not (cfg.progress and t.info.is_main))
+    tick, tick_step = time.perf_counter(), t.progress.start_step
+    for step in range(t.progress.start_step + 1, cfg.steps + 1):
+        window, loss = optimiser_step(t, step)
         if step % cfg.log_every == 0 or step == cfg.steps:
-            value = float(mean_over_ranks(info, loss.detach()))
-            if info.is_main:
-                history.train.append((step, value))
-                frames_per_step = cfg.batch_size * window * info.world_size  # all ranks
-                rate = frames_per_step * (step - tick_step) / max(time.perf_counter() - tick, 1e-9)
-                if log is not None:
-                    log.log_scalar("train/loss", value, step=step)
-                    log.log_scalar("train/lr", scheduler.get_last_lr()[0], step=step)
-                    log.log_scalar("train/frames_per_s", rate, step=step)
-                bar.set_postfix(loss=f"{value:.4f}", frames_s=f"{rate:.0f}")
+            log_train_loss(t, step, loss, window, tick=tick, tick_step=tick_step, bar=bar)
             tick, tick_step = time.perf_counter(), step
-        is_best = False
-        val_step = validate is not None and (step % cfg.val_every == 0 or step == cfg.steps)
-        if val_step and info.is_main:
-            val = validate(autocast)
-            history.val.append((step, val))
-            is_best = val < best_val
-            best_val = min(best_val, val)
-            if log is not None:
-                log.log_scalar("val/loss", val, step=step)
-            logger.info("step %d: val loss %.4f (EMA)%s", step, val, " best" if is_best else "")
-        if cfg.eval.every and info.is_main and step % cfg.eval.every == 0:
-            for task, rate in closed_loop(cfg, ema.module, log, step).items():
-                history.success.setdefault(task, []).append((step, rate))
+        is_best = evaluate_at(t, step)
         # every rank enters checkpoint() at the same steps (it gathers RNG states); only rank 0 writes
-        if val_step:
-            is_best = bool(gather_objects(info, is_best)[0])  # rank 0 validated
         last = step % cfg.checkpoint_every == 0 or step == cfg.steps
         if last or is_best:
-            checkpoint(step, last=last, best=is_best)
+            checkpoint(t, step, last=last, best=is_best)
         bar.update(1)
     bar.close()
-    if info.is_main:
-        logger.info("done: %d steps, last %s, best val %s, curves %s", cfg.steps, run.last.resolve().name,
-                    f"{best_val:.4f}" if not math.isinf(best_val) else "-", run.root / "curves.png")
-    store.close()
-    close_distributed(info)
+
+
+def optimiser_step(t: Training, step: int) -> tuple[int, torch.Tensor]:
+    """One step on a [B, T] batch of the schedule's T at ``step``: its T and its (scalar) loss."""
+    window = t.window_schedule.window_at(step)
+    if t.policy.memory.has_state:
+        t.policy.memory.step_scale = t.inner_lr_warmup.scale_at(step)
+    windows = t.train_data[window].sample().to(t.info.device)  # [B, T]
+    with t.autocast():
+        loss = t.train_loss(windows)["loss_flow"]
+    t.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if t.cfg.optim.grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(t.policy.parameters(), t.cfg.optim.grad_clip)
+    t.optimizer.step()
+    t.scheduler.step()
+    t.ema.update_parameters(t.policy)
+    return window, loss
+
+
+def log_train_loss(t: Training, step: int, loss: torch.Tensor, window: int, *, tick: float, tick_step: int,
+                   bar: tqdm) -> None:
+    """The loss (mean over ranks), lr and frames/s since ``tick_step`` (at ``tick``): history, logger, bar."""
+    value = float(mean_over_ranks(t.info, loss.detach()))
+    if not t.info.is_main:
+        return
+    t.progress.history.train.append((step, value))
+    frames_per_step = t.cfg.batch_size * window * t.info.world_size  # all ranks
+    rate = frames_per_step * (step - tick_step) / max(time.perf_counter() - tick, 1e-9)
+    if t.log is not None:
+        t.log.log_scalar("train/loss", value, step=step)
+        t.log.log_scalar("train/lr", t.scheduler.get_last_lr()[0], step=step)
+        t.log.log_scalar("train/frames_per_s", rate, step=step)
+    bar.set_postfix(loss=f"{value:.4f}", frames_s=f"{rate:.0f}")
+
+
+def evaluate_at(t: Training, step: int) -> bool:
+    """Validation and closed-loop eval where due at ``step`` (rank 0); whether its validation loss is
+    the best so far (every rank gets rank 0's answer)."""
+    cfg, info, progress = t.cfg, t.info, t.progress
+    is_best = False
+    val_step = t.validate is not None and (step % cfg.val_every == 0 or step == cfg.steps)
+    if val_step and info.is_main:
+        val = t.validate(t.autocast)
+        progress.history.val.append((step, val))
+        is_best = val < progress.best_val
+        progress.best_val = min(progress.best_val, val)
+        if t.log is not None:
+            t.log.log_scalar("val/loss", val, step=step)
+        logger.info("step %d: val loss %.4f (EMA)%s", step, val, " best" if is_best else "")
+    if cfg.eval.every and info.is_main and step % cfg.eval.every == 0:
+        for task, rate in closed_loop(cfg, t.ema.module, t.log, step).items():
+            progress.history.success.setdefault(task, []).append((step, rate))
+    if val_step:
+        is_best = bool(gather_objects(info, is_best)[0])  # rank 0 validated
+    return is_best
+
+
+def checkpoint(t: Training, step: int, *, last: bool, best: bool) -> None:
+    """Save step ``step`` (every rank gathers its RNG states and parameter digest; rank 0 writes), move
+    the ``last`` / ``best`` pointers, prune, write the curves."""
+    info, run, progress = t.info, t.run, t.progress
+    gathered = gather_objects(info, (capture_rng(t.generators), parameter_digest(t.policy)))  # collective
+    if not info.is_main:
+        return
+    rng, digests = [g[0] for g in gathered], [g[1] for g in gathered]
+    if len(set(digests)) != 1:
+        raise RuntimeError(f"step {step}: the ranks' parameters differ (sha256 {digests}); DDP lost sync")
+    target = run.step_path(step)
+    save_checkpoint(target, policy=t.policy, ema_policy=t.ema, optimizer=t.optimizer, scheduler=t.scheduler,
+                    step=step, train_config=t.config,
+                    extra={"tasks": t.demos.task_map, "store": store_fingerprint(t.demos.store),
+                           "history": progress.history.to_dict(),
+                           "best_val": None if math.isinf(progress.best_val) else progress.best_val,
+                           "rng_ranks": info.world_size, "rank_param_sha256": digests, "normalization": t.norm},
+                    rng_state={f"rank{r}.{k}": v for r, states in enumerate(rng) for k, v in states.items()})
+    if best:
+        run.point("best", target)
+    if last:
+        run.point("last", target)
+    run.prune()
+    progress.history.save(run.root)
+    plot_curves([(run_label(t.cfg), progress.history)], run.root / "curves.png", title=str(run.root))
+
+
+def finish(t: Training) -> None:
+    """The final log line (rank 0); close the store and the process group."""
+    if t.info.is_main:
+        best_val = t.progress.best_val
+        logger.info("done: %d steps, last %s, best val %s, curves %s", t.cfg.steps, t.run.last.resolve().name,
+                    f"{best_val:.4f}" if not math.isinf(best_val) else "-", t.run.root / "curves.png")
+    t.demos.store.close()
+    close_distributed(t.info)
 
 
 def closed_loop(cfg: DictConfig, policy, log, step: int) -> dict[str, float]:
