@@ -4,9 +4,9 @@ A shard is one (policy, condition, task) and a contiguous range of episode seeds
 the policies and env configs (sent once, when the pool starts) and runs its shards with
 :func:`~recast_rl.evaluation.rollout.evaluate_episodes`: the policy and the simulator in the same
 process, so nothing crosses a process boundary per policy call. On the 2-core dev machine this ran
-2.0x the episodes per second of one evaluation over a 2-worker ``ParallelEnv`` (docs/results.md,
-"Evaluation speed"), where the main process's policy calls and the per-call transfers kept the cores
-waiting on each other.
+2.2x the episodes per second of one evaluation over a 2-worker ``ParallelEnv``
+(``benchmarks/eval_throughput.py``; docs/results.md, "Evaluation speed"), where the main process's
+policy calls and the per-call transfers kept the cores waiting on each other.
 
 An episode's record is a function of its seed alone (reset from the seed, generation noise from
 ``(noise_seed, episode seed, call)``, the fast state from W_0 at every reset, the policy batch [1]
