@@ -55,7 +55,8 @@ RECIPES = Path(__file__).resolve().parent
 
 def yaml_flow(value: object) -> str:
     """A Hydra override value in YAML flow style (``{a: 1, b: [x, y]}``)."""
-    return yaml.safe_dump(value, default_flow_style=True, width=10_000, sort_keys=False).strip()
+    text = yaml.safe_dump(value, default_flow_style=True, width=10_000, sort_keys=False).strip()
+    return text.removesuffix("\n...")  # a scalar's document-end marker
 
 
 def recipe_window(recipe: str) -> int:
@@ -183,9 +184,12 @@ def env_overrides(cfg: DictConfig, privileged: bool) -> dict:
 
 
 def overrides_for_envs(cfg: DictConfig, tasks: list[str], privileged: bool = False) -> list[str]:
-    task_overrides = {t: v for t, v in OmegaConf.to_container(cfg.task_overrides).items() if t in tasks}
-    return [f"++env_overrides={yaml_flow(env_overrides(cfg, privileged))}",
-            f"++task_overrides={yaml_flow(task_overrides)}"]
+    """The stage's env configs, the Hydra way: ``envs=[A,B]`` and ``++envs.A.FIELD=VALUE`` for every field of
+    ``env_overrides`` (and ``privileged_progress``) and of ``task_overrides[A]``."""
+    task_overrides = OmegaConf.to_container(cfg.task_overrides)
+    fields = [f"++envs.{t}.{name}={yaml_flow(value)}"
+              for t in tasks for name, value in {**env_overrides(cfg, privileged), **task_overrides.get(t, {})}.items()]
+    return [f"envs=[{','.join(tasks)}]", *fields]
 
 
 def arms_for(cfg: DictConfig, training_set: str) -> dict[str, DictConfig]:
@@ -209,8 +213,8 @@ def collect(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> None:
     for privileged, store in targets.items():
         tasks = list(all_tasks(cfg, privileged))
         jobs.append((f"collect demos{' (privileged)' if privileged else ''}", "collect_demos.py", [
-            f"env=[{','.join(tasks)}]", f"episodes={cfg.demos_per_task}", f"out_dir={store}", f"threads={cfg.threads}",
-            *overrides_for_envs(cfg, tasks, privileged)]))
+            *overrides_for_envs(cfg, tasks, privileged), f"episodes={cfg.demos_per_task}", f"out_dir={store}",
+            f"threads={cfg.threads}"]))
     stages.run_parallel(jobs, cfg.parallel_jobs)
 
 
@@ -275,8 +279,8 @@ def evaluate(stages: Stages, cfg: DictConfig, training_set: str, runs: dict[str,
     jobs = []
     for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
         jobs.append((f"evaluate {training_set} ({group})", "evaluate.py", [
-            f"++policies={yaml_flow(policies)}", f"tasks=[{','.join(tasks)}]",
-            *overrides_for_envs(cfg, tasks, privileged), f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
+            f"++policies={yaml_flow(policies)}", *overrides_for_envs(cfg, tasks, privileged),
+            f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
             f"processes={cfg.processes}", f"num_workers={cfg.num_workers}", f"conditions=[{','.join(conditions)}]",
             f"probe={str(cfg.probe and group == 'plain').lower()}", f"videos={cfg.videos if group != 'reset' else 0}",
             f"threads={cfg.threads}", f"out_dir={folder / group}",

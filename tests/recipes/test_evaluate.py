@@ -180,6 +180,28 @@ def test_demo_budgets_are_per_recipe_and_checked():
         demo.arm_budget(cfg, "memory", "paper")
 
 
+def test_demo_passes_its_env_fields_the_hydra_way():
+    """Every stage gets ``envs=[...]`` and ``++envs.NAME.FIELD=VALUE`` (no deprecated spelling, so no
+    FutureWarning in the main job), the privileged arm's progress flag and per-task fields included;
+    and the overrides compose into the env configs the stage will build."""
+    from omegaconf import OmegaConf
+
+    from recast_rl.envs.config_groups import composed_env_configs
+    from tests.support.recipes import compose_recipe
+
+    demo = load_recipe("demo")
+    cfg = OmegaConf.create({"env_overrides": {"obs_mode": "state"},
+                            "task_overrides": {"ButtonSequence-T2": {"pad_to": {"task_state": 32}}}})
+    overrides = demo.overrides_for_envs(cfg, ["ButtonSequence-T1", "ButtonSequence-T2"], privileged=True)
+    assert overrides == ["envs=[ButtonSequence-T1,ButtonSequence-T2]",
+                         "++envs.ButtonSequence-T1.obs_mode=state", "++envs.ButtonSequence-T1.privileged_progress=true",
+                         "++envs.ButtonSequence-T2.obs_mode=state", "++envs.ButtonSequence-T2.privileged_progress=true",
+                         "++envs.ButtonSequence-T2.pad_to={task_state: 32}"]
+    configs = composed_env_configs(compose_recipe("evaluate", overrides))
+    assert {n: (c.obs_mode, c.privileged_progress, c.pad_to) for n, c in configs.items()} == {
+        "ButtonSequence-T1": ("state", True, {}), "ButtonSequence-T2": ("state", True, {"task_state": 32})}
+
+
 @pytest.mark.slow
 def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
     """The main job with a tiny budget: every stage runs as its own process (two at once), the privileged
