@@ -27,7 +27,7 @@ import torch
 
 from recast_rl.checkpoint import load_policy
 from recast_rl.data import DemoStore
-from recast_rl.evaluation.probe import _ridge_predict
+from recast_rl.evaluation.probe import ridge_predict
 from recast_rl.model.memory import FAST_STATE_FIELDS
 from recast_rl.objectives import unroll
 from recast_rl.train.setup import window_data
@@ -88,7 +88,7 @@ def main() -> None:
     x_call = torch.nn.functional.one_hot(call, int(call.max()) + 1).double()
 
     def accuracy(features: torch.Tensor) -> float:
-        pred = _ridge_predict(features[train], y[train], features[test], args.ridge)
+        pred = ridge_predict(features[train], y[train], features[test], args.ridge)
         return float((pred.round() == y[test]).double().mean())
 
     varied = [t for t in call.unique().tolist() if y[call == t].unique().numel() > 1]

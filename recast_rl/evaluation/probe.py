@@ -32,7 +32,7 @@ class ProbeResult:
         return asdict(self)
 
 
-def _ridge_predict(x_train: torch.Tensor, y_train: torch.Tensor, x_test: torch.Tensor, ridge: float) -> torch.Tensor:
+def ridge_predict(x_train: torch.Tensor, y_train: torch.Tensor, x_test: torch.Tensor, ridge: float) -> torch.Tensor:
     """Dual ridge with an intercept: x [N, F] float64 (standardised on train), y [N] -> predictions [M]."""
     mean, std = x_train.mean(0), x_train.std(0).clamp_min(1e-8)
     a, b = (x_train - mean) / std, (x_test - mean) / std
@@ -70,7 +70,7 @@ def progress_probe(trace: CallTrace, *, test_fraction: float = 0.3, ridge: float
     return ProbeResult(
         calls_train=int(train.sum()),
         calls_test=int(test.sum()),
-        accuracy_state=accuracy(_ridge_predict(x[train], y[train], x[test], ridge)),
-        accuracy_call_index=accuracy(_ridge_predict(x_call[train], y[train], x_call[test], ridge)),
+        accuracy_state=accuracy(ridge_predict(x[train], y[train], x[test], ridge)),
+        accuracy_call_index=accuracy(ridge_predict(x_call[train], y[train], x_call[test], ridge)),
         accuracy_majority=accuracy(majority.expand(int(test.sum()))),
     )
