@@ -104,29 +104,37 @@ def write_json(path: Path, payload: object) -> Path:
     return path
 
 
-def plot_success(summaries: Sequence[Summary], path: Path, *, condition: str = "full") -> Path:
-    """Grouped bars: success per task per policy, Wilson 95% error bars, the ceiling as a black tick."""
+def plot_success(summaries: Sequence[Summary], path: Path, *, condition: str = "full",
+                 conditions: Sequence[str] | None = None) -> Path:
+    """Grouped bars: success per task per policy, Wilson 95% error bars, the ceiling as a dashed line.
+
+    ``conditions``: several conditions side by side (bars "policy (condition)"), for the policies that
+    have all of them, e.g. ``["full", "reset_each_call"]``; default: ``condition`` alone."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [s for s in summaries if s.condition == condition]
-    policies = list(dict.fromkeys(s.policy for s in rows))
+    wanted = list(conditions or [condition])
+    have = {(s.policy, s.condition) for s in summaries}
+    complete = {p for p, _ in have if all((p, c) in have for c in wanted)}
+    rows = [s for s in summaries if s.condition in wanted and s.policy in complete]
+    series = sorted(dict.fromkeys((s.policy, s.condition) for s in rows),
+                    key=lambda pc: (list(dict.fromkeys(s.policy for s in rows)).index(pc[0]), wanted.index(pc[1])))
     tasks = list(dict.fromkeys(s.task for s in rows))
-    width = 0.8 / max(len(policies), 1)
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(tasks) * max(1, len(policies)) / 2), 3.8))
-    for i, policy in enumerate(policies):
+    width = 0.8 / max(len(series), 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(tasks) * max(1, len(series)) / 2), 3.8))
+    for i, (policy, cond) in enumerate(series):
         xs, ys, lo, hi = [], [], [], []
         for j, task in enumerate(tasks):
-            s = next((s for s in rows if s.task == task and s.policy == policy), None)
+            s = next((s for s in rows if s.task == task and s.policy == policy and s.condition == cond), None)
             if s is None:
                 continue
-            xs.append(j + (i - (len(policies) - 1) / 2) * width)
+            xs.append(j + (i - (len(series) - 1) / 2) * width)
             ys.append(100 * s.success_rate)
             lo.append(100 * (s.success_rate - s.ci_low))
             hi.append(100 * (s.ci_high - s.success_rate))
-        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=policy)
+        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=policy if len(wanted) == 1 else f"{policy} ({cond})")
     for j, task in enumerate(tasks):
         ceiling = next((s.ceiling for s in rows if s.task == task and s.ceiling is not None), None)
         if ceiling is not None:
@@ -134,7 +142,7 @@ def plot_success(summaries: Sequence[Summary], path: Path, *, condition: str = "
     ax.set_xticks(range(len(tasks)), tasks, rotation=20, ha="right")
     ax.set_ylabel("success % (95% Wilson)")
     ax.set_ylim(0, 105)
-    ax.set_title(f"success per task ({condition}); dashed: memoryless ceiling")
+    ax.set_title(f"success per task ({' vs '.join(wanted)}); dashed: memoryless ceiling", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

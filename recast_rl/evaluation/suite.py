@@ -6,6 +6,7 @@ several env configs under several state conditions, then the results folder.
       episodes.json     every episode record
       summary.json      every (policy, condition, task) summary
       success.png       success per task per policy, Wilson 95% bars, memoryless ceilings
+      full_vs_reset.png the same for full and reset_each_call side by side (when both were run)
       drift.png         mean ‖W_t - W_0‖ over policy calls
       videos/*.mp4      the first episodes of each (policy, task), one frame per policy call
 """
@@ -213,5 +214,7 @@ def write_results(
                                           "probes": {k: v.to_dict() for k, v in (probes or {}).items()},
                                           "warnings": warnings})
     plot_success(summaries, out_dir / "success.png")
+    if FULL in conditions and RESET_EACH_CALL in conditions:
+        plot_success(summaries, out_dir / "full_vs_reset.png", conditions=[FULL, RESET_EACH_CALL])
     plot_drift(records, out_dir / "drift.png")
     return text, summaries

@@ -170,6 +170,23 @@ def test_plot_success_with_a_perfect_task(tmp_path):
     _assert_png(plot_success(summaries, tmp_path / "success.png"))
 
 
+def test_write_results_plots_full_vs_reset_for_the_policies_with_both(tmp_path, monkeypatch):
+    """With full and reset_each_call in the records, full_vs_reset.png has one bar series per (policy,
+    condition) of the policies that ran both: base (memoryless) ran full only and is left out."""
+    from matplotlib.axes import Axes
+
+    records = _suite_records(push=(9, 1)) + _records("recast", T1, successes=2, failures=[("timeout", 160)] * 18,
+                                                     condition="reset_each_call")
+    labels, bar = [], Axes.bar
+    monkeypatch.setattr(Axes, "bar", lambda self, *a, **kw: labels.append(kw["label"]) or bar(self, *a, **kw))
+    out = tmp_path / "suite"
+    write_results(out, records, {T1: load_env_config(T1), PUSH: load_env_config(PUSH)}, memoryless=["base"],
+                  title="Suite", command="run it")
+    assert labels == ["recast", "base",  # success.png: full
+                      "recast (full)", "recast (reset_each_call)"]  # full_vs_reset.png
+    _assert_png(out / "full_vs_reset.png")
+
+
 def test_plot_drift_without_states_writes_nothing(tmp_path):
     records = _records("base", T1, successes=1, failures=[], drift=False)
     assert plot_drift(records, tmp_path / "drift.png") is None
