@@ -35,7 +35,7 @@ from tensordict import NonTensorStack, TensorDict
 from torch.utils.flop_counter import FlopCounterMode
 
 from recast_rl import keys
-from recast_rl.config import preset
+from recast_rl.config import MEMORY_FLAVOURS, preset
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy
 
@@ -69,8 +69,9 @@ def build(preset_name: str, memory_kind: str, args: argparse.Namespace, device: 
     cameras = (CAMERA,) if args.cameras else ()
     policy = RecastPolicy.from_preset(preset_name, memory_kind, action_dim=ACTION_DIM, cameras=cameras,
                                       image_size=(args.image_size, args.image_size), proprio_dim=PROPRIO_DIM,
-                                      task_state_dim=TASK_STATE_DIM).to(device)
+                                      task_state_dim=TASK_STATE_DIM, memory_flavour=args.memory_flavour).to(device)
     loss = SequentialFlowMatchingLoss(policy, replicas=args.replicas, write_source=args.write_source,
+                                      compile_generation=args.compile_generation,
                                       generator=torch.Generator(device=device).manual_seed(0))
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-4)
 
@@ -124,6 +125,10 @@ def main() -> None:
     parser.add_argument("--window", type=int, default=4, help="T")
     parser.add_argument("--replicas", type=int, default=4, help="R")
     parser.add_argument("--write-source", default="noised", choices=("noised", "generated"))
+    parser.add_argument("--memory-flavour", default="paper", choices=tuple(MEMORY_FLAVOURS),
+                        help="bundle of memory options (recast_rl.config.MEMORY_FLAVOURS)")
+    parser.add_argument("--compile-generation", action="store_true",
+                        help="run the generated-writes generation through torch.compile")
     parser.add_argument("--cameras", type=int, default=1, choices=(0, 1), help="one 64x64 camera or none")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=10)
@@ -136,7 +141,9 @@ def main() -> None:
     where = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {args.threads} threads"
     peak_kind = "cuda max_memory_allocated" if device.type == "cuda" else "saved-for-backward"
     print(f"torch {torch.__version__}, {where}; T={args.window}, R={args.replicas}, "
-          f"write_source={args.write_source}, cameras={args.cameras}; peak = {peak_kind} MiB")
+          f"write_source={args.write_source}, memory_flavour={args.memory_flavour}, cameras={args.cameras}, "
+          f"compile_generation={args.compile_generation}; "
+          f"peak = {peak_kind} MiB")
     header = (f"{'preset':<7}{'B':>4}" + "".join(f"{m + ' ms':>16}" for m in MEMORIES)
               + f"{'shared/base':>13}{'local/base':>12}" + "".join(f"{m + ' MiB':>16}" for m in MEMORIES)
               + f"{'mem s/b':>9}{'mem l/b':>9}{'flops s/b':>11}{'flops l/b':>11}")

@@ -30,6 +30,8 @@ single-frame flow-matching losses).
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -67,11 +69,13 @@ class FrameStep:
 
 
 def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, write_source: str = "noised",
-           burn_in: int = 0, generator: torch.Generator | None = None) -> list[FrameStep]:
+           burn_in: int = 0, generator: torch.Generator | None = None,
+           compile_generation: bool = False) -> list[FrameStep]:
     """Run Algorithm 1's forward pass over ``windows`` [B, T]; one ``FrameStep`` per position.
 
     Draw order per position (so a seeded ``generator`` reproduces a call): τ [R, B], ε [R, B, H, d_a],
     then the generation noise [B, H, d_a] (generated write source, all positions but the last).
+    ``compile_generation`` runs that generation through ``torch.compile`` (``compiled_euler_chunk``).
     """
     _check_windows(policy, windows, burn_in)
     # trailing positions padded in every window (windows from the episode start, all episodes shorter)
@@ -95,7 +99,8 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                                 generator=generator)  # [R, B, H, d_a]
             clean = targets[:, t]  # [B, H, d_a]
             actions_tau = flow.interpolate(clean, noise, tau)  # [R, B, H, d_a]
-            v, write_features = policy.velocity(windows[:, t], actions_tau, tau, state, context=contexts[t])
+            # the expert directly: the frame's context is already encoded (no windows[:, t] TensorDict)
+            v, write_features = policy.expert(actions_tau, tau, contexts[t], memory, state)
             generation_noise = None
             next_state = state
             if t < window - 1 and memory.has_state:
@@ -103,7 +108,8 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                     generation_noise = torch.randn(batch, cfg.chunk_size, cfg.action_dim, device=device,
                                                    generator=generator)  # [B, H, d_a], τ = 0
                     with torch.no_grad():  # the write's stop-gradient cuts the DiT graph anyway
-                        _, write_features, write_tau = euler_chunk(
+                        generate = compiled_euler_chunk() if compile_generation else euler_chunk
+                        _, write_features, write_tau = generate(
                             policy.expert, memory, contexts[t], generation_noise, state, policy.config.num_flow_steps)
                 else:
                     write_tau = tau
@@ -129,10 +135,13 @@ class SequentialFlowMatchingLoss(LossModule):
             own K-step Euler generation, C = K).
         burn_in: leading window positions that only advance the state (no graph, no loss).
         generator: draws ε, τ and the generation noise; None uses the global RNG.
+        compile_generation: run the ``write_source="generated"`` generation (no graph) through
+            ``torch.compile`` (off by default; the first step per batch shape pays the compilation,
+            docs/results.md "Memory overhead (issue 13)" has the measurement).
     """
 
     def __init__(self, policy: RecastPolicy, *, replicas: int = 4, write_source: str = "noised",
-                 burn_in: int = 0, generator: torch.Generator | None = None) -> None:
+                 burn_in: int = 0, generator: torch.Generator | None = None, compile_generation: bool = False) -> None:
         super().__init__()
         require(is_positive_int(replicas), "replicas", replicas, "a positive integer")
         require(write_source in WRITE_SOURCES, "write_source", write_source, f"one of {WRITE_SOURCES}")
@@ -143,6 +152,8 @@ class SequentialFlowMatchingLoss(LossModule):
         self.write_source = write_source
         self.burn_in = burn_in
         self.generator = generator
+        require(isinstance(compile_generation, bool), "compile_generation", compile_generation, "true or false")
+        self.compile_generation = compile_generation
         observation_keys = [k for k in policy.in_keys if k not in policy.state_keys and k != keys.IS_INIT]
         self.in_keys = [*observation_keys, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK, keys.WINDOW_MASK]
         self.out_keys = ["loss_flow", "loss_per_frame", "loss_last_frame"]
@@ -153,7 +164,7 @@ class SequentialFlowMatchingLoss(LossModule):
     def unroll(self, windows: TensorDictBase) -> list[FrameStep]:
         """The per-frame predictions ``forward`` reduces (for inspection and tests)."""
         return unroll(self.policy, windows, replicas=self.replicas, write_source=self.write_source,
-                      burn_in=self.burn_in, generator=self.generator)
+                      burn_in=self.burn_in, generator=self.generator, compile_generation=self.compile_generation)
 
     def forward(self, windows: TensorDictBase) -> TensorDict:
         return reduce_frame_losses(self.unroll(windows), windows, burn_in=self.burn_in)
@@ -190,6 +201,16 @@ def reduce_frame_losses(steps: list[FrameStep], windows: TensorDictBase, *, burn
         "loss_per_frame": loss_per_frame,
         "loss_last_frame": loss_per_frame[-1],
     }, batch_size=[])
+
+
+@functools.cache
+def compiled_euler_chunk() -> Callable[..., tuple[Tensor, Tensor, Tensor]]:
+    """``euler_chunk`` through ``torch.compile`` (inductor), built once per process.
+
+    Compiled once per batch shape (``dynamic=False``: the shapes of a training run are fixed);
+    used only without a graph, where the compiled forward needs no backward.
+    """
+    return torch.compile(euler_chunk, dynamic=False)
 
 
 def _frame_contexts(context: ContextCache, window: int) -> list[ContextCache]:

@@ -256,3 +256,24 @@ def test_gradcheck_of_two_unrolled_updates_in_float64():
         return torch.func.functional_call(module, overrides, (features, tau))
 
     assert torch.autograd.gradcheck(unrolled, inputs, eps=1e-6, atol=1e-5)
+
+
+def test_compile_generation_is_refused_unless_a_bool():
+    with pytest.raises(ValueError, match="compile_generation"):
+        SequentialFlowMatchingLoss(_policy("shared"), compile_generation="yes")
+
+
+@pytest.mark.slow  # inductor compiles the generation: about a minute on the shared CPUs
+def test_compiled_generation_gives_the_eager_loss_and_gradients():
+    policy = _policy("shared")
+    windows = _windows(batch=2, window=3)
+    results = []
+    for compiled in (False, True):
+        policy.zero_grad(set_to_none=True)
+        out = _loss(policy, write_source="generated", compile_generation=compiled)(windows)
+        out["loss_flow"].backward()
+        results.append((out["loss_flow"].detach(), [p.grad.clone() for p in policy.memory.parameters()]))
+    (eager_loss, eager_grads), (compiled_loss, compiled_grads) = results
+    torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-5, atol=1e-6)
+    for got, want in zip(compiled_grads, eager_grads, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)

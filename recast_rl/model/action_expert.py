@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from recast_rl.config import ExpertConfig
 from recast_rl.model import flow
-from recast_rl.model.memory import LayerLocalMemory, NoMemory, SharedMemory
+from recast_rl.model.memory import LayerLocalMemory, NoMemory, SharedMemory, state_fields
 
 Memory = SharedMemory | LayerLocalMemory | NoMemory
 
@@ -67,16 +67,21 @@ class Attention(nn.Module):
     def project_kv(self, source: Tensor) -> tuple[Tensor, Tensor]:
         """[B, L, D_kv] -> keys, values [B, heads, L, head_dim]."""
         b, length, _ = source.shape
-        kv = self.kv(source).view(b, length, 2, self.num_heads, self.head_dim)
+        kv = F.linear(source, self.kv.weight, self.kv.bias).view(b, length, 2, self.num_heads, self.head_dim)
         return kv[:, :, 0].transpose(1, 2), kv[:, :, 1].transpose(1, 2)
 
     def forward(self, x: Tensor, keys: Tensor, values: Tensor, mask: Tensor | None = None) -> Tensor:
         """x [S, Lq, D]; keys/values [S, heads, Lk, hd]; mask [S, Lk] (True = attend)."""
-        s, length, width = x.shape
-        q = self.q(x).view(s, length, self.num_heads, self.head_dim).transpose(1, 2)
+        s, length, _ = x.shape
+        q = F.linear(x, self.q.weight, self.q.bias).view(s, length, self.num_heads, self.head_dim).transpose(1, 2)
         attn_mask = None if mask is None else mask[:, None, None, :]  # [S, 1, 1, Lk]
-        out = F.scaled_dot_product_attention(q, keys, values, attn_mask=attn_mask)
-        return self.o(out.transpose(1, 2).reshape(s, length, width))
+        return self._attend(q, keys, values, attn_mask)
+
+    def _attend(self, q: Tensor, keys: Tensor, values: Tensor, attn_mask: Tensor | None) -> Tensor:
+        """q [S, heads, Lq, hd] -> the output projection of the attended values [S, Lq, D]."""
+        s, _, length, _ = q.shape
+        out = F.scaled_dot_product_attention(q, keys, values, attn_mask=attn_mask)  # [S, heads, Lq, hd]
+        return F.linear(out.transpose(1, 2).reshape(s, length, -1), self.o.weight, self.o.bias)
 
 
 class DiTBlock(nn.Module):
@@ -95,17 +100,22 @@ class DiTBlock(nn.Module):
         hidden = int(config.mlp_ratio * width)
         self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, width))
 
-    def forward(self, x: Tensor, cond: Tensor, context_kv: tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
-        """x [S, L, D]; cond [S, D]; context_kv (keys, values [S, heads, Lk, hd], mask [S, Lk])."""
-        shift, scale = self.modulation(cond).unsqueeze(1).chunk(2, dim=-1)  # [S, 1, D] each
-        h = self.norm(x) * (1 + scale) + shift
+    def forward(self, x: Tensor, shift: Tensor, scale: Tensor,
+                context_kv: tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
+        """x [S, L, D]; shift, scale [S, 1, D] (this block's adaLN shift and 1 + scale, from
+        ``ActionExpert.modulations``); context_kv (keys, values [S, heads, Lk, hd], mask [S, Lk]) for a
+        cross block."""
+        h = torch.addcmul(shift, F.layer_norm(x, self.norm.normalized_shape, eps=self.norm.eps), scale)
         if self.cross:
             keys, values, mask = context_kv
+            x = x + self.attn(h, keys, values, mask)
         else:
-            keys, values = self.attn.project_kv(h)
-            mask = None
-        x = x + self.attn(h, keys, values, mask)
-        return x + self.mlp(self.mlp_norm(x))
+            x = x + self.attn(h, *self.attn.project_kv(h))
+        up, act, down = self.mlp
+        hidden = F.layer_norm(x, self.mlp_norm.normalized_shape, self.mlp_norm.weight, self.mlp_norm.bias,
+                              self.mlp_norm.eps)
+        hidden = F.gelu(F.linear(hidden, up.weight, up.bias), approximate=act.approximate)
+        return x + F.linear(hidden, down.weight, down.bias)
 
 
 class ActionExpert(nn.Module):
@@ -145,11 +155,32 @@ class ActionExpert(nn.Module):
             values.append(v)
         return ContextCache(keys=keys, values=values, mask=mask)
 
+    def modulations(self, tau: Tensor) -> Tensor:
+        """Every block's adaLN shift and 1 + scale for flow times tau [*S] -> [*S, num_blocks, 2, D].
+
+        The Euler sampler calls this once for all K flow times. The blocks' modulation layers stay
+        separate GEMMs: concatenating their weights would copy them at every call and, with a graph,
+        keep the copy for backward (at the paper width ~75 MB per forward).
+        """
+        embedding = timestep_embedding(tau, self.config.time_embed_dim)  # [*S, E], float32
+        cond = self.time_mlp(embedding.to(self.slots.dtype))  # [*S, D]
+        shift_scale = torch.stack([F.linear(cond, block.modulation.weight, block.modulation.bias)
+                                   for block in self.blocks], dim=-2)  # [*S, num_blocks, 2D]
+        shift_scale = shift_scale.unflatten(-1, (2, self.config.width))  # [*S, num_blocks, 2, D]
+        return shift_scale + self._one_plus_scale.to(shift_scale.dtype)  # [*S, num_blocks, 2, D]
+
+    @property
+    def _one_plus_scale(self) -> Tensor:
+        """[2, 1]: adds 0 to the shift row and 1 to the scale row of a block's modulation."""
+        return torch.tensor([[0.0], [1.0]], device=self.slots.device)
+
     def forward(self, noisy_actions: Tensor, tau: Tensor, context: ContextCache, memory: Memory,
-                state: TensorDict) -> tuple[Tensor, Tensor]:
+                state: TensorDict, modulations: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Velocity [C, B, H, d_a] and write features [C, J, B, N, D].
 
         noisy_actions [C, B, H, d_a] (A^τ); tau [C, B]; ``state`` is W_t [B] read by every site.
+        ``modulations`` [C, B, num_blocks, 2, D] is ``self.modulations(tau)``, computed here when not
+        given (the Euler sampler computes it for all K flow times at once).
         """
         c, b, horizon, _ = noisy_actions.shape
         if horizon != self.config.chunk_size or tau.shape != (c, b) or context.batch_size != b:
@@ -157,22 +188,27 @@ class ActionExpert(nn.Module):
                 f"noisy_actions {tuple(noisy_actions.shape)}, tau {tuple(tau.shape)}, context batch "
                 f"{context.batch_size}: expected [C, B, H={self.config.chunk_size}, d_a], [C, B] and B")
         n, width = self.config.num_slots, self.config.width
-        cond = self.time_mlp(timestep_embedding(tau, self.config.time_embed_dim))  # [C, B, D]
-        actions = self.action_in(noisy_actions) + self.action_pos  # [C, B, H, D]
+        if modulations is None:
+            modulations = self.modulations(tau)
+        # shift and 1 + scale of every block, [C·B, 1, D] each, in block order
+        shift_scale = modulations.reshape(c * b, 2 * len(self.blocks), 1, width).unbind(1)
+        actions = F.linear(noisy_actions, self.action_in.weight, self.action_in.bias) + self.action_pos  # [C, B, H, D]
         slots = self.slots.expand(c, b, n, width)  # [C, B, N, D]
         x = torch.cat([slots, actions], dim=2).reshape(c * b, n + horizon, width)  # [C·B, N+H, D]
-        cond = cond.reshape(c * b, width)
         mask = _repeat_evals(context.mask, c)  # [C·B, L]
+        fields = state_fields(state) if memory.has_state else ()  # plain tensors: one extraction per forward
         write_features = []
         for site in range(self.num_sites):
             cross, self_block = self.blocks[2 * site], self.blocks[2 * site + 1]
             kv = (_repeat_evals(context.keys[site], c), _repeat_evals(context.values[site], c), mask)
-            x = cross(x, cond, kv)
-            slots_read = memory.read(x[:, :n].reshape(c, b, n, width), state, site)  # [C, B, N, D]
+            x = cross(x, *shift_scale[4 * site:4 * site + 2], kv)
+            slots_read = memory.read(x[:, :n].reshape(c, b, n, width), fields, site)  # [C, B, N, D]
             x = torch.cat([slots_read.reshape(c * b, n, width), x[:, n:]], dim=1)
-            x = self_block(x, cond)
+            x = self_block(x, *shift_scale[4 * site + 2:4 * site + 4])
             write_features.append(x[:, :n].reshape(c, b, n, width))
-        velocity = self.action_out(self.out_norm(x[:, n:])).reshape(c, b, horizon, -1)  # [C, B, H, d_a]
+        out_norm = F.layer_norm(x[:, n:], self.out_norm.normalized_shape, self.out_norm.weight, self.out_norm.bias,
+                                self.out_norm.eps)
+        velocity = F.linear(out_norm, self.action_out.weight, self.action_out.bias).reshape(c, b, horizon, -1)
         return velocity, torch.stack(write_features, dim=1)  # [C, J, B, N, D]
 
 
@@ -194,16 +230,19 @@ def euler_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, noi
     """
     batch = noise.shape[0]
     actions = noise.unsqueeze(0)  # [1, B, H, d_a]
-    features, taus = [], []
-    for tau_c in flow.euler_grid(num_steps):
-        tau = torch.full((1, batch), tau_c, dtype=noise.dtype, device=noise.device)
-        v, z = expert(actions, tau, context, memory, state)
+    grid = torch.tensor(flow.euler_grid(num_steps), dtype=noise.dtype, device=noise.device)  # [K]
+    taus = grid[:, None].expand(num_steps, batch)  # [K, B]
+    modulations = expert.modulations(taus)  # [K, B, blocks, 2, D]: every step's conditioning at once
+    features = []
+    for k in range(num_steps):
+        v, z = expert(actions, taus[k:k + 1], context, memory, state, modulations[k:k + 1])
         actions = actions + v / num_steps
         features.append(z)
-        taus.append(tau)
-    return actions[0], torch.cat(features), torch.cat(taus)  # features [K, J, B, N, D], taus [K, B]
+    return actions[0], torch.cat(features), taus  # features [K, J, B, N, D], taus [K, B]
 
 
 def _repeat_evals(x: Tensor, num_evals: int) -> Tensor:
-    """[B, ...] -> [C·B, ...] (a view when C = 1)."""
+    """[B, ...] -> [C·B, ...] (``x`` itself when C = 1)."""
+    if num_evals == 1:
+        return x
     return x.unsqueeze(0).expand(num_evals, *x.shape).reshape(num_evals * x.shape[0], *x.shape[1:])

@@ -9,7 +9,7 @@
 
 All three share one interface::
 
-    read(h [*C, B, N, D], state, site) -> h~ [*C, B, N, D]
+    read(h [*C, B, N, D], state (or its fields, state_fields(state)), site) -> h~ [*C, B, N, D]
     update(state, write_features [C, J, B, N, D], tau [C, B]) -> next state
     initial_state(batch_size) -> TensorDict [B]     reset(state, mask [B]) -> TensorDict [B]
 
@@ -26,7 +26,7 @@ import math
 
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from torch import Tensor, nn
 
 from recast_rl.config import MemoryConfig
@@ -34,6 +34,9 @@ from recast_rl.keys import FAST_STATE_FIELDS
 from recast_rl.model.fast_mlp import fast_mlp, write_loss, write_loss_grad
 
 logger = logging.getLogger(__name__)
+
+FastState = tuple[Tensor, ...]
+"""A fast state's fields as plain tensors (w1, b1, w2, b2), each [B, ...] (see ``state_fields``)."""
 
 
 class MemoryDivergenceError(RuntimeError):
@@ -161,39 +164,58 @@ class _FastWeightMemory(nn.Module):
         return TensorDict(fields, batch_size=state.batch_size, device=state.device)
 
     # --- read: Eq. 2 -----------------------------------------------------------------------------
-    def _site_state(self, state: TensorDict, site: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def site_fields(self, fields: FastState, site: int) -> FastState:
+        """The (w1, b1, w2, b2) site ``site`` reads, each [B, ...], from all of the state's fields."""
         raise NotImplementedError
 
-    def read(self, h: Tensor, state: TensorDict, site: int) -> Tensor:
-        """h~ = h + tanh(γ_j)·P^O_j f_W(P^Q_j LN(h)); h [*C, B, N, D], state [B]."""
-        w1, b1, w2, b2 = self._site_state(state, site)
-        query = self._normalise_key(self.query_proj[site](_layer_norm(h)))  # [*C, B, N, M]
+    def read(self, h: Tensor, state: TensorDict | FastState, site: int) -> Tensor:
+        """h~ = h + tanh(γ_j)·P^O_j f_W(P^Q_j LN(h)); h [*C, B, N, D], state [B].
+
+        ``state`` is the TensorDict W_t or its fields as plain tensors (``state_fields(W_t)``, what
+        the expert passes: it extracts them once per forward instead of once per site).
+        """
+        fields = state_fields(state) if isinstance(state, TensorDictBase) else state
+        w1, b1, w2, b2 = self.site_fields(fields, site)
+        query_proj, out_proj = self.query_proj[site], self.out_proj[site]
+        query = self._normalise_key(F.linear(_layer_norm(h), query_proj.weight, query_proj.bias))  # [*C, B, N, M]
         recalled = fast_mlp(w1, b1, w2, b2, query.to(w1.dtype), self.config.inner_norm)  # [*C, B, N, M]
-        return h + torch.tanh(self.read_gate[site]) * self.out_proj[site](recalled.to(h.dtype))
+        read = F.linear(recalled.to(h.dtype), out_proj.weight, out_proj.bias)  # [*C, B, N, D]
+        return torch.addcmul(h, torch.tanh(self.read_gate[site]), read)
 
     # --- write: Eq. 3 ----------------------------------------------------------------------------
     def keys_values(self, write_features: Tensor) -> tuple[Tensor, Tensor]:
         """k, v = P^K_j LN(sg(z)), P^V_j LN(sg(z)): [C, J, B, N, D] -> 2 x [C, J, B, N, M] (fp32)."""
+        return self._keys_values(self._write_input(write_features))
+
+    def _write_input(self, write_features: Tensor) -> Tensor:
+        """LN(sg(z)) in the state's dtype: [C, J, B, N, D] -> [C, J, B, N, D]."""
         if write_features.dim() != 5 or write_features.shape[1] != self.config.num_sites:
             raise ValueError(
                 f"write_features has shape {tuple(write_features.shape)}: expected "
                 f"[C, J={self.config.num_sites}, B, N, D={self.config.width}]")
-        z = _layer_norm(write_features.detach().to(self.state_dtype))
-        keys = torch.stack([self.key_proj[j](z[:, j]) for j in range(self.config.num_sites)], dim=1)
-        values = torch.stack([self.value_proj[j](z[:, j]) for j in range(self.config.num_sites)], dim=1)
+        return _layer_norm(write_features.detach().to(self.state_dtype))
+
+    def _keys_values(self, z: Tensor) -> tuple[Tensor, Tensor]:
+        """Every site's key and value projections in one batched GEMM: z [C, J, B, N, D] -> 2 x [C, J, B, N, M]."""
+        keys, values = _per_site_linear(z, self.key_proj, self.value_proj).chunk(2, dim=-1)  # [C, J, B, N, M] each
         return self._normalise_key(keys), values
 
     def gate_tokens(self, weights: Tensor, write_features: Tensor) -> Tensor:
         """Write weights [C, J, B, N] times ``memory.write_gate``'s per-token gate (unchanged for "none")."""
+        return self._gate_tokens(weights, self._write_input(write_features))
+
+    def _gate_tokens(self, weights: Tensor, z: Tensor) -> Tensor:
+        """``gate_tokens`` on the normalised write input z = LN(sg(write features)) [C, J, B, N, D]."""
         if self.config.write_gate == "none":
             return weights
-        return weights * self.token_gate(write_features)
+        return weights * self._token_gate(z)
 
     def token_gate(self, write_features: Tensor) -> Tensor:
         """sigmoid(u_j·LN(sg(z)) + c_j) of ``write_gate="token"``: [C, J, B, N, D] -> [C, J, B, N] (fp32)."""
-        z = _layer_norm(write_features.detach().to(self.state_dtype))
-        logits = torch.stack([self.write_gate_proj[j](z[:, j]) for j in range(self.config.num_sites)], dim=1)
-        return torch.sigmoid(logits.squeeze(-1))
+        return self._token_gate(self._write_input(write_features))
+
+    def _token_gate(self, z: Tensor) -> Tensor:
+        return torch.sigmoid(_per_site_linear(z, self.write_gate_proj).squeeze(-1))  # [C, J, B, N]
 
     def _normalise_key(self, x: Tensor) -> Tensor:
         """``memory.key_norm`` on keys and queries [..., M]: none, unit L2 norm, or RMS 1 (norm √M)."""
@@ -221,7 +243,7 @@ class _FastWeightMemory(nn.Module):
         """One gradient step on the write loss, evaluated at the incoming state (Eq. 5)."""
         with torch.autocast(device_type=write_features.device.type, enabled=False):
             keys, values, weights = self._write_terms(write_features, tau)
-            state32 = [state.get(name).to(self.state_dtype) for name in FAST_STATE_FIELDS]
+            state32 = [w.to(self.state_dtype) for w in state_fields(state)]
             grads = write_loss_grad(*state32, keys, values, weights, self.config.inner_norm)
             fields = {name: w - self._step_size_like(w) * g
                       for name, w, g in zip(FAST_STATE_FIELDS, state32, grads, strict=True)}
@@ -264,19 +286,19 @@ class _FastWeightMemory(nn.Module):
     def drift(self, state: TensorDict) -> Tensor:
         """‖W_t - W_0‖ per env over all state fields: state [B] -> [B] (no gradient)."""
         with torch.no_grad():
-            batch = state.batch_size[0]
-            drift_sq = torch.zeros(batch, device=state.device)
-            for name in FAST_STATE_FIELDS:
-                w = state.get(name)
-                drift_sq += (w - self.init_state[name].detach().to(w.device)).reshape(batch, -1).pow(2).sum(-1)
-            return drift_sq.sqrt()
+            fields = list(state_fields(state))
+            batch = fields[0].shape[0]
+            init = [self.init_state[name].detach().to(w.device) for name, w in zip(FAST_STATE_FIELDS, fields,
+                                                                                     strict=True)]
+            diffs = torch._foreach_sub(fields, init)  # W_t - W_0, one dispatch for the four fields
+            return torch.linalg.vector_norm(torch.cat([d.reshape(batch, -1) for d in diffs], dim=1), dim=1)
 
     def _guard(self, state: TensorDict) -> TensorDict:
         """Refuse (or reset) envs whose state is non-finite or drifted past max_drift_ratio·‖W_0‖."""
         with torch.no_grad():
             drift = self.drift(state)  # [B]; a non-finite entry anywhere makes it non-finite
-            init_norm = torch.sqrt(sum(w0.detach().pow(2).sum() for w0 in self.init_state.values()))
-            bad = ~torch.isfinite(drift) | (drift > self.config.max_drift_ratio * init_norm)
+            init_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(list(self.init_state.values()))))
+            bad = ~(drift <= self.config.max_drift_ratio * init_norm)  # [B]; NaN compares False: bad too
             if not bool(bad.any()):
                 return state
             envs = bad.nonzero().flatten().tolist()
@@ -307,17 +329,18 @@ class SharedMemory(_FastWeightMemory):
         self.log_lr = nn.Parameter(torch.zeros(()))
         self.flow_gate = FlowGate(self.config.flow_gate_hidden)
 
-    def _site_state(self, state: TensorDict, site: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        return tuple(state.get(name) for name in FAST_STATE_FIELDS)  # type: ignore[return-value]
+    def site_fields(self, fields: FastState, site: int) -> FastState:
+        return fields
 
     def _write_terms(self, write_features: Tensor, tau: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Eq. 4 as one weighted sum over C·J·N tokens per env: keys/values [B, L, M], weights [B, L]."""
-        keys, values = self.keys_values(write_features)  # [C, J, B, N, M]
+        z = self._write_input(write_features)  # [C, J, B, N, D]
+        keys, values = self._keys_values(z)  # [C, J, B, N, M]
         c, j, b, n, m = keys.shape
         gate = self.flow_gate(tau.to(self.state_dtype))  # [C, B]
         alpha = torch.softmax(self.site_logits, dim=0)  # [J]
         weights = gate[:, None, :] * alpha[None, :, None] / (c * n * m)  # [C, J, B]
-        weights = self.gate_tokens(weights[..., None].expand(c, j, b, n), write_features)  # [C, J, B, N]
+        weights = self._gate_tokens(weights[..., None].expand(c, j, b, n), z)  # [C, J, B, N]
         return _pool_sites(keys), _pool_sites(values), _pool_sites(weights)
 
     def _step_size_like(self, field: Tensor) -> Tensor:
@@ -339,20 +362,37 @@ class LayerLocalMemory(_FastWeightMemory):
         self.log_lr = nn.Parameter(torch.zeros(config.num_sites))
         self.flow_gate = nn.ModuleList(FlowGate(config.flow_gate_hidden) for _ in range(config.num_sites))
 
-    def _site_state(self, state: TensorDict, site: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        return tuple(state.get(name)[:, site] for name in FAST_STATE_FIELDS)  # type: ignore[return-value]
+    def site_fields(self, fields: FastState, site: int) -> FastState:
+        return tuple(w[:, site] for w in fields)
 
     def _write_terms(self, write_features: Tensor, tau: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Eq. 8 per site: keys/values [B, J, C·N, M], weights [B, J, C·N]."""
-        keys, values = self.keys_values(write_features)  # [C, J, B, N, M]
+        z = self._write_input(write_features)  # [C, J, B, N, D]
+        keys, values = self._keys_values(z)  # [C, J, B, N, M]
         c, j, b, n, m = keys.shape
         gate = torch.stack([self.flow_gate[s](tau.to(self.state_dtype)) for s in range(j)], dim=1)  # [C, J, B]
-        weights = self.gate_tokens((gate / (c * n * m))[..., None].expand(c, j, b, n), write_features)  # [C, J, B, N]
+        weights = self._gate_tokens((gate / (c * n * m))[..., None].expand(c, j, b, n), z)  # [C, J, B, N]
         return _per_site(keys), _per_site(values), _per_site(weights)
 
     def _step_size_like(self, field: Tensor) -> Tensor:
         eta = self.step_size  # [J]
         return eta.view(1, -1, *([1] * (field.dim() - 2)))  # [1, J, 1, ...]
+
+
+def state_fields(state: TensorDictBase) -> FastState:
+    """A fast state's fields as plain tensors, in ``FAST_STATE_FIELDS`` order: (w1, b1, w2, b2)."""
+    return tuple(state.get(name) for name in FAST_STATE_FIELDS)
+
+
+def _per_site_linear(x: Tensor, *projections: nn.ModuleList) -> Tensor:
+    """Site j's projections on slice j of x [C, J, B, N, D], outputs concatenated: -> [C, J, B, N, ΣF].
+
+    One einsum over the stacked weights for all sites (and, given several lists, all projections)
+    instead of one Linear call per site and projection and a torch.stack.
+    """
+    weight = torch.cat([torch.stack([p.weight for p in group]) for group in projections], dim=1)  # [J, ΣF, D]
+    bias = torch.cat([torch.stack([p.bias for p in group]) for group in projections], dim=1)  # [J, ΣF]
+    return torch.einsum("cjbnd,jfd->cjbnf", x, weight) + bias[:, None, None, :]
 
 
 def _pool_sites(x: Tensor) -> Tensor:
