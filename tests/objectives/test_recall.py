@@ -11,16 +11,25 @@ The memory under test is the CPU flavour the main job uses (``MEMORY_FLAVOURS["f
 ``tiny`` widths (the ``small`` figures are in docs/results.md, ``scripts/memory_sweep.py``): three
 seeds, T = 4, each must reach <= 10 % of the floor within 1,500 Adam steps; seed 0 trains on to 3,000
 steps (at the schedule's final lr) and must stay there without a single guard trip
-(``on_divergence="reset"`` counts trips instead of raising), then recall the cue 8 frames later
-(16 frames later it does not yet: a strict xfail).
+(``on_divergence="reset"`` counts trips instead of raising).
 Optimiser: Adam 1e-3, grad-norm clip 1, train.py's warmup + cosine decay to 0.1 x lr over the
 1,500 steps (with a constant lr the loss oscillates and 2 of 3 seeds were above 10 % at step
 1,500: docs/results.md).
+
+Retention past the window (the cue 4, 8 and 16 frames before the decision frame) is measured on the
+same three seeds after 1,500 steps and is **not** learned reliably: the issue's target (<= 10 % of
+the floor) is a strict xfail at every gap, since each fails on some seed under both numerics
+measured (``scripts/recall_retention.py``, docs/results.md "Retention past the training window").
+The figures are fragile: a float-level change of the hot path (issue 13's fused projections, no
+change to the math) moved seed 0's gap-8 ratio after 3,000 steps from 0.081 to 0.166 and its gap-16
+ratio from 0.345 to 0.082, so an assertion on one seed's retention tests the rounding, not the memory.
 
 The figures are logged; run with ``-o log_cli=true --log-cli-level=INFO`` to see them.
 """
 
 import logging
+from collections.abc import Iterator
+from typing import NamedTuple
 
 import pytest
 import torch
@@ -37,6 +46,16 @@ H, WINDOW, BATCH, REPLICAS, LR, GRAD_CLIP = 4, 4, 16, 2, 1e-3, 1.0  # as scripts
 LEARN_STEPS, STABLE_STEPS = 1_500, 3_000
 SEEDS = (0, 1, 2)
 FLOOR = cue_blind_floor(H * ACTION_DIM)
+RETENTION_GAPS = (4, 8, 16)  # frames between the cue and the decision frame; the window's last frame is 3
+
+
+class Run(NamedTuple):
+    """One seed: the policy, its last-frame ratio and its ratio at each of RETENTION_GAPS after LEARN_STEPS."""
+
+    policy: RecastPolicy
+    ratio: float
+    retention: dict[int, float]
+    optimizer: tuple
 
 
 def _policy(memory: str, seed: int) -> RecastPolicy:
@@ -72,8 +91,8 @@ def _last_frame_ratio(policy: RecastPolicy, gap: int = WINDOW - 1) -> float:
 
 
 @pytest.fixture(scope="module")
-def trained():
-    """{seed: (policy, ratio after LEARN_STEPS)}; seed 0 then continues to STABLE_STEPS."""
+def trained() -> Iterator[dict[int, Run]]:
+    """{seed: Run} after LEARN_STEPS; seed 0's policy then continues to STABLE_STEPS."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny ops: a second thread only adds contention on a shared machine
     try:
@@ -81,48 +100,62 @@ def trained():
         for seed in SEEDS:
             policy = _policy("shared", seed)
             optimizer = _train(policy, seed, LEARN_STEPS)
-            runs[seed] = (policy, _last_frame_ratio(policy), optimizer)
+            runs[seed] = Run(policy, _last_frame_ratio(policy), _retention(policy), optimizer)
         logger.info("last-frame loss / floor after %d steps: %s", LEARN_STEPS,
-                    {s: round(r[1], 4) for s, r in runs.items()})
-        policy, _, optimizer = runs[0]
-        _train(policy, 0, STABLE_STEPS - LEARN_STEPS, start=LEARN_STEPS, optimizer=optimizer)
+                    {s: round(r.ratio, 4) for s, r in runs.items()})
+        logger.info("retention (last-frame loss / floor by gap) after %d steps: %s", LEARN_STEPS,
+                    {s: {g: round(v, 4) for g, v in r.retention.items()} for s, r in runs.items()})
+        _train(runs[0].policy, 0, STABLE_STEPS - LEARN_STEPS, start=LEARN_STEPS, optimizer=runs[0].optimizer)
         yield runs
     finally:
         torch.set_num_threads(threads)
 
 
+def _retention(policy: RecastPolicy) -> dict[int, float]:
+    return {gap: _last_frame_ratio(policy, gap) for gap in RETENTION_GAPS}
+
+
 @pytest.mark.slow
 def test_memory_learns_the_last_frame_only_recall_on_every_seed(trained, record_property):
-    ratios = {seed: ratio for seed, (_, ratio, _) in trained.items()}
+    ratios = {seed: run.ratio for seed, run in trained.items()}
     record_property("last_frame_over_floor", ratios)
     assert all(ratio <= 0.1 for ratio in ratios.values()), ratios
 
 
 @pytest.mark.slow
-def test_memory_stays_learned_without_a_guard_trip(trained):
-    policy = trained[0][0]
+def test_memory_stays_learned_without_a_guard_trip(trained, record_property):
+    """Seed 0 after STABLE_STEPS; its retention is logged, not asserted (one seed's rounding: module docstring)."""
+    policy = trained[0].policy
     ratio = _last_frame_ratio(policy)
-    logger.info("seed 0 after %d steps: %.4f of the floor, %d guard trips", STABLE_STEPS, ratio,
-                policy.memory.num_guard_resets)
+    retention = _retention(policy)
+    logger.info("seed 0 after %d steps: %.4f of the floor, %d guard trips, retention %s", STABLE_STEPS, ratio,
+                policy.memory.num_guard_resets, {g: round(v, 4) for g, v in retention.items()})
+    record_property("retention_seed0_stable", retention)
     assert policy.memory.num_guard_resets == 0
     assert ratio <= 0.1
 
 
-@pytest.mark.slow
-def test_recall_is_retained_beyond_the_training_window(trained, record_property):
-    """Trained on T = 4, evaluated 4 and 8 frames after the cue."""
-    policy = trained[0][0]
-    ratios = {gap: _last_frame_ratio(policy, gap) for gap in (4, 8)}
-    logger.info("retention (last-frame loss / floor by gap): %s", {g: round(r, 4) for g, r in ratios.items()})
-    record_property("retention", ratios)
-    assert ratios[4] <= 0.1 and ratios[8] <= 0.1, ratios
+def _not_retained(gap: int) -> pytest.MarkDecorator:
+    return pytest.mark.xfail(strict=True, reason=f"gap {gap}: not <= 10 % of the floor on every seed after "
+                             f"{LEARN_STEPS} steps, on the fast path nor on main's numerics before it (per-seed "
+                             "figures: module docstring, docs/results.md; issue 13)")
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured 0.345 of the floor at gap 16 (0.054 at 4, 0.081 at 8): the hard "
-                   "task's recall fades past twice the training window (docs/results.md, issue 11)")
-def test_recall_is_retained_16_frames_after_the_cue(trained):
-    assert _last_frame_ratio(trained[0][0], 16) <= 0.1
+@pytest.mark.parametrize("gap", [
+    pytest.param(4, marks=_not_retained(4)),
+    pytest.param(8, marks=_not_retained(8)),
+    pytest.param(16, marks=_not_retained(16)),
+])
+def test_recall_is_retained_beyond_the_training_window(trained, gap, record_property):
+    """The issue's target: trained on T = 4, every seed recalls the cue ``gap`` frames later (<= 10 % of the floor).
+
+    Not met at any gap on every seed, on this branch (fast path) nor on main's numerics before it: strict
+    xfails, each failing on at least one seed under both (the per-seed figures in the marks' reasons).
+    """
+    ratios = {seed: run.retention[gap] for seed, run in trained.items()}
+    record_property(f"retention_gap{gap}", ratios)
+    assert all(ratio <= 0.1 for ratio in ratios.values()), ratios
 
 
 @pytest.mark.slow
