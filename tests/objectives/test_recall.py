@@ -136,9 +136,10 @@ def test_memory_stays_learned_without_a_guard_trip(trained, record_property):
 
 
 def _not_retained(gap: int) -> pytest.MarkDecorator:
-    return pytest.mark.xfail(strict=True, reason=f"gap {gap}: not <= 10 % of the floor on every seed after "
-                             f"{LEARN_STEPS} steps, on the fast path nor on main's numerics before it (per-seed "
-                             "figures: module docstring, docs/results.md; issue 13)")
+    """Strict, and only for the assertion: a fixture or model error still fails."""
+    reason = (f"gap {gap}: not <= 10 % of the floor on every seed after {LEARN_STEPS} steps, on the fast path nor "
+              "on main's numerics before it (per-seed figures: module docstring, docs/results.md; issue 13)")
+    return pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason)
 
 
 @pytest.mark.slow
