@@ -85,11 +85,11 @@ def table(paths: list[Path]) -> str:
     """Markdown: one row per (label, seed, steps), the ratios at each gap."""
     records = [json.loads(line) for path in paths for line in path.read_text().splitlines() if line.strip()]
     gaps = " | ".join(f"gap {g}" for g in GAPS)
-    out = [f"| numerics (commit) | seed | steps | {gaps} | guard trips | s |",
-           "|---|---|---|" + "---|" * len(GAPS) + "---|---|"]
+    out = [f"| numerics | commit | seed | steps | {gaps} | guard trips | s |",
+           "|---|---|---|---|" + "---|" * len(GAPS) + "---|---|"]
     for r in sorted(records, key=lambda r: (r["label"], r["steps"], r["seed"])):
         cells = " | ".join(f"{r['ratios'][str(g)]:.3f}" for g in GAPS)
-        out.append(f"| {r['label']} ({r['commit']}) | {r['seed']} | {r['steps']} | {cells} | {r['guard_trips']} | "
+        out.append(f"| {r['label']} | {r['commit']} | {r['seed']} | {r['steps']} | {cells} | {r['guard_trips']} | "
                    f"{r['seconds']:.0f} |")
     return "\n".join(out)
 
