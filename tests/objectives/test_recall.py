@@ -18,11 +18,20 @@ Optimiser: Adam 1e-3, grad-norm clip 1, train.py's warmup + cosine decay to 0.1 
 
 Retention past the window (the cue 4, 8 and 16 frames before the decision frame) is measured on the
 same three seeds after 1,500 steps and is **not** learned reliably: the issue's target (<= 10 % of
-the floor) is a strict xfail at every gap, since each fails on some seed under both numerics
-measured (``scripts/recall_retention.py``, docs/results.md "Retention past the training window").
-The figures are fragile: a float-level change of the hot path (issue 13's fused projections, no
-change to the math) moved seed 0's gap-8 ratio after 3,000 steps from 0.081 to 0.166 and its gap-16
-ratio from 0.345 to 0.082, so an assertion on one seed's retention tests the rounding, not the memory.
+the floor at every gap, on every seed) is a strict xfail at gaps 4, 8 and 16, since each fails on
+some seed under both numerics measured (seed 2 is above the floor itself at every gap under
+both). Last-frame loss / floor, seeds 0 / 1 / 2 after 1,500 steps
+(``scripts/recall_retention.py``, docs/results.md "Retention past the training window, per seed"):
+
+    gap                    3 (in window)         4                   8                   16
+    fast path (issue 13)   0.017/0.021/0.012     0.213/0.244/2.715   0.695/0.066/2.166   0.249/0.152/2.866
+    main (f148d1f)         0.025/0.016/0.010     0.490/0.732/4.496   0.488/0.084/2.902   0.326/0.192/3.966
+
+A bar that passes under one numerics and fails under the other is not a bar: seed 0 after 3,000
+steps (what the retention tests asserted on before) measured 0.054 / 0.081 / 0.345 at gaps 4 / 8 / 16
+on main and 0.041 / 0.166 / 0.082 with issue 13's fused projections (same math, float32 rounding
+only), so "<= 10 % at gap 8" passed on one and "<= 10 % at gap 16" on the other. Its retention is
+logged, not asserted.
 
 The figures are logged; run with ``-o log_cli=true --log-cli-level=INFO`` to see them.
 """
