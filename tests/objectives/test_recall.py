@@ -161,7 +161,7 @@ def test_recall_is_retained_beyond_the_training_window(trained, gap, record_prop
     """The issue's target: trained on T = 4, every seed recalls the cue ``gap`` frames later (<= 10 % of the floor).
 
     Not met at any gap on every seed, on this branch (fast path) nor on main's numerics before it: strict
-    xfails, each failing on at least one seed under both (the per-seed figures in the marks' reasons).
+    xfails, each failing on at least one seed under both (per-seed figures: the module docstring).
     """
     ratios = {seed: run.retention[gap] for seed, run in trained.items()}
     record_property(f"retention_gap{gap}", ratios)
