@@ -36,9 +36,14 @@ def test_seed_ranges_refuse_empty_counts(args, match):
         seed_ranges(*args)
 
 
-def test_run_shards_refuses_a_bad_process_count():
-    with pytest.raises(ValueError, match=r"processes=-1 is invalid: expected an int >= 0"):
-        run_shards([], [], {}, processes=-1)
+@pytest.mark.parametrize(("kwargs", "match"), [
+    (dict(processes=-1), r"processes=-1 is invalid: expected an int >= 0"),
+    (dict(processes=True), r"processes=True is invalid"),
+    (dict(processes=2, threads=0), r"threads=0 is invalid: expected an int >= 1"),
+])
+def test_run_shards_refuses_a_bad_process_count(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        run_shards([], [], {}, **kwargs)
 
 
 def _loaded(label: str, memory: str, seed: int, cfg) -> LoadedPolicy:
