@@ -119,8 +119,7 @@ def plot_success(summaries: Sequence[Summary], path: Path, *, condition: str = "
     have = {(s.policy, s.condition) for s in summaries}
     complete = {p for p, _ in have if all((p, c) in have for c in wanted)}
     rows = [s for s in summaries if s.condition in wanted and s.policy in complete]
-    series = sorted(dict.fromkeys((s.policy, s.condition) for s in rows),
-                    key=lambda pc: (list(dict.fromkeys(s.policy for s in rows)).index(pc[0]), wanted.index(pc[1])))
+    series = [(p, c) for p in dict.fromkeys(s.policy for s in rows) for c in wanted]  # every pair exists
     tasks = list(dict.fromkeys(s.task for s in rows))
     width = 0.8 / max(len(series), 1)
     fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(tasks) * max(1, len(series)) / 2), 3.8))

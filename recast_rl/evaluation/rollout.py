@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -67,8 +67,8 @@ class CallTrace:
 
     def extend(self, other: CallTrace) -> None:
         """Append ``other``'s calls after this trace's (shards merged in seed order)."""
-        for name in ("states", "progress", "call", "episode", "task"):
-            getattr(self, name).extend(getattr(other, name))
+        for f in fields(self):
+            getattr(self, f.name).extend(getattr(other, f.name))
 
 
 def _flat_state(state: TensorDictBase) -> torch.Tensor:

@@ -27,8 +27,10 @@ import torch
 from recast_rl.envs.config import EnvConfig
 from recast_rl.evaluation.metrics import EpisodeRecord
 from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes
+from recast_rl.evaluation.seeding import worker_quotas
 from recast_rl.policy import RecastPolicy
 from recast_rl.threads import set_threads
+from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger(__name__)
 
@@ -67,11 +69,8 @@ def seed_ranges(seed: int, episodes: int, parts: int) -> list[tuple[int, int]]:
     whose counts differ by at most one (no empty range)."""
     if episodes < 1 or parts < 1:
         raise ValueError(f"episodes={episodes}, parts={parts}: expected both >= 1")
-    parts = min(parts, episodes)
-    base, extra = divmod(episodes, parts)
     ranges, first = [], seed
-    for i in range(parts):
-        count = base + (i < extra)
+    for count in worker_quotas(episodes, min(parts, episodes)):
         ranges.append((first, count))
         first += count
     return ranges
@@ -126,10 +125,9 @@ def run_shards(
         threads: torch threads of each pool process.
         on_result: called with each result as its shard finishes (in finishing order).
     """
-    if not isinstance(processes, int) or isinstance(processes, bool) or processes < 0:
-        raise ValueError(f"processes={processes!r} is invalid: expected an int >= 0 (0: this process)")
-    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
-        raise ValueError(f"threads={threads!r} is invalid: expected an int >= 1 (torch threads of each process)")
+    require(is_positive_int(processes) or (type(processes) is int and processes == 0), "processes", processes,
+            "an int >= 0 (0: this process)")
+    require(is_positive_int(threads), "threads", threads, "an int >= 1 (torch threads of each process)")
     options = {"noise_seed": noise_seed, "num_workers": num_workers}
     results: dict[int, ShardResult] = {}
     if processes == 0:
