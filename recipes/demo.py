@@ -47,6 +47,7 @@ from recast_rl.evaluation.metrics import EpisodeRecord
 from recast_rl.evaluation.probe import ProbeResult
 from recast_rl.evaluation.suite import write_results
 from recast_rl.train.curves import LossHistory, plot_curves, plot_success_curves
+from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger("demo")
 recipe_help.register()
@@ -71,9 +72,7 @@ def arm_budget(cfg: DictConfig, training_set: str, recipe: str) -> tuple[int, in
                          f"{sorted(budgets)}): expected {{{recipe}: {{steps: N, windows: B}}}}")
     steps, windows = budgets[recipe].get("steps"), budgets[recipe].get("windows")
     for name, value in (("steps", steps), ("windows", windows)):
-        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-            raise ValueError(f"training_sets.{training_set}.budgets.{recipe}.{name}={value!r} is invalid: "
-                             "expected an int >= 1")
+        require(is_positive_int(value), f"training_sets.{training_set}.budgets.{recipe}.{name}", value, "an int >= 1")
     return steps, windows
 
 

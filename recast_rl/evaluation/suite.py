@@ -154,12 +154,9 @@ def record_videos(policies: Sequence[LoadedPolicy], tasks: Mapping[str, EnvConfi
     shards, video_tasks = [], {}
     for index, p in enumerate(policies):
         for task, cfg in tasks.items():
-            env = task
-            if not p.policy.encoder.cameras:
-                env = f"{task} (rendered)"
-                video_tasks[env] = dataclasses.replace(cfg, obs_mode="rgb+state", camera_size=(128, 128))
-            else:
-                video_tasks[env] = cfg
+            env = task if p.policy.encoder.cameras else f"{task} (rendered)"
+            video_tasks[env] = cfg if env == task else dataclasses.replace(cfg, obs_mode="rgb+state",
+                                                                           camera_size=(128, 128))
             shards.append(Shard(index, p.label, FULL, task, seed, count, train_seed=p.train_seed,
                                 checkpoint=p.checkpoint, frames=True, env=env))
     results = run_shards(shards, [p.policy for p in policies], video_tasks, processes=processes,
