@@ -172,7 +172,12 @@ class ManiSkillEnv(EnvBase):
         obs, info = self._sim.reset(seed=0)
         self.eval_flags: tuple[str, ...] = self._eval_flags(info)
         self.eval_integers: tuple[str, ...] = self._eval_integers(info)
+        self._tcp_in_extra = False  # set below, once the specs are made with the live tcp pose
         self._make_specs(obs, info)
+        self._tcp_in_extra = self._extra_holds_tcp_pose(obs)
+        # per-step constants (the action spec property walks the spec tree on every read)
+        self._action_shape: tuple[int, ...] = tuple(self.action_spec.shape)
+        self._where = f"ManiSkillEnv({task_id})"
 
     # --- specs -----------------------------------------------------------------------------------
     @staticmethod
@@ -247,10 +252,20 @@ class ManiSkillEnv(EnvBase):
         )
 
     # --- observation pieces ------------------------------------------------------------------------
+    def _extra_holds_tcp_pose(self, obs: Mapping[str, Any]) -> bool:
+        """Whether the task's ``extra`` observation carries the agent's TCP pose (``tcp_pose``, raw
+        ``[N, 7]``: position then quaternion, as ManiSkill's tasks write it), checked against the live
+        pose. Then :meth:`_proprio` reads the position from it instead of asking the simulator for the
+        pose a second time in the same step (the same numbers; ~40 us a step on CPU)."""
+        tcp = obs.get("extra", {}).get("tcp_pose")
+        if not isinstance(tcp, torch.Tensor) or tcp.shape != (self.num_envs, 7):
+            return False
+        return bool(torch.equal(tcp[:, :3], self._sim.agent.tcp_pose.p))
+
     def _proprio(self, obs: Mapping[str, Any]) -> torch.Tensor:
         """Robot joint positions (gripper fingers included) and TCP position, float ``[N, dq + 3]``."""
         qpos = obs["agent"]["qpos"]  # [N, dq]
-        tcp = self._sim.agent.tcp_pose.p  # [N, 3]
+        tcp = obs["extra"]["tcp_pose"][:, :3] if self._tcp_in_extra else self._sim.agent.tcp_pose.p  # [N, 3]
         return torch.cat([qpos, tcp], dim=-1).float()
 
     def _render(self) -> dict[str, torch.Tensor]:
@@ -281,7 +296,8 @@ class ManiSkillEnv(EnvBase):
         B = self.batch_size
         source: dict[str, Any] = {}
         for key, value in tensors.items():
-            value = value.reshape(*B, *value.shape[1:])
+            if not B:  # num_envs == 1: drop the env dimension (a view); with B == (N,) the shape is already right
+                value = value[0]
             if isinstance(key, tuple):  # one level of nesting: images/<camera>, eval/<flag>
                 source.setdefault(key[0], {})[key[1]] = value
             else:
@@ -379,8 +395,8 @@ class ManiSkillEnv(EnvBase):
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = check_action(tensordict.get(keys.ACTION, None), self.action_spec.shape,
-                              where=f"ManiSkillEnv({self.task_id})")  # [*B, d_a], detached, finite
+        action = check_action(tensordict.get(keys.ACTION, None), self._action_shape,
+                              where=self._where)  # [*B, d_a], detached, finite
         action = action.reshape(self.num_envs, -1)  # [N, d_a]
         step_mask = tensordict.get(keys.STEP_MASK, None)  # bool [*B] or None (all step)
         action = self._clip(action, None if step_mask is None else step_mask.reshape(self.num_envs))
