@@ -50,16 +50,45 @@ class ChunkedActions(MultiAction):
         self.chunk_size = chunk_size
 
     def _write_chunk_action(self, td, index, global_idx, active, *, actions):
-        td = super()._write_chunk_action(td, index, global_idx, active, actions=actions)
-        render = torch.full(td.shape, index == len(actions) - 1, dtype=torch.bool, device=td.device)
-        count = td.get(keys.STEP_COUNT, None)  # [*B, 1], env steps taken before this one
-        if self.max_episode_steps is not None and count is not None:
-            render |= (count.reshape(td.shape) + 1) >= self.max_episode_steps  # this step truncates
-        if render.all():
+        if global_idx is None:
+            # MultiAction's replace() makes a shallow copy of ``td`` first; ``td`` is this call's own (the
+            # inverse pass's copy, then each step_mdp's result), so writing into it is the same and cheaper
+            td.update(actions[index])
+        else:
+            td = super()._write_chunk_action(td, index, global_idx, active, actions=actions)
+        render = self._render_mask(td, last=index == len(actions) - 1)
+        if render is None:
             td.pop(keys.RENDER_MASK, None)  # absent: render
         else:
             td.set(keys.RENDER_MASK, render)
         return td
+
+    def _render_mask(self, td: TensorDictBase, *, last: bool) -> torch.Tensor | None:
+        """``"_render"`` bool ``[*B]`` of one step: the chunk's last step, and a step that truncates (the
+        step count reaches ``max_episode_steps``); ``None`` when every env renders."""
+        if last:
+            return None
+        count = td.get(keys.STEP_COUNT, None)  # [*B, 1], env steps taken before this one
+        if self.max_episode_steps is None or count is None:
+            return torch.zeros(td.shape, dtype=torch.bool, device=td.device)
+        render = (count.reshape(td.shape) + 1) >= self.max_episode_steps  # this step truncates
+        return None if render.all() else render
+
+    def _accumulate_rewards(self, next_td, active, global_idx):
+        """MultiAction's running reward sum (``reward_aggregation="sum"``) of one step without its
+        per-step TensorDict copies: ``total + where(active, reward, 0)`` per reward key, as there.
+        The other aggregations, and a batch already split at a done (``global_idx``), go through
+        MultiAction's own."""
+        if self.reward_aggregation != "sum" or global_idx is not None:
+            return super()._accumulate_rewards(next_td, active, global_idx)
+        reward_keys = self.parent.reward_keys
+        if self._reward_total is None:
+            self._reward_total = next_td.select(*reward_keys).new_zeros(self._reward_batch_size)
+        for key in reward_keys:
+            reward = next_td.get(key)
+            live = active.to(reward.device)
+            live = live.reshape(*live.shape, *([1] * (reward.ndim - live.ndim)))
+            self._reward_total.set(key, self._reward_total.get(key) + torch.where(live, reward, 0))
 
     def _check_chunks(self, tensordict: TensorDictBase) -> None:
         """Check every chunk of ``tensordict`` (a shallow copy: ``Transform.inv`` clones) before any
