@@ -1,7 +1,7 @@
 """Typed configuration of the RecastVLA policy and its presets.
 
-Three presets: ``paper`` (the paper's DiT-B action expert), ``small`` (the CPU default) and
-``tiny`` (tests). Every dataclass checks itself in ``__post_init__`` and raises ``ValueError``
+Four presets: ``paper`` (the paper's DiT-B action expert), ``small`` (a wider CPU preset), ``demo``
+(the main job on a 2-core CPU) and ``tiny`` (tests). Every dataclass checks itself in ``__post_init__`` and raises ``ValueError``
 naming the field, the value received and what is expected.
 """
 
@@ -173,10 +173,18 @@ _PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "expert": dict(width=768, num_blocks=16, num_heads=12, num_slots=32, chunk_size=8, context_dim=768),
         "memory": dict(memory_dim=256, memory_hidden=512),
     },
-    # CPU default: width 128, 4 blocks (J=2), N=16, 64→128→64, 4 heads.
+    # A wider CPU preset: width 128, 4 blocks (J=2), N=16, 64→128→64, 4 heads.
     "small": {
         "expert": dict(width=128, num_blocks=4, num_heads=4, num_slots=16, chunk_size=8, context_dim=128),
         "memory": dict(memory_dim=64, memory_hidden=128),
+    },
+    # The main job on a 2-core CPU (`make demo`): tiny's layout at twice its width; at the main job's
+    # budget it learned the button tasks where tiny did not, for 1.3-1.5x tiny's step time (docs/results.md,
+    # "Main job preset").
+    "demo": {
+        "expert": dict(width=64, num_blocks=4, num_heads=2, num_slots=4, chunk_size=4, context_dim=64,
+                       time_embed_dim=16),
+        "memory": dict(memory_dim=8, memory_hidden=16),
     },
     # Tests: the smallest configuration that still has two access sites.
     "tiny": {

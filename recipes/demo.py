@@ -17,7 +17,9 @@ before it starts, so each step can be rerun by hand:
    ``parallel_jobs`` processes at once with ``threads`` torch threads each; every arm's validation-loss
    curve goes into one figure;
 3. ``evaluate.py``: every arm on every task on the same scene seeds and generation noise (the
-   privileged arm in the privileged env), and Full vs Reset-each-call for ``reset_arms``;
+   privileged arm in the privileged env), and Full vs Reset-each-call for ``reset_arms``; each
+   evaluation starts as soon as the arms it evaluates are trained and a slot is free, so it can
+   overlap the last arms' training (one queue of stages, ``Stages.run_parallel``);
 4. (``budget=full``) ``state_interventions.py`` on the RecastVLA checkpoint.
 
 A rerun resumes: the stores continue to their target, a finished arm is skipped, a started one
@@ -33,7 +35,9 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import hydra
 import yaml
@@ -90,6 +94,15 @@ def budget_line(cfg: DictConfig) -> str:
     return "; ".join(parts)
 
 
+class Job(NamedTuple):
+    """One stage: ``recipes/<recipe>`` with ``overrides``, started once the stages named in ``after`` finished."""
+
+    name: str
+    recipe: str
+    overrides: list[str]
+    after: tuple[str, ...] = ()
+
+
 class Stages:
     """Runs recipe processes (one at a time or several at once) and records each stage's wall time."""
 
@@ -99,20 +112,27 @@ class Stages:
         self.times: list[dict] = []
 
     def run(self, name: str, recipe: str, overrides: list[str]) -> float:
-        return self.run_parallel([(name, recipe, overrides)], max_jobs=1)[0]
+        return self.run_parallel([Job(name, recipe, overrides)], max_jobs=1)[0]
 
-    def run_parallel(self, jobs: list[tuple[str, str, list[str]]], max_jobs: int) -> list[float]:
-        """Run ``(name, recipe, overrides)`` jobs, at most ``max_jobs`` at once; each job's wall time.
+    def run_parallel(self, jobs: Sequence[Job | tuple[str, str, list[str]]], max_jobs: int) -> list[float]:
+        """Run the jobs, at most ``max_jobs`` at once, each as soon as the jobs it comes ``after`` have
+        finished (in list order among the ready ones); each job's wall time.
 
-        A failed job stops the others and raises ``CalledProcessError`` naming it."""
-        pending, running, seconds = list(enumerate(jobs)), {}, [0.0] * len(jobs)
+        ``after`` names that are not in ``jobs`` (stages finished by an earlier run) are already done. A
+        failed job stops the others and raises ``CalledProcessError`` naming it."""
+        jobs = [Job(*job) for job in jobs]
+        names = {job.name for job in jobs}
+        pending, running, seconds, done = list(enumerate(jobs)), {}, [0.0] * len(jobs), set()
         started = time.perf_counter()
         try:
             while pending or running:
-                while pending and len(running) < max_jobs:
-                    index, (name, recipe, overrides) = pending.pop(0)
-                    argv = [self.python, str(RECIPES / recipe), *overrides]
-                    logger.info("stage %s: %s", name, " ".join(shlex.quote(a) for a in argv))
+                ready = [(i, job) for i, job in pending if names.isdisjoint(set(job.after) - done)]
+                if not ready and not running:
+                    raise ValueError(f"stages {[job.name for _, job in pending]} wait for each other")
+                for index, job in ready[:max(0, max_jobs - len(running))]:
+                    pending.remove((index, job))
+                    argv = [self.python, str(RECIPES / job.recipe), *job.overrides]
+                    logger.info("stage %s: %s", job.name, " ".join(shlex.quote(a) for a in argv))
                     running[index] = (subprocess.Popen(argv), time.perf_counter(), argv)
                 for index, (process, start, argv) in list(running.items()):
                     if process.poll() is None:
@@ -120,7 +140,8 @@ class Stages:
                     del running[index]
                     if process.returncode != 0:
                         raise subprocess.CalledProcessError(process.returncode, argv)
-                    seconds[index] = self.record(jobs[index][0], time.perf_counter() - start, "ran")
+                    seconds[index] = self.record(jobs[index].name, time.perf_counter() - start, "ran")
+                    done.add(jobs[index].name)
                 time.sleep(0.2)
         finally:
             for process, _, _ in running.values():
@@ -234,12 +255,16 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
         f"++encoder_overrides={yaml_flow(OmegaConf.to_container(cfg.encoder_overrides))}",
         f"steps={steps}", f"batch_size={windows}",
         f"balance={cfg.balance}", f"++tasks={yaml_flow(tasks)}", f"seed={cfg.train_seed}", f"threads={cfg.threads}",
+        *[f"recipe.{key}={yaml_flow(value)}" for key, value in spec.get("recipe_overrides", {}).items()],
         f"out_dir={run_dir}", f"resume={str(done is not None).lower()}", *cfg.train_overrides,
     ])
 
 
-def train_all(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> dict[str, dict[str, Path]]:
-    """Every arm of every training set, ``parallel_jobs`` at once; ``{set: {arm: run dir}}``."""
+def train_jobs(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> tuple[dict[str, dict[str, Path]],
+                                                                                 list[Job]]:
+    """Every arm of every training set: ``{set: {arm: run dir}}`` and the train.py jobs of the arms that
+    have not finished, longest first (a recipe's cost grows with its window: T=16 unrolls are the
+    slowest), so the parallel slots finish close together."""
     runs: dict[str, dict[str, Path]] = {}
     jobs = []
     for name in cfg.training_sets:
@@ -247,16 +272,14 @@ def train_all(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> dic
         for arm, spec in arms_for(cfg, name).items():
             runs[name][arm], job = train_job(stages, cfg, name, arm, spec, targets[is_privileged(spec)])
             jobs += [(recipe_window(spec.recipe), job)] if job is not None else []
-    # longest first (a recipe's cost grows with its window: T=16 unrolls are the slowest), so the
-    # parallel slots finish close together
     jobs.sort(key=lambda item: -item[0])
-    stages.run_parallel([job for _, job in jobs], cfg.parallel_jobs)
-    return runs
+    return runs, [Job(*job) for _, job in jobs]
 
 
 def evaluation_groups(cfg: DictConfig, runs: dict[str, Path]) -> dict[str, tuple[dict, bool, list[str]]]:
     """``{folder: (policies, privileged, conditions)}``: the plain arms, the privileged arms in the
-    privileged env, and ``reset_arms`` under reset_each_call (when the budget's conditions name it)."""
+    privileged env (labelled ``<arm>_privileged``), and ``reset_arms`` under reset_each_call (when the
+    budget's conditions name it)."""
     checkpoints = {arm: [str(run / "checkpoints" / "last")] for arm, run in runs.items()}
     plain = {arm: c for arm, c in checkpoints.items() if not is_privileged(cfg.arms[arm])}
     privileged = {f"{arm}_privileged": c for arm, c in checkpoints.items() if is_privileged(cfg.arms[arm])}
@@ -273,19 +296,22 @@ def evaluation_groups(cfg: DictConfig, runs: dict[str, Path]) -> dict[str, tuple
     return groups
 
 
-def evaluate(stages: Stages, cfg: DictConfig, training_set: str, runs: dict[str, Path], folder: Path) -> None:
+def evaluation_jobs(cfg: DictConfig, training_set: str, runs: dict[str, Path], folder: Path) -> list[Job]:
+    """The evaluate.py jobs of one training set, each after the training of the arms it evaluates (so
+    an evaluation fills a core that the last arms' training leaves idle)."""
     tasks = list(cfg.training_sets[training_set].tasks)
     jobs = []
     for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
-        jobs.append((f"evaluate {training_set} ({group})", "evaluate.py", [
+        arms = [label.removesuffix("_privileged") if privileged else label for label in policies]
+        jobs.append(Job(f"evaluate {training_set} ({group})", "evaluate.py", [
             f"++policies={yaml_flow(policies)}", *overrides_for_envs(cfg, tasks, privileged),
             f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
             f"processes={cfg.processes}", f"num_workers={cfg.num_workers}", f"conditions=[{','.join(conditions)}]",
             f"probe={str(cfg.probe and group == 'plain').lower()}", f"videos={cfg.videos if group != 'reset' else 0}",
             f"threads={cfg.threads}", f"out_dir={folder / group}",
-            f"title='Evaluation of the {training_set} training set ({group})'"]))
-    for job in jobs:  # each evaluation already runs `processes` processes
-        stages.run(*job)
+            f"title='Evaluation of the {training_set} training set ({group})'"],
+            after=tuple(f"train {training_set}/{arm}" for arm in arms)))
+    return jobs
 
 
 def state_studies(stages: Stages, cfg: DictConfig, training_set: str, checkpoint: Path, results: Path) -> None:
@@ -343,9 +369,12 @@ def run(cfg: DictConfig, command: str) -> str:
     stages = Stages(cfg.python or sys.executable, out_dir)
     targets = stores(cfg)
     collect(stages, cfg, targets)
-    runs = train_all(stages, cfg, targets)
+    runs, jobs = train_jobs(stages, cfg, targets)
     for name in cfg.training_sets:
-        evaluate(stages, cfg, name, runs[name], out_dir / "evaluations" / name)
+        jobs += evaluation_jobs(cfg, name, runs[name], out_dir / "evaluations" / name)
+    # training first where it is ready; an evaluation starts once its arms are trained and a slot is free
+    # (it runs `processes` processes of its own, so the cores are shared while it overlaps a training)
+    stages.run_parallel(jobs, cfg.parallel_jobs)
     if cfg.state_studies:
         memory_sets = [n for n, spec in cfg.training_sets.items() if len(set(spec.tasks.values())) > 1]
         shared = [arm for arm, spec in cfg.arms.items() if spec.memory == "shared"]

@@ -15,14 +15,18 @@ training_sets:                # one checkpoint per arm and set (steps and window
 env_overrides:                # every task: state observations
   obs_mode: state
 task_overrides: {}            # {env config: EnvConfig fields} for one task only
-policy: tiny                  # the CPU main job's preset (width 32: ~10x cheaper steps than small, which learned less in
-                              #   the same wall time; docs/results.md "Main job preset")
+policy: demo                  # the CPU main job's preset: tiny's layout at width 64 (tiny, width 32, did not learn the
+                              #   motor skill at this budget; small, 128, learned less in the same wall time;
+                              #   docs/results.md "Main job preset")
 encoder_overrides: {state_token: joint}   # SmallEncoderConfig fields for every arm (train.py encoder_overrides)
-arms:                         # label -> memory kind, training recipe (recipes/configs/recipe/), memory flavour and
-  matched_base: {memory: none, recipe: decision}                #   whether it sees the task's progress
+arms:                         # label -> memory kind, training recipe (recipes/configs/recipe/) and its field
+                              #   overrides, memory flavour and whether it sees the task's progress
+  matched_base: {memory: none, recipe: decision}
   oracle: {memory: none, recipe: decision, privileged: true}    # upper bound: progress in its task state
-  recast: {memory: shared, recipe: memory, memory_flavour: fast}
-  layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast}
+  # the memory arms write from the replicas' noised-action features (the paper's Algorithm 1) instead of a
+  # K-step generation per frame: the same success at half the step time (docs/results.md, "Main job preset")
+  recast: {memory: shared, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised}}
+  layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised}}
   recast_paper: {memory: shared, recipe: paper, memory_flavour: paper}
 reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 before every call) when the
                               #   budget's conditions name it

@@ -4,6 +4,7 @@ runs and real ManiSkill rollouts (tiny preset, a few steps: the numbers are not 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -200,6 +201,39 @@ def test_demo_passes_its_env_fields_the_hydra_way():
     configs = composed_env_configs(compose_recipe("evaluate", overrides))
     assert {n: (c.obs_mode, c.privileged_progress, c.pad_to) for n, c in configs.items()} == {
         "ButtonSequence-T1": ("state", True, {}), "ButtonSequence-T2": ("state", True, {"task_state": 32})}
+
+
+FAKE_STAGE = """import json, sys, time
+name, seconds = sys.argv[1], float(sys.argv[2])
+start = time.time()
+time.sleep(seconds)
+with open(sys.argv[3], "a") as log:
+    log.write(json.dumps({"name": name, "start": start, "end": time.time()}) + "\\n")
+"""
+
+
+def test_demo_stages_start_when_their_inputs_are_done_and_fill_free_slots(tmp_path):
+    """``Stages.run_parallel``: a stage waits for the stages it comes ``after``; a ready stage takes a
+    free slot at once, even while an earlier stage still runs (an evaluation overlapping the last
+    arm's training); ``after`` names absent from the queue (finished by an earlier run) count as done;
+    stages waiting on each other are refused."""
+    demo = load_recipe("demo")
+    fake = tmp_path / "fake_python.py"
+    fake.write_text(FAKE_STAGE)
+    log = tmp_path / "log.jsonl"
+    stages = demo.Stages(sys.executable, tmp_path)
+    # an absolute recipe path runs as is: the fake stage sleeps, then logs its start and end
+    job = lambda name, seconds, after=(): demo.Job(name, str(fake), [name, str(seconds), str(log)], after)  # noqa: E731
+    stages.run_parallel([job("train long", 1.5), job("train short", 0.2),
+                         job("evaluate short", 0.2, after=("train short", "train earlier run")),
+                         job("evaluate long", 0.2, after=("train long",))], max_jobs=2)
+    runs = {r["name"]: r for r in map(json.loads, log.read_text().splitlines())}
+    assert runs["evaluate short"]["start"] >= runs["train short"]["end"]
+    assert runs["evaluate short"]["end"] <= runs["train long"]["end"]  # it ran beside the long training
+    assert runs["evaluate long"]["start"] >= runs["train long"]["end"]
+    assert [t["stage"] for t in stages.times][-1] == "evaluate long"
+    with pytest.raises(ValueError, match="wait for each other"):
+        stages.run_parallel([job("a", 0, after=("b",)), job("b", 0, after=("a",))], max_jobs=2)
 
 
 @pytest.mark.slow
