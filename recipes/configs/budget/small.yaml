@@ -1,6 +1,6 @@
 # @package _global_
 # The default budget of `make demo`, sized for ~30 min on 2 cores (measured: docs/results.md, "The main job");
-# the memory arms are the critical path (their step is ~10x a decision step).
+# the memory arms are the critical path (their step is 3-4x a decision step with noised writes, two runs side by side).
 budget_name: small
 demos_per_task: 60
 training_sets:
