@@ -3,7 +3,7 @@
 1. State observations, one CPU env: env steps/s of raw ManiSkill (``gym.make(obs_mode="state")``)
    vs recast-rl's ``ManiSkillEnv`` (step + step_mdp, what a collector does) vs the full
    ``make_env`` stack (StepCounter + ChunkedActions + InitTracker, one H-step chunk per call).
-   Target: overhead <= 10%.
+   Target: the full stack <= 1.05x raw ManiSkill (issue 13; docs/envs.md has the measured ratios).
 2. A 64x64 camera at H=8: time per policy call of the ``make_env`` stack (renders the chunk's last
    frame only) vs the same stack with torchrl's plain ``MultiAction`` (renders every env step) and
    raw ManiSkill ``obs_mode="rgb"`` (renders every step). Target: >= 4x faster.

@@ -1,8 +1,8 @@
 """Typed configuration of the RecastVLA policy and its presets.
 
-Four presets: ``paper`` (the paper's DiT-B action expert), ``small`` (a wider CPU preset), ``demo``
-(the main job on a 2-core CPU) and ``tiny`` (tests). Every dataclass checks itself in ``__post_init__`` and raises ``ValueError``
-naming the field, the value received and what is expected.
+Four presets: ``paper`` (the paper's DiT-B action expert), ``small`` (a wider CPU preset),
+``demo`` (the main job on a 2-core CPU) and ``tiny`` (tests). Every dataclass checks itself in
+``__post_init__`` and raises ``ValueError`` naming the field, the value received and what is expected.
 """
 
 from __future__ import annotations

@@ -11,11 +11,11 @@ before it starts, so each step can be rerun by hand:
    the same episodes (same seeds) with the task's progress in the task state into a second store for
    the privileged arm (``privileged: true``);
 2. ``train.py`` once per arm (Matched Base, the privileged oracle, RecastVLA and the layer-local
-   control with the CPU memory flavour and the memory recipe, RecastVLA with the paper's equations and
-   recipe): each recipe's steps and windows per step from the budget (``training_sets.<set>.budgets``,
-   chosen so every arm sees about the same number of demo frames), task-balanced windows, one seed,
-   ``parallel_jobs`` processes at once with ``threads`` torch threads each; every arm's validation-loss
-   curve goes into one figure;
+   control with the CPU memory flavour and the memory recipe, here with noised writes (an arm's
+   ``recipe_overrides``), RecastVLA with the paper's equations and recipe): each recipe's steps and
+   windows per step from the budget (``training_sets.<set>.budgets``, chosen so every arm sees about
+   the same number of demo frames), task-balanced windows, one seed, ``parallel_jobs`` processes at
+   once with ``threads`` torch threads each; every arm's validation-loss curve goes into one figure;
 3. ``evaluate.py``: every arm on every task on the same scene seeds and generation noise (the
    privileged arm in the privileged env), and Full vs Reset-each-call for ``reset_arms``; each
    evaluation starts as soon as the arms it evaluates are trained and a slot is free, so it can
@@ -28,10 +28,13 @@ continues from its last checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import os
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -133,7 +136,8 @@ class Stages:
                     pending.remove((index, job))
                     argv = [self.python, str(RECIPES / job.recipe), *job.overrides]
                     logger.info("stage %s: %s", job.name, " ".join(shlex.quote(a) for a in argv))
-                    running[index] = (subprocess.Popen(argv), time.perf_counter(), argv)
+                    # its own process group, so a stop also reaches the stage's own workers (evaluation pools)
+                    running[index] = (subprocess.Popen(argv, start_new_session=True), time.perf_counter(), argv)
                 for index, (process, start, argv) in list(running.items()):
                     if process.poll() is None:
                         continue
@@ -143,9 +147,11 @@ class Stages:
                     seconds[index] = self.record(jobs[index].name, time.perf_counter() - start, "ran")
                     done.add(jobs[index].name)
                 time.sleep(0.2)
-        finally:
+        finally:  # a failed stage (or an interrupt) stops every running one, with its workers
             for process, _, _ in running.values():
-                process.kill()
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(process.pid, signal.SIGKILL)
+                process.wait()
         if len(jobs) > 1:
             logger.info("%d stages in %.1f s wall time (%d at once)", len(jobs), time.perf_counter() - started,
                         max_jobs)
@@ -238,12 +244,26 @@ def collect(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> None:
     stages.run_parallel(jobs, cfg.parallel_jobs)
 
 
+def train_stage(training_set: str, arm: str) -> str:
+    """The stage name of an arm's training (what its evaluation waits for)."""
+    return f"train {training_set}/{arm}"
+
+
+def recipe_overrides(arm: str, spec: DictConfig) -> dict:
+    """The arm's ``recipe_overrides``: recipe fields for train.py (``recipe.KEY=VALUE``). ``window`` is
+    refused: the stage order and the budget line read it from the recipe file."""
+    overrides = OmegaConf.to_container(spec.get("recipe_overrides") or OmegaConf.create({}))
+    require(isinstance(overrides, dict) and "window" not in overrides, f"arms.{arm}.recipe_overrides", overrides,
+            "a mapping of recipe fields other than window (a recipe file of its own for another T)")
+    return overrides
+
+
 def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec: DictConfig,
               store: Path) -> tuple[Path, tuple[str, str, list[str]] | None]:
     """The arm's run directory, and its train.py job (None when it already finished)."""
     run_dir = Path(cfg.out_dir) / "runs" / training_set / arm
     steps, windows = arm_budget(cfg, training_set, spec.recipe)
-    name = f"train {training_set}/{arm}"
+    name = train_stage(training_set, arm)
     done = finished_step(run_dir)
     if done is not None and done >= steps:
         stages.record(name, 0.0, f"skipped (finished at step {done})")
@@ -255,7 +275,7 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
         f"++encoder_overrides={yaml_flow(OmegaConf.to_container(cfg.encoder_overrides))}",
         f"steps={steps}", f"batch_size={windows}",
         f"balance={cfg.balance}", f"++tasks={yaml_flow(tasks)}", f"seed={cfg.train_seed}", f"threads={cfg.threads}",
-        *[f"recipe.{key}={yaml_flow(value)}" for key, value in spec.get("recipe_overrides", {}).items()],
+        *[f"recipe.{key}={yaml_flow(value)}" for key, value in recipe_overrides(arm, spec).items()],
         f"out_dir={run_dir}", f"resume={str(done is not None).lower()}", *cfg.train_overrides,
     ])
 
@@ -303,6 +323,9 @@ def evaluation_jobs(cfg: DictConfig, training_set: str, runs: dict[str, Path], f
     jobs = []
     for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
         arms = [label.removesuffix("_privileged") if privileged else label for label in policies]
+        missing = sorted(set(arms) - set(runs))
+        if missing:
+            raise RuntimeError(f"evaluation group {group!r} names arms {missing} without a run ({sorted(runs)})")
         jobs.append(Job(f"evaluate {training_set} ({group})", "evaluate.py", [
             f"++policies={yaml_flow(policies)}", *overrides_for_envs(cfg, tasks, privileged),
             f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
@@ -310,7 +333,7 @@ def evaluation_jobs(cfg: DictConfig, training_set: str, runs: dict[str, Path], f
             f"probe={str(cfg.probe and group == 'plain').lower()}", f"videos={cfg.videos if group != 'reset' else 0}",
             f"threads={cfg.threads}", f"out_dir={folder / group}",
             f"title='Evaluation of the {training_set} training set ({group})'"],
-            after=tuple(f"train {training_set}/{arm}" for arm in arms)))
+            after=tuple(train_stage(training_set, arm) for arm in arms)))
     return jobs
 
 

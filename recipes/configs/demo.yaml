@@ -33,7 +33,8 @@ reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 be
 balance: task                 # every task the same share of training windows (train.py balance=)
 train_seed: 0
 train_overrides: [optim.lr=1e-3]   # extra train.py overrides for every arm (lr: docs/results.md, "Learning to press")
-parallel_jobs: 2              # train / collect processes at once; each gets `threads` torch threads
+parallel_jobs: 2              # stages at once (collect, train, evaluate; an evaluation runs `processes` of its own);
+                              #   each training gets `threads` torch threads
 threads: 1
 eval_seed: 100000             # evaluation scene seeds eval_seed .. eval_seed + episodes - 1 (demos use 0, 1, ...)
 processes: 2                 # evaluation processes (each runs whole episodes: policy and simulator together)

@@ -15,7 +15,7 @@ val_fraction: 0.1      # held-out episodes per task (DemoStore.split_episodes); 
 split_seed: 0
 balance: none          # none: windows uniform over all frames | task: each task an equal share | group: each group
 
-policy: small          # preset: tiny | small | paper
+policy: small          # preset: tiny | demo | small | paper
 memory: shared         # shared (RecastVLA) | layer_local (App. A.2 control) | none (Matched Base)
 chunk_size: null       # H; null: the store's H (another value than the store's is refused)
 memory_flavour: paper  # paper: the paper's memory equations | fast: the CPU flavour (config.MEMORY_FLAVOURS, docs/policy.md)

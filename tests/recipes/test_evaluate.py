@@ -181,6 +181,21 @@ def test_demo_budgets_are_per_recipe_and_checked():
         demo.arm_budget(cfg, "memory", "paper")
 
 
+def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused():
+    from omegaconf import OmegaConf
+
+    from tests.support.recipes import compose_recipe
+
+    demo = load_recipe("demo")
+    cfg = compose_recipe("demo", [])
+    assert demo.recipe_overrides("recast", cfg.arms.recast) == {"write_source": "noised"}  # the main job's memory arms
+    assert demo.recipe_overrides("matched_base", cfg.arms.matched_base) == {}
+    _, job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "recast", cfg.arms.recast, Path("store"))
+    assert "recipe.write_source=noised" in job[2] and "policy=demo" in job[2]
+    with pytest.raises(ValueError, match=r"arms\.recast\.recipe_overrides=\{'window': 4\} is invalid"):
+        demo.recipe_overrides("recast", OmegaConf.create({"recipe_overrides": {"window": 4}}))
+
+
 def test_demo_passes_its_env_fields_the_hydra_way():
     """Every stage gets ``envs=[...]`` and ``++envs.NAME.FIELD=VALUE`` (no deprecated spelling, so no
     FutureWarning in the main job), the privileged arm's progress flag and per-task fields included;
@@ -224,7 +239,7 @@ def test_demo_stages_start_when_their_inputs_are_done_and_fill_free_slots(tmp_pa
     stages = demo.Stages(sys.executable, tmp_path)
     # an absolute recipe path runs as is: the fake stage sleeps, then logs its start and end
     job = lambda name, seconds, after=(): demo.Job(name, str(fake), [name, str(seconds), str(log)], after)  # noqa: E731
-    stages.run_parallel([job("train long", 1.5), job("train short", 0.2),
+    stages.run_parallel([job("train long", 4.0), job("train short", 0.2),
                          job("evaluate short", 0.2, after=("train short", "train earlier run")),
                          job("evaluate long", 0.2, after=("train long",))], max_jobs=2)
     runs = {r["name"]: r for r in map(json.loads, log.read_text().splitlines())}
