@@ -19,8 +19,8 @@ import torch
 from torch.profiler import ProfilerActivity, profile, record_function
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.train_step import build, make_windows  # noqa: E402
-from recast_rl.config import MEMORY_FLAVOURS  # noqa: E402
+from benchmarks.train_step import build, make_windows
+from recast_rl.config import MEMORY_FLAVOURS
 
 
 def main() -> None:
