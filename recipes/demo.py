@@ -117,13 +117,12 @@ class Stages:
     def run(self, name: str, recipe: str, overrides: list[str]) -> float:
         return self.run_parallel([Job(name, recipe, overrides)], max_jobs=1)[0]
 
-    def run_parallel(self, jobs: Sequence[Job | tuple[str, str, list[str]]], max_jobs: int) -> list[float]:
+    def run_parallel(self, jobs: Sequence[Job], max_jobs: int) -> list[float]:
         """Run the jobs, at most ``max_jobs`` at once, each as soon as the jobs it comes ``after`` have
         finished (in list order among the ready ones); each job's wall time.
 
         ``after`` names that are not in ``jobs`` (stages finished by an earlier run) are already done. A
         failed job stops the others and raises ``CalledProcessError`` naming it."""
-        jobs = [Job(*job) for job in jobs]
         names = {job.name for job in jobs}
         pending, running, seconds, done = list(enumerate(jobs)), {}, [0.0] * len(jobs), set()
         started = time.perf_counter()
@@ -238,7 +237,7 @@ def collect(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> None:
     jobs = []
     for privileged, store in targets.items():
         tasks = list(all_tasks(cfg, privileged))
-        jobs.append((f"collect demos{' (privileged)' if privileged else ''}", "collect_demos.py", [
+        jobs.append(Job(f"collect demos{' (privileged)' if privileged else ''}", "collect_demos.py", [
             *overrides_for_envs(cfg, tasks, privileged), f"episodes={cfg.demos_per_task}", f"out_dir={store}",
             f"threads={cfg.threads}"]))
     stages.run_parallel(jobs, cfg.parallel_jobs)
@@ -259,7 +258,7 @@ def recipe_overrides(arm: str, spec: DictConfig) -> dict:
 
 
 def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec: DictConfig,
-              store: Path) -> tuple[Path, tuple[str, str, list[str]] | None]:
+              store: Path) -> tuple[Path, Job | None]:
     """The arm's run directory, and its train.py job (None when it already finished)."""
     run_dir = Path(cfg.out_dir) / "runs" / training_set / arm
     steps, windows = arm_budget(cfg, training_set, spec.recipe)
@@ -269,7 +268,7 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
         stages.record(name, 0.0, f"skipped (finished at step {done})")
         return run_dir, None
     tasks = OmegaConf.to_container(cfg.training_sets[training_set].tasks)
-    return run_dir, (name, "train.py", [
+    return run_dir, Job(name, "train.py", [
         f"data={store}", f"policy={cfg.policy}", f"memory={spec.memory}", f"recipe={spec.recipe}",
         f"memory_flavour={spec.get('memory_flavour', 'paper')}",
         f"++encoder_overrides={yaml_flow(OmegaConf.to_container(cfg.encoder_overrides))}",
@@ -293,26 +292,26 @@ def train_jobs(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> tu
             runs[name][arm], job = train_job(stages, cfg, name, arm, spec, targets[is_privileged(spec)])
             jobs += [(recipe_window(spec.recipe), job)] if job is not None else []
     jobs.sort(key=lambda item: -item[0])
-    return runs, [Job(*job) for _, job in jobs]
+    return runs, [job for _, job in jobs]
 
 
-def evaluation_groups(cfg: DictConfig, runs: dict[str, Path]) -> dict[str, tuple[dict, bool, list[str]]]:
-    """``{folder: (policies, privileged, conditions)}``: the plain arms, the privileged arms in the
+def evaluation_groups(cfg: DictConfig, runs: dict[str, Path]) -> dict[str, tuple[dict, list[str], bool, list[str]]]:
+    """``{folder: (policies, arms, privileged, conditions)}``: the plain arms, the privileged arms in the
     privileged env (labelled ``<arm>_privileged``), and ``reset_arms`` under reset_each_call (when the
-    budget's conditions name it)."""
+    budget's conditions name it); ``arms`` are the arms whose checkpoints ``policies`` holds."""
     checkpoints = {arm: [str(run / "checkpoints" / "last")] for arm, run in runs.items()}
     plain = {arm: c for arm, c in checkpoints.items() if not is_privileged(cfg.arms[arm])}
     privileged = {f"{arm}_privileged": c for arm, c in checkpoints.items() if is_privileged(cfg.arms[arm])}
-    groups = {"plain": (plain, False, ["full"])}
+    groups = {"plain": (plain, list(plain), False, ["full"])}
     if privileged:
-        groups["privileged"] = (privileged, True, ["full"])
+        groups["privileged"] = (privileged, [a for a in checkpoints if is_privileged(cfg.arms[a])], True, ["full"])
     unknown = sorted(set(cfg.reset_arms) - set(plain))
     if unknown:
         raise ValueError(f"reset_arms={list(cfg.reset_arms)} names {unknown}: expected arms of `arms` that are not "
                          f"privileged ({sorted(plain)})")
     extra = [c for c in cfg.conditions if c != "full"]
     if extra and cfg.reset_arms:
-        groups["reset"] = ({arm: plain[arm] for arm in cfg.reset_arms}, False, extra)
+        groups["reset"] = ({arm: plain[arm] for arm in cfg.reset_arms}, list(cfg.reset_arms), False, extra)
     return groups
 
 
@@ -321,11 +320,7 @@ def evaluation_jobs(cfg: DictConfig, training_set: str, runs: dict[str, Path], f
     an evaluation fills a core that the last arms' training leaves idle)."""
     tasks = list(cfg.training_sets[training_set].tasks)
     jobs = []
-    for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
-        arms = [label.removesuffix("_privileged") if privileged else label for label in policies]
-        missing = sorted(set(arms) - set(runs))
-        if missing:
-            raise RuntimeError(f"evaluation group {group!r} names arms {missing} without a run ({sorted(runs)})")
+    for group, (policies, arms, privileged, conditions) in evaluation_groups(cfg, runs).items():
         jobs.append(Job(f"evaluate {training_set} ({group})", "evaluate.py", [
             f"++policies={yaml_flow(policies)}", *overrides_for_envs(cfg, tasks, privileged),
             f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",

@@ -2,8 +2,9 @@
 
     python scripts/motor_skill_table.py runs/exp12/oracle_w64 runs/exp12/mb_w64 ...
 
-Per run and condition: the preset, steps x windows, store, success % [Wilson 95 %] per task, pooled,
-the failure counts and the training wall time (from the run's config and progress log).
+Per run and condition (from the run's config.yaml and eval/summary.json): the memory kind, the
+preset, the store, steps x windows, success % [Wilson 95 %] per task, pooled success and the
+failure counts.
 """
 
 from __future__ import annotations
