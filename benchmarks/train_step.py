@@ -72,6 +72,7 @@ def build(preset_name: str, memory_kind: str, args: argparse.Namespace, device: 
                                       task_state_dim=TASK_STATE_DIM, memory_flavour=args.memory_flavour).to(device)
     loss = SequentialFlowMatchingLoss(policy, replicas=args.replicas, write_source=args.write_source,
                                       compile_generation=args.compile_generation,
+                                      compile_step=getattr(args, "compile_step", False),
                                       generator=torch.Generator(device=device).manual_seed(0))
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-4)
 
@@ -129,6 +130,8 @@ def main() -> None:
                         help="bundle of memory options (recast_rl.config.MEMORY_FLAVOURS)")
     parser.add_argument("--compile-generation", action="store_true",
                         help="run the generated-writes generation through torch.compile")
+    parser.add_argument("--compile-step", action="store_true",
+                        help="run each position's expert forward and memory step through torch.compile")
     parser.add_argument("--cameras", type=int, default=1, choices=(0, 1), help="one 64x64 camera or none")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=10)

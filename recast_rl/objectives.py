@@ -41,7 +41,8 @@ from torchrl.objectives import LossModule
 
 from recast_rl import keys
 from recast_rl.model import flow
-from recast_rl.model.action_expert import ContextCache, euler_chunk
+from recast_rl.model.action_expert import ActionExpert, ContextCache, Memory, euler_chunk
+from recast_rl.model.memory import FastState, state_fields
 from recast_rl.policy import RecastPolicy
 from recast_rl.validation import is_positive_int, require
 
@@ -70,12 +71,14 @@ class FrameStep:
 
 def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, write_source: str = "noised",
            burn_in: int = 0, generator: torch.Generator | None = None,
-           compile_generation: bool = False) -> list[FrameStep]:
+           compile_generation: bool = False, compile_step: bool = False) -> list[FrameStep]:
     """Run Algorithm 1's forward pass over ``windows`` [B, T]; one ``FrameStep`` per position.
 
     Draw order per position (so a seeded ``generator`` reproduces a call): τ [R, B], ε [R, B, H, d_a],
     then the generation noise [B, H, d_a] (generated write source, all positions but the last).
-    ``compile_generation`` runs that generation through ``torch.compile`` (``compiled_euler_chunk``).
+    ``compile_generation`` runs that generation through ``torch.compile`` (``compiled_euler_chunk``);
+    ``compile_step`` runs each position's expert forward and memory step through it (``compiled_position``),
+    the guard and the checks staying eager.
     """
     _check_windows(policy, windows, burn_in)
     # trailing positions padded in every window (windows from the episode start, all episodes shorter)
@@ -90,6 +93,8 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     contexts = _frame_contexts(policy.encode(windows.reshape(-1)), window)  # encoded once per frame
     targets = policy.normalizer.normalize("action", windows.get(keys.ACTION_CHUNK).to(device))  # [B, T, H, d_a]
     memory = policy.memory
+    memory.check_step()
+    expert_forward, memory_step = compiled_position() if compile_step else (_expert_forward, _memory_step)
     state = memory.initial_state(batch, device=device)
     steps = []
     for t in range(window):
@@ -100,7 +105,8 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
             clean = targets[:, t]  # [B, H, d_a]
             actions_tau = flow.interpolate(clean, noise, tau)  # [R, B, H, d_a]
             # the expert directly: the frame's context is already encoded (no windows[:, t] TensorDict)
-            v, write_features = policy.expert(actions_tau, tau, contexts[t], memory, state)
+            fields = state_fields(state) if memory.has_state else ()
+            v, write_features = expert_forward(policy.expert, memory, actions_tau, tau, contexts[t], fields)
             generation_noise = None
             next_state = state
             if t < window - 1 and memory.has_state:
@@ -113,7 +119,8 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                             policy.expert, memory, contexts[t], generation_noise, state, policy.config.num_flow_steps)
                 else:
                     write_tau = tau
-                next_state = memory.update(state, write_features, write_tau)  # C = R or K
+                next_fields = memory_step(memory, fields, write_features, write_tau)  # C = R or K
+                next_state = memory.guard(next_fields, state.batch_size, state.device)
         steps.append(FrameStep(state=state, noise=noise, tau=tau, actions_tau=actions_tau,
                                target=flow.velocity_target(clean, noise), velocity=v,
                                generation_noise=generation_noise))
@@ -138,10 +145,14 @@ class SequentialFlowMatchingLoss(LossModule):
         compile_generation: run the ``write_source="generated"`` generation (no graph) through
             ``torch.compile`` (off by default; the first step per batch shape pays the compilation,
             docs/results.md "Memory overhead (issue 13)" has the measurement).
+        compile_step: run each position's expert forward and memory step through ``torch.compile``
+            (``compiled_position``; off by default: the first step pays about a minute of compilation
+            on a CPU core, then a step is faster, docs/results.md "Compiling the training step").
     """
 
     def __init__(self, policy: RecastPolicy, *, replicas: int = 4, write_source: str = "noised",
-                 burn_in: int = 0, generator: torch.Generator | None = None, compile_generation: bool = False) -> None:
+                 burn_in: int = 0, generator: torch.Generator | None = None, compile_generation: bool = False,
+                 compile_step: bool = False) -> None:
         super().__init__()
         require(is_positive_int(replicas), "replicas", replicas, "a positive integer")
         require(write_source in WRITE_SOURCES, "write_source", write_source, f"one of {WRITE_SOURCES}")
@@ -154,6 +165,8 @@ class SequentialFlowMatchingLoss(LossModule):
         self.generator = generator
         require(isinstance(compile_generation, bool), "compile_generation", compile_generation, "true or false")
         self.compile_generation = compile_generation
+        require(isinstance(compile_step, bool), "compile_step", compile_step, "true or false")
+        self.compile_step = compile_step
         observation_keys = [k for k in policy.in_keys if k not in policy.state_keys and k != keys.IS_INIT]
         self.in_keys = [*observation_keys, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK, keys.WINDOW_MASK]
         self.out_keys = ["loss_flow", "loss_per_frame", "loss_last_frame"]
@@ -164,7 +177,8 @@ class SequentialFlowMatchingLoss(LossModule):
     def unroll(self, windows: TensorDictBase) -> list[FrameStep]:
         """The per-frame predictions ``forward`` reduces (for inspection and tests)."""
         return unroll(self.policy, windows, replicas=self.replicas, write_source=self.write_source,
-                      burn_in=self.burn_in, generator=self.generator, compile_generation=self.compile_generation)
+                      burn_in=self.burn_in, generator=self.generator, compile_generation=self.compile_generation,
+                      compile_step=self.compile_step)
 
     def forward(self, windows: TensorDictBase) -> TensorDict:
         return reduce_frame_losses(self.unroll(windows), windows, burn_in=self.burn_in)
@@ -201,6 +215,29 @@ def reduce_frame_losses(steps: list[FrameStep], windows: TensorDictBase, *, burn
         "loss_per_frame": loss_per_frame,
         "loss_last_frame": loss_per_frame[-1],
     }, batch_size=[])
+
+
+def _expert_forward(expert: ActionExpert, memory: Memory, actions_tau: Tensor, tau: Tensor, context: ContextCache,
+                    fields: FastState) -> tuple[Tensor, Tensor]:
+    """One position's velocity [R, B, H, d_a] and write features [R, J, B, N, D] (the expert's forward)."""
+    return expert(actions_tau, tau, context, memory, fields)
+
+
+def _memory_step(memory: Memory, fields: FastState, write_features: Tensor, tau: Tensor) -> FastState:
+    """W_t's fields -> W_{t+1}'s (Eq. 5, ``memory.step_fields``; the caller adds the guard)."""
+    return memory.step_fields(fields, write_features, tau)
+
+
+@functools.cache
+def compiled_position() -> tuple[Callable[..., tuple[Tensor, Tensor]], Callable[..., FastState]]:
+    """``_expert_forward`` and ``_memory_step`` through ``torch.compile`` (inductor), built once per process.
+
+    Two graphs, each with its compiled backward, instead of one per position: the last position has no
+    update, and the generated write source steps from the generation's features. Compiled once per batch
+    shape and policy (``dynamic=False``: the shapes of a training run are fixed); the first step pays the
+    compilation (about a minute at the ``demo`` preset on one CPU core, docs/results.md).
+    """
+    return torch.compile(_expert_forward, dynamic=False), torch.compile(_memory_step, dynamic=False)
 
 
 @functools.cache

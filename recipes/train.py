@@ -76,7 +76,7 @@ logger = logging.getLogger("train")
 recipe_help.register()
 
 #: config entries a resumed run may change (everything else must equal the saved config)
-RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval", "threads")
+RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval", "threads", "compile_step")
 VAL_SEED_OFFSET = 7_777
 #: config entries that must be ints >= 1, checked before anything is read or written
 POSITIVE_INTS: dict[str, str] = {
@@ -203,10 +203,12 @@ class RecipeSpec:
                            strict_length=self.strict_length, episodes=episodes, generator=generator,
                            balance_by=balance_by)
 
-    def loss(self, policy: torch.nn.Module, generator: torch.Generator) -> SequentialFlowMatchingLoss:
-        """The sequential flow-matching loss of ``policy``, drawing its noise with ``generator``."""
+    def loss(self, policy: torch.nn.Module, generator: torch.Generator, *,
+             compile_step: bool = False) -> SequentialFlowMatchingLoss:
+        """The sequential flow-matching loss of ``policy``, drawing its noise with ``generator``
+        (``compile_step``: through ``torch.compile``, for the training loss only)."""
         return SequentialFlowMatchingLoss(policy, replicas=self.replicas, write_source=self.write_source,
-                                          burn_in=self.burn_in, generator=generator)
+                                          burn_in=self.burn_in, generator=generator, compile_step=compile_step)
 
 
 class Validator:
@@ -247,9 +249,20 @@ def check_config(cfg: DictConfig) -> None:
             "optim.betas", OmegaConf.to_container(betas) if isinstance(betas, ListConfig) else betas,
             "a list of two floats in [0, 1), e.g. [0.9, 0.95]")
     check_logger(cfg)
+    check_compile_step(cfg)
     if cfg.eval.every:
         eval_env_configs(cfg)  # the closed-loop eval envs, checked before anything is written
     check_sweep_output(cfg, "out_dir")  # -m: one out_dir per job
+
+
+def check_compile_step(cfg: DictConfig) -> None:
+    """``compile_step`` is a bool, and not combined with the inner-lr warmup (its step scale changes at
+    every step, which would recompile the memory step every step)."""
+    require(isinstance(cfg.compile_step, bool), "compile_step", cfg.compile_step, "true or false")
+    if cfg.compile_step and cfg.memory_schedule.inner_lr_warmup_steps:
+        raise ValueError(f"compile_step=true with memory_schedule.inner_lr_warmup_steps="
+                         f"{cfg.memory_schedule.inner_lr_warmup_steps}: expected 0 (the warmup changes the memory's "
+                         "step scale at every step, which recompiles the compiled step); turn one of them off")
 
 
 def start_process(cfg: DictConfig) -> DistInfo:
@@ -431,7 +444,7 @@ def main(cfg: DictConfig) -> None:
                                   balance_by=demos.balance_by)
                   for t in window_schedule.windows}  # one window buffer per T of the curriculum
     freeze_what_the_loss_leaves(spec, demos, policy, cfg.seed, info.device)
-    loss_module = spec.loss(policy, generators["noise"])
+    loss_module = spec.loss(policy, generators["noise"], compile_step=cfg.compile_step)
     optimizer, scheduler = make_optimisation(cfg, policy)
     validate = (Validator(cfg, spec, demos.store, ema.module, demos.val_episodes, info.device, demos.balance_by)
                 if demos.val_episodes.numel() else None)

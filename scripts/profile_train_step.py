@@ -35,14 +35,17 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--rows", type=int, default=25)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--compile-step", action="store_true", help="the training loss's compile_step=True")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     bench_args = argparse.Namespace(cameras=0, image_size=64, replicas=args.replicas, write_source=args.write_source,
-                                    compile_generation=False, memory_flavour=args.memory_flavour)
+                                    compile_generation=False, memory_flavour=args.memory_flavour,
+                                    compile_step=args.compile_step)
     device = torch.device("cpu")
     step, policy = build(args.preset, args.memory, bench_args, device)
     windows = make_windows(args.batch, args.window, policy.config.expert.chunk_size, 64, 0, device)
-    step(windows)  # warm-up
+    step(windows)  # warm-up (and the compilation)
+    step(windows)
     start = time.perf_counter()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(args.steps):

@@ -277,3 +277,37 @@ def test_compiled_generation_gives_the_eager_loss_and_gradients():
     torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-5, atol=1e-6)
     for got, want in zip(compiled_grads, eager_grads, strict=True):
         torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+
+
+def test_compile_step_is_refused_unless_a_bool():
+    with pytest.raises(ValueError, match="compile_step"):
+        SequentialFlowMatchingLoss(_policy("shared"), compile_step=1)
+
+
+@pytest.mark.slow  # inductor compiles the expert forward and the memory step with their backward: ~1 min per kind
+@pytest.mark.parametrize(("memory", "flavour"), [("shared", "fast"), ("layer_local", "paper")])
+def test_compiled_step_gives_the_eager_loss_and_gradients(memory, flavour):
+    torch.manual_seed(0)
+    policy = RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
+                                      memory_flavour=flavour)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    windows = _windows(batch=2, window=3)
+    results = []
+    for compiled in (False, True):
+        policy.zero_grad(set_to_none=True)
+        loss = _loss(policy, replicas=2, compile_step=compiled)
+        steps = loss.unroll(windows)
+        loss.generator.manual_seed(7)
+        out = loss(windows)
+        out["loss_flow"].backward()
+        results.append((out["loss_flow"].detach(), [s.state.to_dict() for s in steps],
+                        [p.grad.clone() for p in policy.parameters() if p.grad is not None]))
+    (eager_loss, eager_states, eager_grads), (compiled_loss, compiled_states, compiled_grads) = results
+    torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-5, atol=1e-6)
+    for got, want in zip(compiled_states, eager_states, strict=True):  # W_t at every position
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    assert len(compiled_grads) == len(eager_grads) > 0
+    for got, want in zip(compiled_grads, eager_grads, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)

@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from recast_rl.config import ExpertConfig
 from recast_rl.model import flow
-from recast_rl.model.memory import LayerLocalMemory, NoMemory, SharedMemory, state_fields
+from recast_rl.model.memory import FastState, LayerLocalMemory, NoMemory, SharedMemory, state_fields
 
 Memory = SharedMemory | LayerLocalMemory | NoMemory
 
@@ -175,10 +175,11 @@ class ActionExpert(nn.Module):
         return torch.tensor([[0.0], [1.0]], device=self.slots.device)
 
     def forward(self, noisy_actions: Tensor, tau: Tensor, context: ContextCache, memory: Memory,
-                state: TensorDict, modulations: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                state: TensorDict | FastState, modulations: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Velocity [C, B, H, d_a] and write features [C, J, B, N, D].
 
-        noisy_actions [C, B, H, d_a] (A^τ); tau [C, B]; ``state`` is W_t [B] read by every site.
+        noisy_actions [C, B, H, d_a] (A^τ); tau [C, B]; ``state`` is W_t [B] read by every site, as a
+        TensorDict or its fields as plain tensors (``state_fields``; what a compiled caller passes).
         ``modulations`` [C, B, num_blocks, 2, D] is ``self.modulations(tau)``, computed here when not
         given (the Euler sampler computes it for all K flow times at once).
         """
@@ -196,7 +197,8 @@ class ActionExpert(nn.Module):
         slots = self.slots.expand(c, b, n, width)  # [C, B, N, D]
         x = torch.cat([slots, actions], dim=2).reshape(c * b, n + horizon, width)  # [C·B, N+H, D]
         mask = _repeat_evals(context.mask, c)  # [C·B, L]
-        fields = state_fields(state) if memory.has_state else ()  # plain tensors: one extraction per forward
+        # plain tensors: one extraction per forward
+        fields = state if isinstance(state, tuple) or not memory.has_state else state_fields(state)
         write_features = []
         for site in range(self.num_sites):
             cross, self_block = self.blocks[2 * site], self.blocks[2 * site + 1]

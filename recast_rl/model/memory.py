@@ -74,6 +74,15 @@ class NoMemory(nn.Module):
     def update(self, state: TensorDict, write_features: Tensor, tau: Tensor) -> TensorDict:
         return state
 
+    def step_fields(self, fields: FastState, write_features: Tensor, tau: Tensor) -> FastState:
+        return fields
+
+    def check_step(self) -> None:
+        pass
+
+    def guard(self, fields: FastState, batch_size: torch.Size, device: torch.device | None) -> TensorDict:
+        return TensorDict({}, batch_size=batch_size, device=device)
+
     def initial_state(self, batch_size: int, device: torch.device | str | None = None) -> TensorDict:
         return TensorDict({}, batch_size=[batch_size], device=device)
 
@@ -240,30 +249,47 @@ class _FastWeightMemory(nn.Module):
         return eta if self.step_scale == 1.0 else eta * self.step_scale
 
     def update(self, state: TensorDict, write_features: Tensor, tau: Tensor) -> TensorDict:
-        """One gradient step on the write loss, evaluated at the incoming state (Eq. 5)."""
+        """One gradient step on the write loss, evaluated at the incoming state (Eq. 5), then the guard."""
+        self.check_step()
+        fields = self.step_fields(state_fields(state), write_features, tau)
+        return self.guard(fields, state.batch_size, state.device)
+
+    def step_fields(self, fields: FastState, write_features: Tensor, tau: Tensor) -> FastState:
+        """Eq. 5 on plain tensors: (w1, b1, w2, b2) [B, ...] -> the next ones, in the state's dtype.
+
+        No checks and no guard (``update`` adds both): only tensor arithmetic, so that
+        ``torch.compile`` traces it as one graph (the training objective's ``compile_step``).
+        """
         with torch.autocast(device_type=write_features.device.type, enabled=False):
             keys, values, weights = self._write_terms(write_features, tau)
-            state32 = [w.to(self.state_dtype) for w in state_fields(state)]
+            state32 = [w.to(self.state_dtype) for w in fields]
             grads = write_loss_grad(*state32, keys, values, weights, self.config.inner_norm)
-            fields = {name: w - self._step_size_like(w) * g
-                      for name, w, g in zip(FAST_STATE_FIELDS, state32, grads, strict=True)}
+            stepped = [w - self._step_size_like(w) * g for w, g in zip(state32, grads, strict=True)]
             if self.config.weight_norm:
-                fields = self._project_to_init_norms(fields)
-            next_state = TensorDict(fields, batch_size=state.batch_size, device=state.device)
-        return self._guard(next_state)
+                stepped = self._project_to_init_norms(stepped)
+        return tuple(stepped)
 
-    def _project_to_init_norms(self, fields: dict[str, Tensor]) -> dict[str, Tensor]:
-        """``memory.weight_norm``: each column of w1 [B, *P, M, Hd] and w2 [B, *P, Hd, M] (one unit's
-        incoming weights) rescaled to the norm of the same column of W_0; biases unchanged."""
-        projected = dict(fields)
+    def check_step(self) -> None:
+        """Refuse a step ``step_fields`` cannot take: ``weight_norm`` with an all-zero column of W_0."""
+        if not self.config.weight_norm:
+            return
         for name in ("w1", "w2"):
-            target = self.init_state[name].norm(dim=-2, keepdim=True)  # [*P, 1, F]
-            if bool((target == 0).any()):
+            zero = self.init_state[name].norm(dim=-2) == 0  # [*P, F]
+            if bool(zero.any()):
                 raise ValueError(
                     f"memory.weight_norm=True needs every column of W_0's {name} to have a non-zero norm: "
-                    f"{int((target == 0).sum())} column(s) of init_state[{name!r}] are all zero")
-            current = fields[name].norm(dim=-2, keepdim=True)  # [B, *P, 1, F]
-            projected[name] = fields[name] * (target / current)
+                    f"{int(zero.sum())} column(s) of init_state[{name!r}] are all zero")
+
+    def _project_to_init_norms(self, fields: list[Tensor]) -> list[Tensor]:
+        """``memory.weight_norm``: each column of w1 [B, *P, M, Hd] and w2 [B, *P, Hd, M] (one unit's
+        incoming weights) rescaled to the norm of the same column of W_0; biases unchanged."""
+        projected = list(fields)
+        for index, name in enumerate(FAST_STATE_FIELDS):
+            if name not in ("w1", "w2"):
+                continue
+            target = self.init_state[name].norm(dim=-2, keepdim=True)  # [*P, 1, F]
+            current = fields[index].norm(dim=-2, keepdim=True)  # [B, *P, 1, F]
+            projected[index] = fields[index] * (target / current)
         return projected
 
     def write_loss(self, state: TensorDict, write_features: Tensor, tau: Tensor) -> Tensor:
@@ -292,6 +318,11 @@ class _FastWeightMemory(nn.Module):
                                                                                      strict=True)]
             diffs = torch._foreach_sub(fields, init)  # W_t - W_0, one dispatch for the four fields
             return torch.linalg.vector_norm(torch.cat([d.reshape(batch, -1) for d in diffs], dim=1), dim=1)
+
+    def guard(self, fields: FastState, batch_size: torch.Size, device: torch.device | None) -> TensorDict:
+        """The state W_{t+1} [B] made of ``step_fields``' output, through the guard."""
+        state = TensorDict(dict(zip(FAST_STATE_FIELDS, fields, strict=True)), batch_size=batch_size, device=device)
+        return self._guard(state)
 
     def _guard(self, state: TensorDict) -> TensorDict:
         """Refuse (or reset) envs whose state is non-finite or drifted past max_drift_ratio·‖W_0‖."""

@@ -20,14 +20,19 @@ policy: demo                  # the CPU main job's preset: tiny's layout at widt
                               #   docs/results.md "Main job preset")
 encoder_overrides: {state_token: joint}   # SmallEncoderConfig fields for every arm (train.py encoder_overrides)
 arms:                         # label -> memory kind, training recipe (recipes/configs/recipe/) and its field
-                              #   overrides, memory flavour and whether it sees the task's progress
+                              #   overrides, memory flavour, whether it sees the task's progress and whether its
+                              #   training step goes through torch.compile (train.py compile_step)
   matched_base: {memory: none, recipe: decision}
   oracle: {memory: none, recipe: decision, privileged: true}    # upper bound: progress in its task state
   # the memory arms write from the replicas' noised-action features (the paper's Algorithm 1) instead of a
-  # K-step generation per frame: the same success at half the step time (docs/results.md, "Main job preset")
-  recast: {memory: shared, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised}}
-  layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised}}
-  recast_paper: {memory: shared, recipe: paper, memory_flavour: paper}
+  # K-step generation per frame: the same success at half the step time (docs/results.md, "Main job preset").
+  # compile_step: ~1.6x faster steps after ~70 s of compilation (benchmarks/compile_step.py); the decision
+  # recipe gains 1.13x, less than its compilation costs over 3,500 steps, so the memoryless arms stay eager
+  recast: {memory: shared, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},
+           compile_step: true}
+  layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},
+                compile_step: true}
+  recast_paper: {memory: shared, recipe: paper, memory_flavour: paper, compile_step: true}
 reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 before every call) when the
                               #   budget's conditions name it
 balance: task                 # every task the same share of training windows (train.py balance=)

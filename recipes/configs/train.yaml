@@ -41,6 +41,8 @@ ema:
   decay: 0.999
   warmup: true         # decay ramps as min(decay, (1 + n) / (10 + n)) over the first averages
 precision: fp32        # fp32 | bf16 (autocast; the memory update stays fp32)
+compile_step: false    # torch.compile each position's expert forward and memory step (training loss only; the
+                       #   first step pays ~1 min of compilation on a CPU core: docs/training.md "Compiling the step")
 seed: 0
 device: cpu            # cpu | cuda (cuda:LOCAL_RANK under torchrun)
 threads: 1             # torch intra-op threads of this process (null: torch's default; 1 lets two runs share 2 cores)

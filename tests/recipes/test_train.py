@@ -118,6 +118,9 @@ def test_smoke_run_writes_a_loadable_checkpoint(button_store, tmp_path):
         (["resume=true"], FileNotFoundError, "nothing to resume"),
         (["precision=fp16"], ValueError, "precision='fp16' is invalid"),
         (["logger=mlflow"], ValueError, "logger='mlflow' is invalid"),
+        (["compile_step=yes"], ValueError, "compile_step='yes' is invalid: expected true or false"),
+        (["compile_step=true", "memory_schedule.inner_lr_warmup_steps=5"], ValueError,
+         r"compile_step=true with memory_schedule\.inner_lr_warmup_steps=5: expected 0"),
     ],
 )
 def test_bad_configs_are_refused_before_training(button_store, tmp_path, overrides, error, match):

@@ -7,8 +7,8 @@ training_sets:
   memory:
     budgets:                  # by training recipe: optimiser steps x windows per step x T = frames each arm sees
       decision: {steps: 3500, windows: 32}    # matched_base, oracle: 3500 x 32 x 1 = 112k frames
-      memory: {steps: 1500, windows: 8}       # recast, layer_local: 1500 x 8 x 16 = 192k positions (demo episodes
-                                              #   hold 10-13 calls: ~135k frames; padding past the last one is not run)
+      memory: {steps: 2500, windows: 8}       # recast, layer_local: 2500 x 8 x 16 = 320k positions (demo episodes
+                                              #   hold 10-13 calls: ~225k frames; padding past the last one is not run)
       paper: {steps: 3500, windows: 8}        # recast_paper: 3500 x 8 x 4 = 112k frames
 episodes: 50                  # evaluation episodes per policy, condition and task
 conditions: [full, reset_each_call]   # reset_each_call: reset_arms only
