@@ -45,6 +45,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="demo")
     parser.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=tuple(RECIPES))
+    parser.add_argument("--batch", type=int, default=None, help="windows per step for every recipe (default: its own)")
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
@@ -58,6 +59,7 @@ def main() -> None:
     print("-" * len(header))
     for name in args.recipes:
         memory, batch, window, replicas, flavour = RECIPES[name]
+        batch = args.batch or batch
         steps = {}
         for compiled in (False, True):
             bench = argparse.Namespace(cameras=0, image_size=64, replicas=replicas, write_source="noised",

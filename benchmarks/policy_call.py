@@ -8,6 +8,7 @@ reported, with the FLOP ratio from ``torch.utils.flop_counter`` next to the time
 
     python benchmarks/policy_call.py                    # small and paper, batch 1 and 8
     python benchmarks/policy_call.py --presets small --repeats 50
+    python benchmarks/policy_call.py --compile-call   # every call through torch.compile (RecastPolicy.compile_call)
 """
 
 from __future__ import annotations
@@ -21,12 +22,13 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from recast_rl.config import preset
 from recast_rl.model.action_expert import ActionExpert, sample_chunk
+from recast_rl.model.compiled import compiled_sample_chunk
 from recast_rl.model.memory import build_memory
 
 MEMORIES = ("none", "shared", "layer_local")
 
 
-def build(preset_name: str, memory_kind: str, context_len: int, batch: int):
+def build(preset_name: str, memory_kind: str, context_len: int, batch: int, compile_call: bool = False):
     torch.manual_seed(0)
     cfg = preset(preset_name, memory_kind=memory_kind)
     expert, memory = ActionExpert(cfg.expert).eval(), build_memory(memory_kind, cfg.memory).eval()
@@ -36,9 +38,11 @@ def build(preset_name: str, memory_kind: str, context_len: int, batch: int):
     state = memory.initial_state(batch).apply(lambda t: t.contiguous())
     noise = torch.randn(batch, cfg.expert.chunk_size, cfg.expert.action_dim)
 
+    chunk = compiled_sample_chunk if compile_call else sample_chunk
+
     @torch.no_grad()
     def call() -> None:  # the policy's own deployment call, from VL tokens on
-        sample_chunk(expert, memory, expert.encode_context(tokens, mask), noise, state, cfg.num_flow_steps)
+        chunk(expert, memory, expert.encode_context(tokens, mask), noise, state, cfg.num_flow_steps)
 
     return call
 
@@ -56,18 +60,21 @@ def main() -> None:
     parser.add_argument("--context-len", type=int, default=64, help="VL tokens per env")
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--compile-call", action="store_true",
+                        help="each call's generation and memory step through torch.compile (FLOPs counted eager)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    print(f"torch {torch.__version__}, {args.threads} threads, context_len={args.context_len}, K=4, H=8")
+    print(f"torch {torch.__version__}, {args.threads} threads, context_len={args.context_len}, K=4, H=8, "
+          f"compile_call={args.compile_call}")
     header = (f"{'preset':<7}{'batch':>6}" + "".join(f"{m + ' ms':>16}" for m in MEMORIES)
               + f"{'shared/base':>13}{'local/base':>12}{'flops s/b':>11}{'flops l/b':>11}")
     print(header)
     print("-" * len(header))
     for name in args.presets:
         for batch in args.batches:
-            calls = {m: build(name, m, args.context_len, batch) for m in MEMORIES}
-            counted = {m: flops(c) for m, c in calls.items()}
+            counted = {m: flops(build(name, m, args.context_len, batch)) for m in MEMORIES}  # eager: same math
+            calls = {m: build(name, m, args.context_len, batch, args.compile_call) for m in MEMORIES}
             for c in calls.values():  # warm-up
                 c()
             times: dict[str, list[float]] = {m: [] for m in MEMORIES}

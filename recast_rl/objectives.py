@@ -30,8 +30,6 @@ single-frame flow-matching losses).
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -41,8 +39,9 @@ from torchrl.objectives import LossModule
 
 from recast_rl import keys
 from recast_rl.model import flow
-from recast_rl.model.action_expert import ActionExpert, ContextCache, Memory, euler_chunk
-from recast_rl.model.memory import FastState, state_fields
+from recast_rl.model.action_expert import ContextCache, euler_chunk
+from recast_rl.model.compiled import compiled_euler_chunk, compiled_position, expert_forward, memory_step
+from recast_rl.model.memory import state_fields
 from recast_rl.policy import RecastPolicy
 from recast_rl.validation import is_positive_int, require
 
@@ -94,7 +93,7 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     targets = policy.normalizer.normalize("action", windows.get(keys.ACTION_CHUNK).to(device))  # [B, T, H, d_a]
     memory = policy.memory
     memory.check_step()
-    expert_forward, memory_step = compiled_position() if compile_step else (_expert_forward, _memory_step)
+    forward, step = compiled_position() if compile_step else (expert_forward, memory_step)
     state = memory.initial_state(batch, device=device)
     steps = []
     for t in range(window):
@@ -106,7 +105,9 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
             actions_tau = flow.interpolate(clean, noise, tau)  # [R, B, H, d_a]
             # the expert directly: the frame's context is already encoded (no windows[:, t] TensorDict)
             fields = state_fields(state) if memory.has_state else ()
-            v, write_features = expert_forward(policy.expert, memory, actions_tau, tau, contexts[t], fields)
+            if compile_step:  # dense: W_0 is expanded over the batch, and a graph specialises on strides
+                fields = tuple(f.contiguous() for f in fields)
+            v, write_features = forward(policy.expert, memory, actions_tau, tau, contexts[t], fields)
             generation_noise = None
             next_state = state
             if t < window - 1 and memory.has_state:
@@ -119,7 +120,7 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                             policy.expert, memory, contexts[t], generation_noise, state, policy.config.num_flow_steps)
                 else:
                     write_tau = tau
-                next_fields = memory_step(memory, fields, write_features, write_tau)  # C = R or K
+                next_fields = step(memory, fields, write_features, write_tau)  # C = R or K
                 next_state = memory.guard(next_fields, state.batch_size, state.device)
         steps.append(FrameStep(state=state, noise=noise, tau=tau, actions_tau=actions_tau,
                                target=flow.velocity_target(clean, noise), velocity=v,
@@ -215,39 +216,6 @@ def reduce_frame_losses(steps: list[FrameStep], windows: TensorDictBase, *, burn
         "loss_per_frame": loss_per_frame,
         "loss_last_frame": loss_per_frame[-1],
     }, batch_size=[])
-
-
-def _expert_forward(expert: ActionExpert, memory: Memory, actions_tau: Tensor, tau: Tensor, context: ContextCache,
-                    fields: FastState) -> tuple[Tensor, Tensor]:
-    """One position's velocity [R, B, H, d_a] and write features [R, J, B, N, D] (the expert's forward)."""
-    return expert(actions_tau, tau, context, memory, fields)
-
-
-def _memory_step(memory: Memory, fields: FastState, write_features: Tensor, tau: Tensor) -> FastState:
-    """W_t's fields -> W_{t+1}'s (Eq. 5, ``memory.step_fields``; the caller adds the guard)."""
-    return memory.step_fields(fields, write_features, tau)
-
-
-@functools.cache
-def compiled_position() -> tuple[Callable[..., tuple[Tensor, Tensor]], Callable[..., FastState]]:
-    """``_expert_forward`` and ``_memory_step`` through ``torch.compile`` (inductor), built once per process.
-
-    Two graphs, each with its compiled backward, instead of one per position: the last position has no
-    update, and the generated write source steps from the generation's features. Compiled once per batch
-    shape and policy (``dynamic=False``: the shapes of a training run are fixed); the first step pays the
-    compilation (about a minute at the ``demo`` preset on one CPU core, docs/results.md).
-    """
-    return torch.compile(_expert_forward, dynamic=False), torch.compile(_memory_step, dynamic=False)
-
-
-@functools.cache
-def compiled_euler_chunk() -> Callable[..., tuple[Tensor, Tensor, Tensor]]:
-    """``euler_chunk`` through ``torch.compile`` (inductor), built once per process.
-
-    Compiled once per batch shape (``dynamic=False``: the shapes of a training run are fixed);
-    used only without a graph, where the compiled forward needs no backward.
-    """
-    return torch.compile(euler_chunk, dynamic=False)
 
 
 def _frame_contexts(context: ContextCache, window: int) -> list[ContextCache]:

@@ -34,6 +34,7 @@ from recast_rl import keys
 from recast_rl.config import PolicyConfig, preset
 from recast_rl.model.action_expert import ActionExpert, ContextCache, sample_chunk
 from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder, VisionLanguageEncoder
+from recast_rl.model.compiled import compiled_sample_chunk
 from recast_rl.model.memory import build_memory
 from recast_rl.model.normalizer import Normalizer
 
@@ -93,6 +94,7 @@ class RecastPolicy(TensorDictModuleBase):
             dims["task_state"] = encoder.task_state_dim
         self.normalizer = Normalizer(dims)
         self.noise_generator: torch.Generator | None = None
+        self._compile_call = False
         self._control_state: TensorDict | None = None
         self._control_needs_init = True
 
@@ -132,6 +134,19 @@ class RecastPolicy(TensorDictModuleBase):
         return cls.from_preset(name, memory, action_dim=action_dim, cameras=cameras,
                                image_size=image_size, proprio_dim=proprio_dim, task_state_dim=task_state_dim,
                                **overrides)
+
+    @property
+    def compile_call(self) -> bool:
+        """Whether a call's K-step generation and memory step go through ``torch.compile``
+        (``recast_rl.model.compiled``; off by default). The first call per batch shape pays the
+        compilation; the state checks, the reset and the guard stay eager."""
+        return self._compile_call
+
+    @compile_call.setter
+    def compile_call(self, value: bool) -> None:
+        if not isinstance(value, bool):
+            raise ValueError(f"compile_call={value!r} is invalid: expected true or false")
+        self._compile_call = value
 
     # --- state -----------------------------------------------------------------------------------
     def make_tensordict_primer(self):
@@ -191,8 +206,8 @@ class RecastPolicy(TensorDictModuleBase):
                              "(batch, chunk_size, action_dim)")
         else:
             noise = noise.to(self._device, torch.float32)
-        actions, next_state = sample_chunk(self.expert, self.memory, self.encode(obs), noise, state,
-                                           self.config.num_flow_steps)
+        call = compiled_sample_chunk if self.compile_call else sample_chunk
+        actions, next_state = call(self.expert, self.memory, self.encode(obs), noise, state, self.config.num_flow_steps)
         return self.normalizer.denormalize("action", actions), next_state
 
     # --- TorchRL entry point ---------------------------------------------------------------------

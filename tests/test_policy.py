@@ -224,3 +224,31 @@ def test_a_later_call_trains_every_memory_parameter_through_the_update(memory):
     v.pow(2).mean().backward()
     for name, p in policy.memory.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_compile_call_is_refused_unless_a_bool():
+    policy = _policy()
+    with pytest.raises(ValueError, match="compile_call=1 is invalid: expected true or false"):
+        policy.compile_call = 1
+    assert policy.compile_call is False  # off by default
+
+
+@pytest.mark.slow  # inductor compiles the generation and the memory step: ~1 min
+def test_compiled_calls_give_the_eager_chunks_and_states():
+    """Three control-loop calls, eager and compiled, from the same noise: the same chunks and W_3."""
+    policy = _policy()
+    obs = ToyEnv((9,)).reset()[0]
+    raw = {keys.PROPRIO: obs[keys.PROPRIO], keys.TASK_STATE: obs[keys.TASK_STATE],
+           keys.INSTRUCTION: "press blue twice"}
+    results = []
+    for compiled in (False, True):
+        policy.compile_call = compiled
+        policy.reset()
+        policy.noise_generator.manual_seed(7)
+        chunks = [policy.act(raw) for _ in range(3)]
+        results.append((chunks, policy._control_state))
+    (eager_chunks, eager_state), (compiled_chunks, compiled_state) = results
+    for got, want in zip(compiled_chunks, eager_chunks, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    _assert_state_equal(compiled_state, eager_state)
+    assert not torch.allclose(eager_chunks[2], eager_chunks[0])  # the later calls read a moved state

@@ -222,8 +222,8 @@ def sample_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, no
     return actions, memory.update(state, features, taus)
 
 
-def euler_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, noise: Tensor, state: TensorDict,
-                num_steps: int) -> tuple[Tensor, Tensor, Tensor]:
+def euler_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, noise: Tensor,
+                state: TensorDict | FastState, num_steps: int) -> tuple[Tensor, Tensor, Tensor]:
     """K Euler evaluations on τ_c = c/K, all reading W_t, without the update.
 
     noise [B, H, d_a] (τ = 0) -> chunk [B, H, d_a] (normalised), write features [K, J, B, N, D],

@@ -26,13 +26,14 @@ arms:                         # label -> memory kind, training recipe (recipes/c
   oracle: {memory: none, recipe: decision, privileged: true}    # upper bound: progress in its task state
   # the memory arms write from the replicas' noised-action features (the paper's Algorithm 1) instead of a
   # K-step generation per frame: the same success at half the step time (docs/results.md, "Main job preset").
-  # compile_step: ~1.6x faster steps after ~70 s of compilation (benchmarks/compile_step.py); the decision
-  # recipe gains 1.13x, less than its compilation costs over 3,500 steps, so the memoryless arms stay eager
+  # compile_step: ~1.6x faster memory-recipe steps after ~70 s of compilation (benchmarks/compile_step.py);
+  # the decision and paper recipes gain 1.13x / 1.30x, which 3,500 steps do not turn into a saving beside
+  # another run (recast_paper compiled: 8.9 min against 7.4 eager; docs/results.md), so they stay eager
   recast: {memory: shared, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},
            compile_step: true}
   layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},
                 compile_step: true}
-  recast_paper: {memory: shared, recipe: paper, memory_flavour: paper, compile_step: true}
+  recast_paper: {memory: shared, recipe: paper, memory_flavour: paper}
 reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 before every call) when the
                               #   budget's conditions name it
 balance: task                 # every task the same share of training windows (train.py balance=)

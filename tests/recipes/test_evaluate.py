@@ -266,7 +266,7 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
                  "paper: {steps: 2, windows: 2}}", "policy=tiny", "demos_per_task=2",
                  "episodes=2", "videos=1", "num_workers=0",
                  # eager steps: 2 steps cannot win back a compilation (tests/test_objectives.py checks compile_step)
-                 *[f"arms.{arm}.compile_step=false" for arm in ("recast", "layer_local", "recast_paper")],
+                 *[f"arms.{arm}.compile_step=false" for arm in ("recast", "layer_local")],
                  "train_overrides=['schedule.warmup_steps=1','val_fraction=0','progress=false']"]
     run_recipe("demo", overrides)
     first = capsys.readouterr().out

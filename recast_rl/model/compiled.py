@@ -1,0 +1,68 @@
+"""The model's pieces through ``torch.compile`` (inductor), each built once per process.
+
+Off by default everywhere: the training loss's ``compile_generation`` / ``compile_step`` and the
+policy's ``compile_call`` select them. Each compiles once per batch shape and module
+(``dynamic=False``: the shapes of a training run or a deployment are fixed) and pays that compilation
+at its first call, about a minute on a CPU core at the ``demo`` preset (docs/results.md,
+"Compiling the training step"). Only tensor arithmetic goes through them: the memory's guard and the
+input checks stay eager at their callers.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict
+from torch import Tensor
+
+from recast_rl.model.action_expert import ActionExpert, ContextCache, Memory, euler_chunk
+from recast_rl.model.memory import FastState, state_fields
+
+
+def expert_forward(expert: ActionExpert, memory: Memory, actions_tau: Tensor, tau: Tensor, context: ContextCache,
+                   fields: FastState) -> tuple[Tensor, Tensor]:
+    """One forward: velocity [C, B, H, d_a] and write features [C, J, B, N, D] (``ActionExpert.forward``)."""
+    return expert(actions_tau, tau, context, memory, fields)
+
+
+def memory_step(memory: Memory, fields: FastState, write_features: Tensor, tau: Tensor) -> FastState:
+    """W_t's fields -> W_{t+1}'s (Eq. 5, ``memory.step_fields``; the caller adds the guard)."""
+    return memory.step_fields(fields, write_features, tau)
+
+
+@functools.cache
+def compiled_position() -> tuple[Callable[..., tuple[Tensor, Tensor]], Callable[..., FastState]]:
+    """``expert_forward`` and ``memory_step`` compiled, for the training loss's ``compile_step``.
+
+    Two graphs, each with its compiled backward, instead of one per window position: the last position
+    has no write, and generated writes step from the generation's features.
+    """
+    return torch.compile(expert_forward, dynamic=False), compiled_memory_step()
+
+
+@functools.cache
+def compiled_memory_step() -> Callable[..., FastState]:
+    """``memory_step`` compiled (training and the policy's ``compile_call`` share it)."""
+    return torch.compile(memory_step, dynamic=False)
+
+
+@functools.cache
+def compiled_euler_chunk() -> Callable[..., tuple[Tensor, Tensor, Tensor]]:
+    """``euler_chunk`` compiled: the K-step generation of a policy call or of generated writes."""
+    return torch.compile(euler_chunk, dynamic=False)
+
+
+def compiled_sample_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, noise: Tensor,
+                          state: TensorDict, num_steps: int) -> tuple[Tensor, TensorDict]:
+    """``sample_chunk`` (one deployment call) with its generation and memory step compiled, the checks
+    and the guard eager: noise [B, H, d_a] -> chunk [B, H, d_a] (normalised), W_{t+1} [B]."""
+    # dense fields: W_0 is expanded over the batch, and a compiled graph specialises on strides
+    fields = tuple(f.contiguous() for f in state_fields(state)) if memory.has_state else ()
+    actions, features, taus = compiled_euler_chunk()(expert, memory, context, noise, fields, num_steps)
+    if not memory.has_state:
+        return actions, state
+    memory.check_step()
+    next_fields = compiled_memory_step()(memory, fields, features, taus)
+    return actions, memory.guard(next_fields, state.batch_size, state.device)
