@@ -1,6 +1,7 @@
 # @package _global_
-# The default budget of `make demo`, sized for ~30 min on 2 cores (measured: docs/results.md, "The main job");
-# the memory arms are the critical path (their step is 3-4x a decision step with noised writes, two runs side by side).
+# The default budget of `make demo` (measured on 2 cores: docs/results.md, "The main job"). The memory arms are the
+# critical path (their step is 3-4x a decision step with noised writes, two runs side by side). 2,500 memory steps reach
+# the 60 % target on T1 and T2, and the job then takes more than 30 min; 1,500 fit in 30 min with recast at 42 % on T1.
 budget_name: small
 demos_per_task: 60
 training_sets:
