@@ -147,7 +147,7 @@ class SequentialFlowMatchingLoss(LossModule):
             ``torch.compile`` (off by default; the first step per batch shape pays the compilation,
             docs/results.md "Memory overhead (issue 13)" has the measurement).
         compile_step: run each position's expert forward and memory step through ``torch.compile``
-            (``compiled_position``; off by default: the first step pays about a minute of compilation
+            (``compiled_position``; off by default: the first step pays 1-2 minutes of compilation
             on a CPU core, then a step is faster, docs/results.md "Compiling the training step").
     """
 

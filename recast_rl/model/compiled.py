@@ -3,9 +3,9 @@
 Off by default everywhere: the training loss's ``compile_generation`` / ``compile_step`` and the
 policy's ``compile_call`` select them. Each compiles once per batch shape and module
 (``dynamic=False``: the shapes of a training run or a deployment are fixed) and pays that compilation
-at its first call, about a minute on a CPU core at the ``demo`` preset (docs/results.md,
-"Compiling the training step"). Only tensor arithmetic goes through them: the memory's guard and the
-input checks stay eager at their callers.
+at its first call: for the training step at the ``demo`` preset about 70-110 s on a CPU core, with a
+warm or cold inductor cache (docs/results.md, "Compiling the training step"). Only tensor arithmetic
+goes through them: the memory's guard and the input checks stay eager at their callers.
 """
 
 from __future__ import annotations
