@@ -40,7 +40,7 @@ from torchrl.objectives import LossModule
 from recast_rl import keys
 from recast_rl.model import flow
 from recast_rl.model.action_expert import ContextCache, euler_chunk
-from recast_rl.model.compiled import compiled_euler_chunk, compiled_position, expert_forward, memory_step
+from recast_rl.model.compiled import compiled_euler_chunk, compiled_position, dense_fields, expert_forward, memory_step
 from recast_rl.model.memory import state_fields
 from recast_rl.policy import RecastPolicy
 from recast_rl.validation import is_positive_int, require
@@ -105,8 +105,8 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
             actions_tau = flow.interpolate(clean, noise, tau)  # [R, B, H, d_a]
             # the expert directly: the frame's context is already encoded (no windows[:, t] TensorDict)
             fields = state_fields(state) if memory.has_state else ()
-            if compile_step:  # dense: W_0 is expanded over the batch, and a graph specialises on strides
-                fields = tuple(f.contiguous() for f in fields)
+            if compile_step:
+                fields = dense_fields(fields)
             v, write_features = forward(policy.expert, memory, actions_tau, tau, contexts[t], fields)
             generation_noise = None
             next_state = state

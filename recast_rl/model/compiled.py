@@ -21,6 +21,12 @@ from recast_rl.model.action_expert import ActionExpert, ContextCache, Memory, eu
 from recast_rl.model.memory import FastState, state_fields
 
 
+def dense_fields(fields: FastState) -> FastState:
+    """The state's fields as contiguous tensors: W_0 is expanded over the batch, and a compiled graph
+    specialises on strides (an expanded W_0 and a dense W_t would compile twice)."""
+    return tuple(f.contiguous() for f in fields)
+
+
 def expert_forward(expert: ActionExpert, memory: Memory, actions_tau: Tensor, tau: Tensor, context: ContextCache,
                    fields: FastState) -> tuple[Tensor, Tensor]:
     """One forward: velocity [C, B, H, d_a] and write features [C, J, B, N, D] (``ActionExpert.forward``)."""
@@ -58,8 +64,7 @@ def compiled_sample_chunk(expert: ActionExpert, memory: Memory, context: Context
                           state: TensorDict, num_steps: int) -> tuple[Tensor, TensorDict]:
     """``sample_chunk`` (one deployment call) with its generation and memory step compiled, the checks
     and the guard eager: noise [B, H, d_a] -> chunk [B, H, d_a] (normalised), W_{t+1} [B]."""
-    # dense fields: W_0 is expanded over the batch, and a compiled graph specialises on strides
-    fields = tuple(f.contiguous() for f in state_fields(state)) if memory.has_state else ()
+    fields = dense_fields(state_fields(state)) if memory.has_state else ()
     actions, features, taus = compiled_euler_chunk()(expert, memory, context, noise, fields, num_steps)
     if not memory.has_state:
         return actions, state

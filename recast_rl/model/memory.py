@@ -11,6 +11,8 @@ All three share one interface::
 
     read(h [*C, B, N, D], state (or its fields, state_fields(state)), site) -> h~ [*C, B, N, D]
     update(state, write_features [C, J, B, N, D], tau [C, B]) -> next state
+        = check_step(), then step_fields(fields, write_features, tau) (the tensor-only step that
+          torch.compile traces), then guard(fields, batch_size, device) -> TensorDict [B]
     initial_state(batch_size) -> TensorDict [B]     reset(state, mask [B]) -> TensorDict [B]
 
 The state is a TensorDict with batch size [B] holding ``w1 [B, *P, M, Hd]``, ``b1 [B, *P, Hd]``,
