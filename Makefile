@@ -42,12 +42,17 @@ demo: install
 demo-full: install
 	$(PY) recipes/demo.py budget=full out_dir=runs/demo-full
 
+# pytest-xdist workers (each file's tests in one worker, one torch thread each: tests/conftest.py); the 2-core
+# machine runs the suite in about half the serial time (docs/results.md, "Test and CI time"). 0: one process.
+TEST_WORKERS ?= 2
+PYTEST_PARALLEL := $(if $(filter 0,$(TEST_WORKERS)),-p no:xdist,-n $(TEST_WORKERS) --dist loadfile)
+
 test: install
 	$(PY) -m ruff check .
-	$(PY) -m pytest
+	$(PY) -m pytest $(PYTEST_PARALLEL)
 
 test-slow: install
-	$(PY) -m pytest -m slow
+	$(PY) -m pytest -m slow $(PYTEST_PARALLEL)
 
 lint: install
 	$(PY) -m ruff check .

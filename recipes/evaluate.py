@@ -32,7 +32,14 @@ from recast_rl.envs.tasks.programs import instruction_text
 from recast_rl.evaluation.conditions import CONDITIONS, FULL
 from recast_rl.evaluation.probe import progress_probe
 from recast_rl.evaluation.rollout import CallTrace
-from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, record_videos, run_suite, write_results
+from recast_rl.evaluation.suite import (
+    LoadedPolicy,
+    PolicySpec,
+    load_policies,
+    run_suite,
+    write_results,
+    write_videos,
+)
 from recast_rl.sweep import check_sweep_output
 from recast_rl.threads import set_threads
 from recast_rl.validation import require
@@ -110,18 +117,17 @@ def run(cfg: DictConfig, command: str) -> str:
     total = sum(len(tasks) * cfg.episodes * (len(cfg.conditions) if p.has_state else 1) for p in policies)
     bar = tqdm(total=total, desc="evaluate", unit="episode")
     traces: dict[str, CallTrace] | None = {} if cfg.probe else None
+    frames: dict = {}
     records = run_suite(policies, tasks, episodes=cfg.episodes, seed=cfg.seed, noise_seed=cfg.noise_seed,
                         processes=cfg.processes, num_workers=cfg.num_workers, conditions=list(cfg.conditions),
-                        on_episode=lambda r: bar.update(1), traces=traces)
+                        on_episode=lambda r: bar.update(1), traces=traces, videos=cfg.videos, frames=frames)
     bar.close()
     probes = progress_probes(policies, traces) if traces is not None else None
     out_dir = Path(cfg.out_dir)
     memoryless = sorted({p.label for p in policies if not p.has_state})
     text, _ = write_results(out_dir, records, tasks, memoryless=memoryless, title=cfg.title, command=command,
                             probes=probes)
-    if cfg.videos:
-        record_videos(policies, tasks, out_dir / "videos", count=cfg.videos, seed=cfg.seed, noise_seed=cfg.noise_seed,
-                      processes=cfg.processes)
+    write_videos(records, frames, out_dir / "videos")
     return text
 
 

@@ -37,6 +37,11 @@ from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger(__name__)
 
+# Policy calls per worker in one collector batch. The calls a worker runs past its last counted episode are
+# thrown away (at most CALLS_PER_BATCH - 1 per shard; a batch of a whole episode's calls, 20 on the button
+# tasks, wasted about half an episode per shard, and most of the single-episode video shards' time).
+CALLS_PER_BATCH = 4
+
 
 class EpisodeSeedsPerWorker:
     """``make_env``'s worker transforms of an evaluation: worker ``w`` of ``n`` resets from seeds
@@ -132,8 +137,8 @@ def evaluate_episodes(
         StateConditionPolicy(policy, condition, imported_state),
     )
     env = make_eval_env(cfg, policy, seed=seed, num_workers=num_workers)
-    calls_per_episode = math.ceil(cfg.max_episode_steps / cfg.chunk_size)
-    collector = Collector(env, actor, frames_per_batch=workers * calls_per_episode, total_frames=-1)
+    calls_per_batch = min(math.ceil(cfg.max_episode_steps / cfg.chunk_size), CALLS_PER_BATCH)
+    collector = Collector(env, actor, frames_per_batch=workers * calls_per_batch, total_frames=-1)
     records: list[EpisodeRecord] = []
     open_calls: list[list[TensorDictBase]] = [[] for _ in range(workers)]
     counted = [0] * workers

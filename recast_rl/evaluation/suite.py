@@ -14,11 +14,14 @@ several env configs under several state conditions, then the results folder.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import torch
 
 from recast_rl.atomic import write_text_atomic
 from recast_rl.checkpoint import load_policy, read_checkpoint_metadata
@@ -39,6 +42,7 @@ from recast_rl.evaluation.report import (
 from recast_rl.evaluation.rollout import CallTrace
 from recast_rl.evaluation.shards import Shard, ShardResult, run_shards, seed_ranges
 from recast_rl.policy import RecastPolicy
+from recast_rl.validation import require
 
 logger = logging.getLogger(__name__)
 
@@ -96,6 +100,8 @@ def run_suite(
     conditions: Sequence[str] = (FULL,),
     on_episode: Callable[[EpisodeRecord], None] | None = None,
     traces: dict[str, CallTrace] | None = None,
+    videos: int = 0,
+    frames: dict[VideoKey, torch.Tensor] | None = None,
 ) -> list[EpisodeRecord]:
     """Every policy x applicable condition x task on the same seeds and noise.
 
@@ -108,14 +114,31 @@ def run_suite(
         traces: when given, each memory policy's ``full`` episodes on the tasks that publish progress
             (those with a memoryless ceiling) are also traced call by call into ``traces[checkpoint]``,
             the progress probe's input, in the same simulation (none is run again for the probe).
+        videos / frames: the first ``videos`` ``full`` episodes of each (policy, task) run in a rendered env
+            (:func:`video_env`) as their own shard, and their camera frames go into
+            ``frames[video_key(record)]`` (uint8 [calls + 1, 3, H, W]); they are evaluation episodes like the
+            others (a policy without cameras ignores the images: the same records), so no episode is
+            simulated twice for a video.
     """
-    shards = []
+    require(type(videos) is int and videos >= 0, "videos", videos, "an int >= 0 (rendered episodes per policy and "
+            "task)")
+    if videos and frames is None:
+        raise ValueError(f"videos={videos} needs a frames dict to receive the rendered episodes' frames")
+    shards, envs = [], dict(tasks)
     for index, p in enumerate(policies):
         for condition in conditions_for(p, conditions):
             for task, cfg in tasks.items():
                 traced = traces is not None and condition == FULL and p.has_state and publishes_progress(cfg)
-                shards += [Shard(index, p.label, condition, task, first, count, traced, p.train_seed, p.checkpoint)
-                           for first, count in seed_ranges(seed, episodes, max(processes, 1))]
+                shard = functools.partial(Shard, index, p.label, condition, task, traced=traced,
+                                          train_seed=p.train_seed, checkpoint=p.checkpoint)
+                rendered = min(videos, episodes) if condition == FULL else 0
+                if rendered:
+                    env, envs[env] = video_env(task, cfg, p.policy)
+                    shards.append(shard(seed, rendered, frames=True, env=env))
+                if episodes > rendered:
+                    shards += [shard(first, count)
+                               for first, count in seed_ranges(seed + rendered, episodes - rendered,
+                                                               max(processes, 1))]
     logger.info("evaluating %d policies x conditions x %d tasks, %d episodes each: %d shards on %s",
                 len(policies), len(tasks), episodes, len(shards),
                 f"{processes} processes" if processes else "this process")
@@ -128,13 +151,15 @@ def run_suite(
             for record in result.records:
                 on_episode(record)
 
-    results = run_shards(shards, [p.policy for p in policies], tasks, processes=processes, noise_seed=noise_seed,
+    results = run_shards(shards, [p.policy for p in policies], envs, processes=processes, noise_seed=noise_seed,
                          num_workers=num_workers, on_result=finished)
     records: list[EpisodeRecord] = []
     for result in results:  # shard order: policy, condition, task, seeds
         records += result.records
         if result.trace is not None:
             traces.setdefault(result.shard.checkpoint, CallTrace()).extend(result.trace)
+        if result.frames is not None:
+            frames.update({video_key(r): result.frames[r.episode_seed] for r in result.records})
     return records
 
 
@@ -143,30 +168,32 @@ def publishes_progress(cfg: EnvConfig) -> bool:
     return memoryless_ceiling_for(cfg) is not None
 
 
-def record_videos(policies: Sequence[LoadedPolicy], tasks: Mapping[str, EnvConfig], out_dir: Path, *, count: int,
-                  seed: int, noise_seed: int = 0, fps: int = 4, processes: int = 0) -> list[Path]:
-    """mp4s of the first ``count`` evaluation episodes of each (policy, task), one frame per call.
+VideoKey = tuple[str, str | None, str, str, int]  # (policy label, checkpoint, condition, task, episode seed)
 
-    The same seeds and noise as the evaluation, so each video shows an episode of the table. A policy
-    without cameras is rolled out in ``rgb+state`` at 128x128 (it ignores the images: same episode).
-    ``processes``: as in :func:`run_suite` (one shard per policy and task).
-    """
-    shards, video_tasks = [], {}
-    for index, p in enumerate(policies):
-        for task, cfg in tasks.items():
-            env = task if p.policy.encoder.cameras else f"{task} (rendered)"
-            video_tasks[env] = cfg if env == task else dataclasses.replace(cfg, obs_mode="rgb+state",
-                                                                           camera_size=(128, 128))
-            shards.append(Shard(index, p.label, FULL, task, seed, count, train_seed=p.train_seed,
-                                checkpoint=p.checkpoint, frames=True, env=env))
-    results = run_shards(shards, [p.policy for p in policies], video_tasks, processes=processes,
-                         noise_seed=noise_seed)
+
+def video_key(record: EpisodeRecord) -> VideoKey:
+    return record.policy, record.checkpoint, record.condition, record.task, record.episode_seed
+
+
+def video_env(task: str, cfg: EnvConfig, policy: RecastPolicy) -> tuple[str, EnvConfig]:
+    """The env a video episode of ``policy`` on ``task`` runs in, and its key among the suite's envs: the task's
+    own for a policy with cameras; for one without, the task in ``rgb+state`` at 128x128 (the policy ignores the
+    images, so the episode is the one the task's own env gives: ``tests/evaluation/test_shards.py``)."""
+    if policy.encoder.cameras:
+        return task, cfg
+    return f"{task} (rendered)", dataclasses.replace(cfg, obs_mode="rgb+state", camera_size=(128, 128))
+
+
+def write_videos(records: Sequence[EpisodeRecord], frames: Mapping[VideoKey, torch.Tensor], out_dir: Path, *,
+                 fps: int = 4) -> list[Path]:
+    """One mp4 per record whose frames ``run_suite`` rendered, named by policy, training seed, task, episode
+    seed and outcome, one frame per policy call."""
     paths = []
-    for result in results:
-        for r in result.records:
+    for r in records:
+        if video_key(r) in frames:
             outcome = "success" if r.success else r.failure
             name = f"{r.policy}_seed{r.train_seed}_{r.task}_ep{r.episode_seed}_{outcome}.mp4"
-            paths.append(write_mp4(result.frames[r.episode_seed], out_dir / name, fps=fps))
+            paths.append(write_mp4(frames[video_key(r)], out_dir / name, fps=fps))
     return paths
 
 

@@ -20,7 +20,7 @@ processes: 2           # evaluation processes, each running whole episodes (poli
 num_workers: 0         # simulator processes under each (a ParallelEnv, batched policy calls; 0: none)
 conditions: [full]     # add reset_each_call for the Full vs Reset diagnostic (memory policies only)
 probe: false           # linear probe of task progress from W_t (memory policies, tasks that publish progress)
-videos: 1              # mp4s of the first episodes per (policy, task); 0: none
+videos: 1              # mp4s of the first full-condition episodes per (policy, task), rendered in the evaluation itself; 0: none
 use_ema: true
 out_dir: results/eval
 title: Evaluation

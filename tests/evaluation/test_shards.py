@@ -1,6 +1,7 @@
 """Evaluation cut into shards (recast_rl/evaluation/shards.py): the seed ranges, and a suite run over a pool
-of two spawned processes giving exactly the records and probe traces of the same suite in this process
-(the real PushCube and ButtonSequence simulators, tiny random policies)."""
+of two spawned processes, with its first episodes rendered for videos, giving exactly the records and probe
+traces of the same suite in this process without videos (the real PushCube and ButtonSequence simulators,
+tiny random policies)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from recast_rl.envs.config import load_env_config
 from recast_rl.evaluation.conditions import FULL, RESET_EACH_CALL
 from recast_rl.evaluation.rollout import CallTrace
 from recast_rl.evaluation.shards import run_shards, seed_ranges
-from recast_rl.evaluation.suite import LoadedPolicy, run_suite
+from recast_rl.evaluation.suite import LoadedPolicy, run_suite, video_key
 from recast_rl.policy import RecastPolicy
 
 
@@ -46,6 +47,16 @@ def test_run_shards_refuses_a_bad_process_count(kwargs, match):
         run_shards([], [], {}, **kwargs)
 
 
+@pytest.mark.parametrize(("kwargs", "match"), [
+    (dict(videos=-1, frames={}), r"videos=-1 is invalid: expected an int >= 0"),
+    (dict(videos=True, frames={}), r"videos=True is invalid"),
+    (dict(videos=1), r"videos=1 needs a frames dict"),
+])
+def test_run_suite_refuses_a_bad_video_request(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        run_suite([], {}, episodes=1, seed=0, **kwargs)
+
+
 def _loaded(label: str, memory: str, seed: int, cfg) -> LoadedPolicy:
     torch.manual_seed(seed)
     policy = RecastPolicy.from_preset("tiny", memory, chunk_size=cfg.chunk_size, action_dim=4, proprio_dim=12,
@@ -63,14 +74,23 @@ def test_two_processes_give_the_records_and_traces_of_one():
     }
     cfg = tasks["PushCube"]
     policies = [_loaded("base", "none", 0, cfg), _loaded("recast", "shared", 1, cfg)]
-    runs = {}
-    for processes in (0, 2):
+    runs, frames = {}, {}
+    for processes, videos in ((0, 0), (2, 1)):  # two processes, and the first Full episodes rendered for videos
         traces: dict[str, CallTrace] = {}
         seen = []
         records = run_suite(policies, tasks, episodes=3, seed=40, processes=processes,
-                            conditions=[FULL, RESET_EACH_CALL], traces=traces, on_episode=seen.append)
+                            conditions=[FULL, RESET_EACH_CALL], traces=traces, on_episode=seen.append,
+                            videos=videos, frames=frames)
         runs[processes] = (records, traces, seen)
     (one, one_traces, one_seen), (two, two_traces, two_seen) = runs[0], runs[2]
+    # the video episodes are evaluation episodes: seed 40 of every (policy, task) under Full, one frame per call
+    assert sorted(frames) == sorted((label, f"{label}.ckpt", FULL, task, 40) for label in ("base", "recast")
+                                    for task in tasks)
+    for r in two:
+        if video_key(r) in frames:
+            clip = frames[video_key(r)]
+            assert clip.dtype == torch.uint8 and clip.shape == (r.calls + 1, 3, 128, 128)
+            assert clip.float().std() > 0  # a rendered scene, not a blank buffer
     order = [(r.policy, r.condition, r.task) for r in one]
     assert order == [("base", FULL, "PushCube")] * 3 + [("base", FULL, "T1")] * 3 + [
         ("recast", FULL, "PushCube")] * 3 + [("recast", FULL, "T1")] * 3 + [
