@@ -42,10 +42,11 @@ demo: install
 demo-full: install
 	$(PY) recipes/demo.py budget=full out_dir=runs/demo-full
 
-# pytest-xdist workers (each file's tests in one worker, one torch thread each: tests/conftest.py); the 2-core
-# machine runs the suite in about half the serial time (docs/results.md, "Test and CI time"). 0: one process.
+# pytest-xdist workers, one torch thread each (tests/conftest.py). Tests go to whichever worker is free; a file
+# marked xdist_group (the recall trainings' module fixture) stays in one worker (docs/results.md, "Test and CI
+# time"). TEST_WORKERS=0: one process.
 TEST_WORKERS ?= 2
-PYTEST_PARALLEL := $(if $(filter 0,$(TEST_WORKERS)),-p no:xdist,-n $(TEST_WORKERS) --dist loadfile)
+PYTEST_PARALLEL := $(if $(filter 0,$(TEST_WORKERS)),-p no:xdist,-n $(TEST_WORKERS) --dist loadgroup)
 
 test: install
 	$(PY) -m ruff check .

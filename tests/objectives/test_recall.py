@@ -49,6 +49,8 @@ from recast_rl.train.optim import make_scheduler
 from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_floor, cue_windows
 
 logger = logging.getLogger(__name__)
+# one pytest-xdist worker runs the whole module, so the three seeds' trainings (the module fixture) run once
+pytestmark = pytest.mark.xdist_group("recall_trainings")
 
 FLAVOUR = "fast"
 H, WINDOW, BATCH, REPLICAS, LR, GRAD_CLIP = 4, 4, 16, 2, 1e-3, 1.0  # as scripts/memory_sweep.py --schedule cosine
