@@ -107,7 +107,9 @@ class Job(NamedTuple):
 
 
 class Stages:
-    """Runs recipe processes (one at a time or several at once) and records each stage's wall time."""
+    """Runs recipe processes (one at a time or several at once) and records each stage's wall time and the CPU
+    time it used (its process and the workers it waited for: user + system, from ``os.wait4``), so the table
+    shows where a 2-core machine's core-minutes went even when stages overlap."""
 
     def __init__(self, python: str, out_dir: Path) -> None:
         self.python = python
@@ -138,12 +140,14 @@ class Stages:
                     # its own process group, so a stop also reaches the stage's own workers (evaluation pools)
                     running[index] = (subprocess.Popen(argv, start_new_session=True), time.perf_counter(), argv)
                 for index, (process, start, argv) in list(running.items()):
-                    if process.poll() is None:
+                    finished = reap(process)
+                    if finished is None:
                         continue
                     del running[index]
-                    if process.returncode != 0:
-                        raise subprocess.CalledProcessError(process.returncode, argv)
-                    seconds[index] = self.record(jobs[index].name, time.perf_counter() - start, "ran")
+                    returncode, cpu_seconds = finished
+                    if returncode != 0:
+                        raise subprocess.CalledProcessError(returncode, argv)
+                    seconds[index] = self.record(jobs[index].name, time.perf_counter() - start, "ran", cpu_seconds)
                     done.add(jobs[index].name)
                 time.sleep(0.2)
         finally:  # a failed stage (or an interrupt) stops every running one, with its workers
@@ -156,22 +160,38 @@ class Stages:
                         max_jobs)
         return seconds
 
-    def record(self, name: str, seconds: float, status: str) -> float:
-        self.times.append({"stage": name, "seconds": round(seconds, 1), "status": status})
-        logger.info("stage %s: %s in %.1f s", name, status, seconds)
+    def record(self, name: str, seconds: float, status: str, cpu_seconds: float | None = None) -> float:
+        """Log and store one stage's wall time (and CPU time when it ran; ``None`` for a skipped stage)."""
+        entry = {"stage": name, "seconds": round(seconds, 1), "status": status}
+        if cpu_seconds is not None:
+            entry["cpu_seconds"] = round(cpu_seconds, 1)
+        self.times.append(entry)
+        logger.info("stage %s: %s in %.1f s%s", name, status, seconds,
+                    "" if cpu_seconds is None else f" ({cpu_seconds:.1f} s of CPU)")
         write_text_atomic(self.out_dir / "stage_times.yaml", yaml.safe_dump(self.times, sort_keys=False))
         return seconds
 
     def table(self, wall_seconds: float | None = None) -> str:
-        lines = ["| stage | wall time | status |", "|---|---|---|"]
-        lines += [f"| {t['stage']} | {t['seconds'] / 60:.1f} min ({t['seconds']:.0f} s) | {t['status']} |"
+        minutes = lambda s: "-" if s is None else f"{s / 60:.1f} min ({s:.0f} s)"  # noqa: E731
+        lines = ["| stage | wall time | CPU time | status |", "|---|---|---|---|"]
+        lines += [f"| {t['stage']} | {minutes(t['seconds'])} | {minutes(t.get('cpu_seconds'))} | {t['status']} |"
                   for t in self.times]
         total = sum(t["seconds"] for t in self.times)
-        lines.append(f"| sum of stages | {total / 60:.1f} min ({total:.0f} s) | |")
+        cpu = sum(t.get("cpu_seconds", 0.0) for t in self.times)
+        lines.append(f"| sum of stages | {minutes(total)} | {minutes(cpu)} | |")
         if wall_seconds is not None:
-            lines.append(f"| total wall time (stages in parallel where they can be) | {wall_seconds / 60:.1f} min "
-                         f"({wall_seconds:.0f} s) | |")
+            lines.append(f"| total wall time (stages in parallel where they can be) | {minutes(wall_seconds)} | | |")
         return "\n".join(lines)
+
+
+def reap(process: subprocess.Popen) -> tuple[int, float] | None:
+    """``(return code, CPU seconds)`` of a finished stage process, reaped here; ``None`` while it runs. The CPU
+    time (user + system) covers the process and every descendant it waited for, e.g. an evaluation's pool."""
+    pid, status, usage = os.wait4(process.pid, os.WNOHANG)
+    if pid == 0:
+        return None
+    process.returncode = os.waitstatus_to_exitcode(status)  # reaped: Popen must not wait for it again
+    return process.returncode, usage.ru_utime + usage.ru_stime
 
 
 def finished_step(run_dir: Path) -> int | None:

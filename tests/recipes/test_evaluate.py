@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
 from recast_rl.checkpoint import load_policy, read_checkpoint_metadata
 from recast_rl.evaluation.metrics import EpisodeRecord
@@ -253,6 +254,36 @@ def test_demo_stages_start_when_their_inputs_are_done_and_fill_free_slots(tmp_pa
     assert [t["stage"] for t in stages.times][-1] == "evaluate long"
     with pytest.raises(ValueError, match="wait for each other"):
         stages.run_parallel([job("a", 0, after=("b",)), job("b", 0, after=("a",))], max_jobs=2)
+
+
+BUSY_STAGE = """import subprocess, sys, time
+def spin(seconds):
+    end = time.process_time() + seconds
+    while time.process_time() < end:
+        pass
+if sys.argv[1] == "child":
+    spin(float(sys.argv[2]))
+else:
+    spin(float(sys.argv[1]))
+    subprocess.run([sys.executable, __file__, "child", sys.argv[2]], check=True)  # a worker it waits for
+"""
+
+
+def test_demo_stages_record_the_cpu_time_of_the_stage_and_its_workers(tmp_path):
+    """Each ran stage's CPU time (its own and its waited-for children's) goes into stage_times.yaml and the
+    table; a sleeping stage uses almost none."""
+    demo = load_recipe("demo")
+    busy = tmp_path / "busy.py"
+    busy.write_text(BUSY_STAGE)
+    sleepy = tmp_path / "sleepy.py"
+    sleepy.write_text(FAKE_STAGE)
+    stages = demo.Stages(sys.executable, tmp_path)
+    stages.run_parallel([demo.Job("busy", str(busy), ["0.4", "0.6"]),
+                         demo.Job("sleepy", str(sleepy), ["sleepy", "1.0", str(tmp_path / "log.jsonl")])], max_jobs=2)
+    cpu = {t["stage"]: t["cpu_seconds"] for t in yaml.safe_load((tmp_path / "stage_times.yaml").read_text())}
+    assert cpu["busy"] >= 1.0  # 0.4 s itself + 0.6 s in its child
+    assert cpu["sleepy"] < 0.9  # interpreter start-up only, not its 1 s of sleep
+    assert "| stage | wall time | CPU time | status |" in stages.table(2.0)
 
 
 @pytest.mark.slow
