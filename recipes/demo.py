@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import shlex
 import shutil
@@ -71,16 +72,30 @@ def recipe_window(recipe: str) -> int:
     return int(yaml.safe_load((RECIPES / "configs" / "recipe" / f"{recipe}.yaml").read_text())["window"])
 
 
-def arm_budget(cfg: DictConfig, training_set: str, recipe: str) -> tuple[int, int]:
-    """``(steps, windows per step)`` of ``recipe`` in ``training_set`` (``training_sets.<set>.budgets``)."""
+class Budget(NamedTuple):
+    """One recipe's budget in a training set: optimiser steps, windows per step and (optionally) Adam's lr."""
+
+    steps: int
+    windows: int
+    lr: float | None = None  # None: train.py's optim.lr (or what train_overrides sets)
+
+
+def arm_budget(cfg: DictConfig, training_set: str, recipe: str) -> Budget:
+    """The :class:`Budget` of ``recipe`` in ``training_set`` (``training_sets.<set>.budgets``)."""
     budgets = cfg.training_sets[training_set].get("budgets") or {}
     if recipe not in budgets:
         raise ValueError(f"training_sets.{training_set}.budgets has no entry for recipe {recipe!r} (it has "
-                         f"{sorted(budgets)}): expected {{{recipe}: {{steps: N, windows: B}}}}")
-    steps, windows = budgets[recipe].get("steps"), budgets[recipe].get("windows")
+                         f"{sorted(budgets)}): expected {{{recipe}: {{steps: N, windows: B, lr: LR}}}} (lr optional)")
+    where = f"training_sets.{training_set}.budgets.{recipe}"
+    unknown = sorted(set(budgets[recipe]) - set(Budget._fields))
+    require(not unknown, where, OmegaConf.to_container(budgets[recipe]), f"only the fields {list(Budget._fields)}")
+    steps, windows, lr = (budgets[recipe].get(name) for name in Budget._fields)
     for name, value in (("steps", steps), ("windows", windows)):
-        require(is_positive_int(value), f"training_sets.{training_set}.budgets.{recipe}.{name}", value, "an int >= 1")
-    return steps, windows
+        require(is_positive_int(value), f"{where}.{name}", value, "an int >= 1")
+    if lr is not None:
+        require(isinstance(lr, float) and math.isfinite(lr) and lr > 0, f"{where}.lr", lr,
+                "a finite float > 0 (Adam's learning rate for this recipe's arms) or null")
+    return Budget(steps, windows, lr)
 
 
 def budget_line(cfg: DictConfig) -> str:
@@ -90,9 +105,10 @@ def budget_line(cfg: DictConfig) -> str:
         recipes = sorted({spec.recipe for spec in arms_for(cfg, name).values()})
         terms = []
         for recipe in recipes:
-            steps, windows = arm_budget(cfg, name, recipe)
+            steps, windows, lr = arm_budget(cfg, name, recipe)
             window = recipe_window(recipe)
-            terms.append(f"{recipe} {steps} x {windows} x T={window} = {steps * windows * window // 1000}k frames")
+            terms.append(f"{recipe} {steps} x {windows} x T={window} = {steps * windows * window // 1000}k frames"
+                         + ("" if lr is None else f" at lr {lr:g}"))
         parts.append(f"{name}: " + ", ".join(terms))
     return "; ".join(parts)
 
@@ -281,7 +297,7 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
               store: Path) -> tuple[Path, Job | None]:
     """The arm's run directory, and its train.py job (None when it already finished)."""
     run_dir = Path(cfg.out_dir) / "runs" / training_set / arm
-    steps, windows = arm_budget(cfg, training_set, spec.recipe)
+    steps, windows, lr = arm_budget(cfg, training_set, spec.recipe)
     name = train_stage(training_set, arm)
     done = finished_step(run_dir)
     if done is not None and done >= steps:
@@ -297,6 +313,7 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
         f"balance={cfg.balance}", f"++tasks={yaml_flow(tasks)}", f"seed={cfg.train_seed}", f"threads={cfg.threads}",
         *[f"recipe.{key}={yaml_flow(value)}" for key, value in recipe_overrides(arm, spec).items()],
         f"out_dir={run_dir}", f"resume={str(done is not None).lower()}", *cfg.train_overrides,
+        *([] if lr is None else [f"optim.lr={lr:g}"]),  # after train_overrides: the budget's lr wins
     ])
 
 

@@ -38,7 +38,9 @@ reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 be
                               #   budget's conditions name it
 balance: task                 # every task the same share of training windows (train.py balance=)
 train_seed: 0
-train_overrides: [optim.lr=1e-3]   # extra train.py overrides for every arm (lr: docs/results.md, "Learning to press")
+train_overrides: []           # extra train.py overrides for every arm (Adam's lr is per recipe: budget/*.yaml budgets,
+                              #   chosen by measurement: docs/results.md, "Learning to press", "Fewer steps at a
+                              #   larger learning rate")
 parallel_jobs: 2              # stages at once (collect, train, evaluate; an evaluation runs `processes` of its own);
                               #   each training gets `threads` torch threads
 threads: 1

@@ -174,12 +174,23 @@ def test_demo_budgets_are_per_recipe_and_checked():
 
     demo = load_recipe("demo")
     cfg = OmegaConf.create({"training_sets": {"memory": {"budgets": {
-        "decision": {"steps": 40, "windows": 32}, "memory": {"steps": 10, "windows": 0}}}}})
-    assert demo.arm_budget(cfg, "memory", "decision") == (40, 32)
+        "decision": {"steps": 40, "windows": 32}, "memory": {"steps": 10, "windows": 0},
+        "paper": {"steps": 10, "windows": 2, "lr": 2e-3}}}}})
+    assert demo.arm_budget(cfg, "memory", "decision") == demo.Budget(40, 32, None)
+    assert demo.arm_budget(cfg, "memory", "paper") == demo.Budget(10, 2, 2e-3)
     with pytest.raises(ValueError, match=r"budgets\.memory\.windows=0 is invalid: expected an int >= 1"):
         demo.arm_budget(cfg, "memory", "memory")
     with pytest.raises(ValueError, match="has no entry for recipe 'paper'"):
-        demo.arm_budget(cfg, "memory", "paper")
+        demo.arm_budget(OmegaConf.create({"training_sets": {"memory": {"budgets": {}}}}), "memory", "paper")
+    for lr, shown in (("2e-3", "'2e-3'"), (-1e-3, "-0.001"), (float("nan"), "nan")):
+        bad = OmegaConf.create({"training_sets": {"memory": {"budgets": {"paper": {"steps": 1, "windows": 1,
+                                                                                   "lr": lr}}}}})
+        with pytest.raises(ValueError, match=rf"budgets\.paper\.lr={shown} is invalid: expected a finite float > 0"):
+            demo.arm_budget(bad, "memory", "paper")
+    typo = OmegaConf.create({"training_sets": {"memory": {"budgets": {"paper": {"steps": 1, "windows": 1,
+                                                                                "learning_rate": 1e-3}}}}})
+    with pytest.raises(ValueError, match=r"budgets\.paper=.* is invalid: expected only the fields"):
+        demo.arm_budget(typo, "memory", "paper")
 
 
 def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused():
@@ -194,6 +205,12 @@ def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused():
     _, job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "recast", cfg.arms.recast, Path("store"))
     assert "recipe.write_source=noised" in job[2] and "policy=demo" in job[2]
     assert "compile_step=true" in job[2]  # the memory arms' step through torch.compile; the decision arms eager
+    # the budget's lr comes after train_overrides, so it is the one train.py uses
+    lr_cfg = compose_recipe("demo", ["train_overrides=['optim.lr=5e-4']"])
+    _, lr_job = demo.train_job(demo.Stages("python", Path(".")), lr_cfg, "memory", "recast", lr_cfg.arms.recast,
+                               Path("store"))
+    memory_lr = lr_cfg.training_sets.memory.budgets.memory.lr
+    assert [a for a in lr_job[2] if a.startswith("optim.lr=")] == ["optim.lr=5e-4", f"optim.lr={memory_lr:g}"]
     _, base_job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "matched_base", cfg.arms.matched_base,
                                  Path("store"))
     assert "compile_step=false" in base_job[2]

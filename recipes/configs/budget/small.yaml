@@ -1,16 +1,21 @@
 # @package _global_
 # The default budget of `make demo` (measured on 2 cores: docs/results.md, "The main job"). The memory arms are the
-# critical path (their step is 3-4x a decision step with noised writes, two runs side by side). 2,500 memory steps reach
-# the 60 % target on T1 and T2, and the job then takes more than 30 min; 1,500 fit in 30 min with recast at 42 % on T1.
+# critical path (their step is 3-4x a decision step with noised writes, two runs side by side). At lr 2e-3 they reach
+# in 1,500 steps what 2,500 reached at 1e-3 (recast 78/74/90 against 84/80/90 on T1-T3: docs/results.md, "Fewer steps
+# at a larger learning rate"). The decision recipe stays at 3,500 steps at 1e-3: at 2,000 steps and 2e-3 the oracle
+# fell to 72 % on T1 (target 80 %; docs/results.md, the same section).
 budget_name: small
 demos_per_task: 60
 training_sets:
   memory:
-    budgets:                  # by training recipe: optimiser steps x windows per step x T = frames each arm sees
-      decision: {steps: 3500, windows: 32}    # matched_base, oracle: 3500 x 32 x 1 = 112k frames
-      memory: {steps: 2500, windows: 8}       # recast, layer_local: 2500 x 8 x 16 = 320k positions (demo episodes
-                                              #   hold 10-13 calls: ~225k frames; padding past the last one is not run)
-      paper: {steps: 3500, windows: 8}        # recast_paper: 3500 x 8 x 4 = 112k frames
+    budgets:                  # by training recipe
+      # optimiser steps x windows per step x T = frames each arm sees, at Adam's lr (the budget's lr wins over
+      # train_overrides)
+      decision: {steps: 3500, windows: 32, lr: 1.0e-3}  # matched_base, oracle: 3500 x 32 x 1 = 112k frames
+      memory: {steps: 1500, windows: 8, lr: 2.0e-3}     # recast, layer_local: 1500 x 8 x 16 = 192k positions (demo
+                                                        #   episodes hold 10-13 calls: ~135k frames; padding past the
+                                                        #   last one is not run)
+      paper: {steps: 3500, windows: 8, lr: 1.0e-3}      # recast_paper: 3500 x 8 x 4 = 112k frames
 episodes: 50                  # evaluation episodes per policy, condition and task
 conditions: [full, reset_each_call]   # reset_each_call: reset_arms only
 state_studies: false
