@@ -9,6 +9,7 @@ reported, with the FLOP ratio from ``torch.utils.flop_counter`` next to the time
     python benchmarks/policy_call.py                    # small and paper, batch 1 and 8
     python benchmarks/policy_call.py --presets small --repeats 50
     python benchmarks/policy_call.py --compile-call   # every call through torch.compile (RecastPolicy.compile_call)
+    python benchmarks/policy_call.py --presets small --eager-and-compiled   # both, interleaved: the compile gain
 """
 
 from __future__ import annotations
@@ -62,32 +63,46 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--compile-call", action="store_true",
                         help="each call's generation and memory step through torch.compile (FLOPs counted eager)")
+    parser.add_argument("--eager-and-compiled", action="store_true",
+                        help="time eager and compiled calls of every memory in one interleaved loop; adds each "
+                             "memory's eager / compiled ratio (the compile gain) to the table")
     args = parser.parse_args()
+    if args.compile_call and args.eager_and_compiled:
+        parser.error("--compile-call and --eager-and-compiled: pick one (the second already times compiled calls)")
     torch.set_num_threads(args.threads)
+    variants = ([False, True] if args.eager_and_compiled else [args.compile_call])
 
     print(f"torch {torch.__version__}, {args.threads} threads, context_len={args.context_len}, K=4, H=8, "
-          f"compile_call={args.compile_call}")
-    header = (f"{'preset':<7}{'batch':>6}" + "".join(f"{m + ' ms':>16}" for m in MEMORIES)
+          f"compile_call={'eager and compiled' if args.eager_and_compiled else args.compile_call}")
+    header = (f"{'preset':<7}{'batch':>6}{'call':>9}" + "".join(f"{m + ' ms':>16}" for m in MEMORIES)
               + f"{'shared/base':>13}{'local/base':>12}{'flops s/b':>11}{'flops l/b':>11}")
+    if args.eager_and_compiled:
+        header += "".join(f"{m + ' eager/comp':>24}" for m in MEMORIES)
     print(header)
     print("-" * len(header))
     for name in args.presets:
         for batch in args.batches:
             counted = {m: flops(build(name, m, args.context_len, batch)) for m in MEMORIES}  # eager: same math
-            calls = {m: build(name, m, args.context_len, batch, args.compile_call) for m in MEMORIES}
-            for c in calls.values():  # warm-up
+            calls = {(compiled, m): build(name, m, args.context_len, batch, compiled)
+                     for compiled in variants for m in MEMORIES}
+            for c in calls.values():  # warm-up (and the compilation)
                 c()
-            times: dict[str, list[float]] = {m: [] for m in MEMORIES}
+            times: dict[tuple[bool, str], list[float]] = {key: [] for key in calls}
             for _ in range(args.repeats):
-                for m, c in calls.items():
+                for key, c in calls.items():
                     start = time.perf_counter()
                     c()
-                    times[m].append(time.perf_counter() - start)
-            med = {m: statistics.median(t) * 1e3 for m, t in times.items()}
-            row = f"{name:<7}{batch:>6}" + "".join(f"{med[m]:>16.2f}" for m in MEMORIES)
-            row += f"{med['shared'] / med['none']:>13.3f}{med['layer_local'] / med['none']:>12.3f}"
-            row += f"{counted['shared'] / counted['none']:>11.3f}{counted['layer_local'] / counted['none']:>11.3f}"
-            print(row, flush=True)
+                    times[key].append(time.perf_counter() - start)
+            med = {key: statistics.median(t) * 1e3 for key, t in times.items()}
+            for compiled in variants:
+                row = f"{name:<7}{batch:>6}{'compiled' if compiled else 'eager':>9}"
+                row += "".join(f"{med[compiled, m]:>16.2f}" for m in MEMORIES)
+                row += f"{med[compiled, 'shared'] / med[compiled, 'none']:>13.3f}"
+                row += f"{med[compiled, 'layer_local'] / med[compiled, 'none']:>12.3f}"
+                row += f"{counted['shared'] / counted['none']:>11.3f}{counted['layer_local'] / counted['none']:>11.3f}"
+                if args.eager_and_compiled and compiled:
+                    row += "".join(f"{med[False, m] / med[True, m]:>24.3f}" for m in MEMORIES)
+                print(row, flush=True)
 
 
 if __name__ == "__main__":
