@@ -8,7 +8,8 @@
 #   bash scripts/memory_arm_budget.sh DEMO_OUT_DIR [OUT_DIR]     # DEMO_OUT_DIR: a finished make demo's out_dir
 #   STEPS=1500 BATCH=8 LR=2e-3 LABEL=recast_s1500_lr2e-3 bash scripts/memory_arm_budget.sh runs/demo runs/exp_budget
 # Defaults: 1,250 x 16 at lr 1e-3, ARM=recast (the "fewer, larger batches" run); ARM=layer_local for the other
-# memory arm. Output: OUT_DIR/LABEL/ (the arm in runs/memory/ARM/, its evaluation in evaluations/memory/plain/).
+# memory arm, ARM=recast_paper for the paper-recipe arm (its budget is the `paper` entry). Output: OUT_DIR/LABEL/
+# (the arm in runs/memory/ARM/, its evaluation in evaluations/memory/plain/).
 set -euo pipefail
 demo=${1:?the out_dir of a finished main job (its demos/ store is reused)}
 out=${2:-runs/exp_larger_batches}
@@ -19,13 +20,16 @@ arm=${ARM:-recast}
 label=${LABEL:-recast_b16}
 python=${PYTHON:-python}
 case "$arm" in
-    recast) other=layer_local ;;
-    layer_local) other=recast ;;
-    *) echo "ARM=$arm is invalid: expected recast or layer_local (a memory-recipe arm of recipes/configs/demo.yaml)" >&2
+    recast | layer_local) recipe=memory ;;
+    recast_paper) recipe=paper ;;
+    *) echo "ARM=$arm is invalid: expected recast, layer_local or recast_paper (a memory arm of recipes/configs/demo.yaml)" >&2
        exit 2 ;;
 esac
+removed=()
+for other in recast layer_local recast_paper matched_base oracle; do
+    [[ $other == "$arm" ]] || removed+=("~arms.$other")
+done
 mkdir -p "$out/$label"
 ln -sfn "$(realpath "$demo/demos")" "$out/$label/demos"
-"$python" recipes/demo.py out_dir="$out/$label" "~arms.$other" '~arms.matched_base' '~arms.oracle' \
-    '~arms.recast_paper' "reset_arms=[]" videos=0 \
-    "training_sets.memory.budgets.memory={steps: $steps, windows: $batch, lr: $lr}"
+"$python" recipes/demo.py out_dir="$out/$label" "${removed[@]}" "reset_arms=[]" videos=0 \
+    "training_sets.memory.budgets.$recipe={steps: $steps, windows: $batch, lr: $lr}"
