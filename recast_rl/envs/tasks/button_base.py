@@ -214,6 +214,9 @@ class ButtonTaskEnv(BaseEnv):
             self._steps_since_press = torch.zeros(e, dtype=torch.long)  # [E]
             self._pressed_now = torch.zeros(e, n, dtype=torch.bool)  # [E, N] registered this step
             self._button_pos = torch.zeros(e, n, 3)  # [E, N, 3] housing centre on the table
+            # [E, N] the depression each cap is drawn at; NaN: not drawn since the env's reset (draw it)
+            self._cap_depression = torch.full((e, n), math.nan)
+            self._program_onehot = torch.zeros(e, MAX_PROGRAM_LENGTH * n)  # [E, L*N] the program, for the obs
         self._instructions = [""] * e
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
@@ -238,6 +241,10 @@ class ButtonTaskEnv(BaseEnv):
                 self._program[row, : len(idx)] = torch.tensor(idx)
                 self._program_len[row] = len(idx)
                 self._instructions[row] = self._instruction_for(program)
+            valid = self._program[env_idx] >= 0  # [b, L]
+            onehot = torch.zeros(b, MAX_PROGRAM_LENGTH, self.num_buttons)
+            onehot[valid] = torch.nn.functional.one_hot(self._program[env_idx][valid], self.num_buttons).float()
+            self._program_onehot[env_idx] = onehot.reshape(b, -1)
             self._progress[env_idx] = 0
             self._num_presses[env_idx] = 0
             self._failed[env_idx] = False
@@ -250,6 +257,7 @@ class ButtonTaskEnv(BaseEnv):
                 p = self._button_pos[:, i].clone()  # [E, 3]
                 p[:, 2] = BASE_HALF_SIZE[2]
                 self.button_bases[i].set_pose(Pose.create_from_pq(p=p))
+            self._cap_depression[env_idx] = math.nan  # the buttons moved: draw their caps again
             self._update_caps(torch.zeros(self.num_envs, self.num_buttons))
             self._initialize_task_objects(env_idx, options)
             logger.debug("reset envs %s with programs %s", env_idx.tolist(), programs)
@@ -268,7 +276,11 @@ class ButtonTaskEnv(BaseEnv):
         return torch.where(over, depth, torch.zeros_like(depth))
 
     def _update_caps(self, depression: torch.Tensor) -> None:
-        for i in range(self.num_buttons):
+        """Draw each cap at ``depression`` ``[E, N]``; a cap already drawn there in every env is left alone
+        (caps are visual-only, so only rendering sees them, and most steps press nothing)."""
+        moved = (depression != self._cap_depression).any(0)  # [N]; NaN (not drawn yet) != anything
+        self._cap_depression = depression.clone()
+        for i in moved.nonzero()[:, 0].tolist():
             p = self._button_pos[:, i].clone()  # [E, 3]
             p[:, 2] = CAP_REST_TOP - CAP_HALF_SIZE[2] - depression[:, i]
             self.button_caps[i].set_pose(Pose.create_from_pq(p=p))
@@ -385,13 +397,10 @@ class ButtonTaskEnv(BaseEnv):
     def _task_fields(self) -> dict[str, torch.Tensor]:
         """Every candidate task field ``name -> [E, w]``; only ``TASK_STATE_FIELDS`` reach the observation."""
         e = self.num_envs
-        program_onehot = torch.zeros(e, MAX_PROGRAM_LENGTH, self.num_buttons, device=self.device)
-        valid = self._program >= 0  # [E, L]
-        program_onehot[valid] = torch.nn.functional.one_hot(self._program[valid], self.num_buttons).float()
         return {
             "button_pos": self._button_pos[..., :2].reshape(e, -1),  # [E, N*2]
             "button_color": self._button_color_onehot.expand(e, -1, -1).reshape(e, -1),  # [E, N*P]
-            "program": program_onehot.reshape(e, -1),  # [E, L*N]
+            "program": self._program_onehot.clone(),  # [E, L*N] (one-hot of each press; built at reset)
             # privileged (``privileged_progress=True`` only): correct presses so far, one-hot [E, L+1]
             PRIVILEGED_PROGRESS_FIELD: torch.nn.functional.one_hot(
                 self._progress.clamp(max=MAX_PROGRAM_LENGTH).to(self.device), MAX_PROGRAM_LENGTH + 1).float(),

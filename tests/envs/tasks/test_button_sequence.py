@@ -43,6 +43,38 @@ def test_cap_follows_fingertip_and_springs_back(make_driver):
     assert d.base.button_caps[b].pose.p[0, 2].item() == pytest.approx(rest_z)
 
 
+def test_caps_left_alone_when_unmoved_are_where_redrawing_every_step_puts_them(make_driver):
+    """_update_caps skips caps whose depression did not change; with the cache cleared before every step (every cap
+    redrawn) the caps and the observation are the same at every step, through a press and a reset that moves them."""
+    lazy, eager = (make_driver(ENV, seed=3, sequence=["blue", "orange"]) for _ in range(2))
+    b = idx(lazy, "blue")
+
+    def caps(d):
+        return torch.stack([cap.pose.p[0] for cap in d.base.button_caps])  # [N, 3]
+
+    redraws = []
+    original = type(eager.base)._update_caps
+
+    def redraw_all(self, depression):
+        redraws.append(int((self._cap_depression == depression).all(0).sum()))  # caps the lazy path would skip
+        self._cap_depression.fill_(float("nan"))
+        original(self, depression)
+
+    eager.base._update_caps = redraw_all.__get__(eager.base)
+    for step, target in enumerate([ABOVE_TCP_Z] * 10 + [DOWN_TCP_Z] * 12 + [ABOVE_TCP_Z] * 8):
+        for d in (lazy, eager):
+            d.goto(d.button_xyz(b, target), steps=1)
+        assert torch.equal(caps(lazy), caps(eager)), step
+        assert torch.equal(lazy.base.memory_task_state(), eager.base.memory_task_state()), step
+    assert lazy.press_log == eager.press_log == [b]
+    assert sum(redraws) > 0  # some steps left caps alone on the lazy path (else this compared nothing)
+    for d in (lazy, eager):
+        d.env.reset(seed=4)
+    assert not torch.equal(caps(lazy)[:, :2], torch.zeros_like(caps(lazy)[:, :2]))
+    assert torch.equal(caps(lazy), caps(eager))
+    assert torch.equal(caps(lazy)[:, :2], lazy.base.button_positions[0, :, :2])  # drawn over the moved buttons
+
+
 def test_hovering_near_a_cap_is_no_press(make_driver):
     d = make_driver(ENV, sequence=["blue"])
     d.goto(d.button_xyz(idx(d, "blue"), ABOVE_TCP_Z), steps=25)
