@@ -33,6 +33,7 @@ from mani_skill.utils import sapien_utils
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs import Pose
 
+from recast_rl.envs.cpu_controller import CpuPanda
 from recast_rl.envs.hooks import TaskHooks, whitelist_method
 from recast_rl.envs.tasks.programs import MAX_PROGRAM_LENGTH, PALETTE, validate_colors
 
@@ -159,7 +160,16 @@ class ButtonTaskEnv(BaseEnv):
         return CameraConfig("render_camera", pose=pose, width=512, height=512, fov=1, near=0.01, far=100)
 
     def _load_agent(self, options: dict) -> None:
-        super()._load_agent(options, sapien.Pose(p=list(self.ROBOT_BASE_POSE)))
+        # "panda" builds CpuPanda: the same robot, its pd_ee_delta_pos faster on the CPU simulator
+        # (recast_rl.envs.cpu_controller). ManiSkill takes an agent class in place of a uid; robot_uids is the
+        # uid again right after, for everything that reads it (the table scene's rest pose).
+        robot_uids = self.robot_uids
+        if robot_uids == "panda":
+            self.robot_uids = CpuPanda
+        try:
+            super()._load_agent(options, sapien.Pose(p=list(self.ROBOT_BASE_POSE)))
+        finally:
+            self.robot_uids = robot_uids
 
     def _load_scene(self, options: dict) -> None:
         self.table_scene = TableSceneBuilder(env=self, robot_init_qpos_noise=self.robot_init_qpos_noise)
