@@ -1,4 +1,4 @@
-"""The main job (``make demo``): collect demos, train five arms on matched frame budgets, evaluate them on
+"""The main job (``make demo``): collect demos, train five arms on the budget's steps, evaluate them on
 the same seeds, print the results table and the wall time of every stage (docs/demo.md).
 
     python recipes/demo.py                  # budget=small: the default
@@ -12,9 +12,9 @@ before it starts, so each step can be rerun by hand:
    the privileged arm (``privileged: true``);
 2. ``train.py`` once per arm (Matched Base, the privileged oracle, RecastVLA and the layer-local
    control with the CPU memory flavour and the memory recipe, here with noised writes (an arm's
-   ``recipe_overrides``), RecastVLA with the paper's equations and recipe): each recipe's steps and
-   windows per step from the budget (``training_sets.<set>.budgets``, chosen so every arm sees about
-   the same number of demo frames), task-balanced windows, one seed, ``parallel_jobs`` processes at
+   ``recipe_overrides``), RecastVLA with the paper's equations and recipe): each recipe's steps,
+   windows per step and Adam lr from the budget (``training_sets.<set>.budgets``: docs/demo.md says how
+   they were chosen), task-balanced windows, one seed, ``parallel_jobs`` processes at
    once with ``threads`` torch threads each; every arm's validation-loss curve goes into one figure;
 3. ``evaluate.py``: every arm on every task on the same scene seeds and generation noise (the
    privileged arm in the privileged env), and Full vs Reset-each-call for ``reset_arms``; each
