@@ -17,9 +17,9 @@ before it starts, so each step can be rerun by hand:
    they were chosen), task-balanced windows, one seed, ``parallel_jobs`` processes at
    once with ``threads`` torch threads each; every arm's validation-loss curve goes into one figure;
 3. ``evaluate.py``: every arm on every task on the same scene seeds and generation noise (the
-   privileged arm in the privileged env), and Full vs Reset-each-call for ``reset_arms``; each
-   evaluation starts as soon as the arms it evaluates are trained and a slot is free, so it can
-   overlap the last arms' training (one queue of stages, ``Stages.run_parallel``);
+   privileged arm in the privileged env), and Full vs Reset-each-call for ``reset_arms``; one stage
+   per policy and condition group, each starting as soon as its arm is trained and a slot is free, so
+   it can overlap the last arms' training (one queue of stages, ``Stages.run_parallel``);
 4. (``budget=full``) ``state_interventions.py`` on the RecastVLA checkpoint.
 
 A rerun resumes: the stores continue to their target, a finished arm is skipped, a started one
@@ -333,61 +333,77 @@ def train_jobs(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> tu
     return runs, [job for _, job in jobs]
 
 
-def evaluation_groups(cfg: DictConfig, runs: dict[str, Path]) -> dict[str, tuple[dict, list[str], bool, list[str]]]:
-    """``{folder: (policies, arms, privileged, conditions)}``: the plain arms, the privileged arms in the
-    privileged env (labelled ``<arm>_privileged``), and ``reset_arms`` under reset_each_call (when the
-    budget's conditions name it); ``arms`` are the arms whose checkpoints ``policies`` holds."""
+class Evaluation(NamedTuple):
+    """One evaluate.py stage: one policy (``label``: the arm, ``<arm>_privileged`` in the privileged env) of one
+    group (``plain``, ``privileged``, ``reset``), written to ``folder``."""
+
+    job: Job
+    folder: Path
+
+
+def evaluation_groups(cfg: DictConfig, runs: dict[str, Path]) -> dict[str, tuple[dict[str, tuple[str, list[str]]],
+                                                                                bool, list[str]]]:
+    """``{group: ({label: (arm, checkpoints)}, privileged, conditions)}``: the plain arms, the privileged arms in
+    the privileged env (labelled ``<arm>_privileged``), and ``reset_arms`` under reset_each_call (when the
+    budget's conditions name it)."""
     checkpoints = {arm: [str(run / "checkpoints" / "last")] for arm, run in runs.items()}
-    plain = {arm: c for arm, c in checkpoints.items() if not is_privileged(cfg.arms[arm])}
-    privileged = {f"{arm}_privileged": c for arm, c in checkpoints.items() if is_privileged(cfg.arms[arm])}
-    groups = {"plain": (plain, list(plain), False, ["full"])}
+    plain = {arm: (arm, c) for arm, c in checkpoints.items() if not is_privileged(cfg.arms[arm])}
+    privileged = {f"{arm}_privileged": (arm, c) for arm, c in checkpoints.items() if is_privileged(cfg.arms[arm])}
+    groups = {"plain": (plain, False, ["full"])}
     if privileged:
-        groups["privileged"] = (privileged, [a for a in checkpoints if is_privileged(cfg.arms[a])], True, ["full"])
+        groups["privileged"] = (privileged, True, ["full"])
     unknown = sorted(set(cfg.reset_arms) - set(plain))
     if unknown:
         raise ValueError(f"reset_arms={list(cfg.reset_arms)} names {unknown}: expected arms of `arms` that are not "
                          f"privileged ({sorted(plain)})")
     extra = [c for c in cfg.conditions if c != "full"]
     if extra and cfg.reset_arms:
-        groups["reset"] = ({arm: plain[arm] for arm in cfg.reset_arms}, list(cfg.reset_arms), False, extra)
+        groups["reset"] = ({arm: plain[arm] for arm in cfg.reset_arms}, False, extra)
     return groups
 
 
-def evaluation_jobs(cfg: DictConfig, training_set: str, runs: dict[str, Path], folder: Path) -> list[Job]:
-    """The evaluate.py jobs of one training set, each after the training of the arms it evaluates (so
-    an evaluation fills a core that the last arms' training leaves idle)."""
+def evaluations(cfg: DictConfig, training_set: str, runs: dict[str, Path], folder: Path) -> list[Evaluation]:
+    """The evaluate.py stages of one training set: one per policy and group, each after its arm's training,
+    written to ``folder/<group>/<label>``. One stage per policy (each with ``processes`` processes of its own;
+    0: in the stage's process) lets an evaluation start as soon as its arm is trained, and keeps the queue's
+    ``parallel_jobs`` processes on the cores instead of a stage's workers beside other stages
+    (docs/results.md, "The main job")."""
     tasks = list(cfg.training_sets[training_set].tasks)
-    jobs = []
-    for group, (policies, arms, privileged, conditions) in evaluation_groups(cfg, runs).items():
-        jobs.append(Job(f"evaluate {training_set} ({group})", "evaluate.py", [
-            f"++policies={yaml_flow(policies)}", *overrides_for_envs(cfg, tasks, privileged),
-            f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
-            f"processes={cfg.processes}", f"num_workers={cfg.num_workers}", f"conditions=[{','.join(conditions)}]",
-            f"probe={str(cfg.probe and group == 'plain').lower()}", f"videos={cfg.videos if group != 'reset' else 0}",
-            f"threads={cfg.threads}", f"out_dir={folder / group}",
-            f"title='Evaluation of the {training_set} training set ({group})'"],
-            after=tuple(train_stage(training_set, arm) for arm in arms)))
-    return jobs
+    stages = []
+    for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
+        for label, (arm, checkpoints) in policies.items():
+            out = folder / group / label
+            stages.append(Evaluation(Job(f"evaluate {training_set}/{label} ({group})", "evaluate.py", [
+                f"++policies={yaml_flow({label: checkpoints})}", *overrides_for_envs(cfg, tasks, privileged),
+                f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
+                f"processes={cfg.processes}", f"num_workers={cfg.num_workers}",
+                f"conditions=[{','.join(conditions)}]",
+                f"probe={str(cfg.probe and group == 'plain').lower()}",
+                f"videos={cfg.videos if group != 'reset' else 0}", f"threads={cfg.threads}", f"out_dir={out}",
+                f"title='Evaluation of {label} on the {training_set} training set ({group})'"],
+                after=(train_stage(training_set, arm),)), out))
+    return stages
 
 
 def state_studies(stages: Stages, cfg: DictConfig, training_set: str, checkpoint: Path, results: Path) -> None:
     groups = OmegaConf.to_container(cfg.training_sets[training_set].tasks)
     stages.run("state studies", "state_interventions.py", [
         f"checkpoint={checkpoint}", f"++groups={yaml_flow(groups)}", *overrides_for_envs(cfg, list(groups)),
-        f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}", f"processes={cfg.processes}", f"out_dir={results}",
+        f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}", f"processes={cfg.state_studies_processes}",
+        f"out_dir={results}",
     ])
 
 
-def merge_results(cfg: DictConfig, out_dir: Path, command: str) -> str:
-    """One results folder (``out_dir/results``) over every training set's evaluation groups."""
-    records, probes = [], {}
-    for training_set in cfg.training_sets:
-        for folder in sorted((out_dir / "evaluations" / training_set).iterdir()):
-            if not (folder / "episodes.json").exists():
-                continue
+def merge_results(cfg: DictConfig, out_dir: Path, command: str, folders: dict[str, list[Path]]) -> str:
+    """One results folder (``out_dir/results``) over the evaluation folders of every training set
+    (``folders``: ``{training set: [folder]}``, each written by one evaluate.py stage)."""
+    records, probes, videos = [], {}, []
+    for training_set, written in folders.items():
+        for folder in written:
             records += [EpisodeRecord.from_dict(r) for r in json.loads((folder / "episodes.json").read_text())]
             probes.update({f"{k} [{training_set}]": ProbeResult(**v)
                            for k, v in json.loads((folder / "summary.json").read_text())["probes"].items()})
+            videos += sorted(folder.glob("videos/*.mp4"))
     tasks = all_tasks(cfg)
     configs = load_env_configs(tasks, OmegaConf.to_container(cfg.env_overrides),
                                {t: v for t, v in OmegaConf.to_container(cfg.task_overrides).items() if t in tasks})
@@ -396,11 +412,10 @@ def merge_results(cfg: DictConfig, out_dir: Path, command: str) -> str:
              f"({budget_line(cfg)})")
     text, _ = write_results(out_dir / "results", records, configs, memoryless=memoryless, title=title,
                             command=command, probes=probes or None)
-    for training_set in cfg.training_sets:  # videos stay with their evaluation; link them from the results folder
-        for video in sorted((out_dir / "evaluations" / training_set).glob("*/videos/*.mp4")):
-            target = out_dir / "results" / "videos" / video.name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(video, target)
+    for video in videos:  # videos stay with their evaluation; a copy goes into the results folder
+        target = out_dir / "results" / "videos" / video.name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(video, target)
     return text
 
 
@@ -426,11 +441,10 @@ def run(cfg: DictConfig, command: str) -> str:
     targets = stores(cfg)
     collect(stages, cfg, targets)
     runs, jobs = train_jobs(stages, cfg, targets)
-    for name in cfg.training_sets:
-        jobs += evaluation_jobs(cfg, name, runs[name], out_dir / "evaluations" / name)
-    # training first where it is ready; an evaluation starts once its arms are trained and a slot is free
-    # (it runs `processes` processes of its own, so the cores are shared while it overlaps a training)
-    stages.run_parallel(jobs, cfg.parallel_jobs)
+    planned = {name: evaluations(cfg, name, runs[name], out_dir / "evaluations" / name) for name in cfg.training_sets}
+    # training first where it is ready; an evaluation starts once its arm is trained and a slot is free
+    stages.run_parallel(jobs + [e.job for stages_of_set in planned.values() for e in stages_of_set],
+                        cfg.parallel_jobs)
     if cfg.state_studies:
         memory_sets = [n for n, spec in cfg.training_sets.items() if len(set(spec.tasks.values())) > 1]
         shared = [arm for arm, spec in cfg.arms.items() if spec.memory == "shared"]
@@ -438,7 +452,7 @@ def run(cfg: DictConfig, command: str) -> str:
             raise ValueError("state_studies=true needs an arm with memory: shared and a training set with two groups")
         state_studies(stages, cfg, memory_sets[0], runs[memory_sets[0]][shared[0]] / "checkpoints" / "last",
                       out_dir / "state_studies")
-    text = merge_results(cfg, out_dir, command)
+    text = merge_results(cfg, out_dir, command, {name: [e.folder for e in of_set] for name, of_set in planned.items()})
     figures = plot_learning_curves(runs, out_dir / "results")
     text = "\n".join([text, "Learning curves: " + ", ".join(f"`{f}`" for f in figures), "",
                       "## Stage wall times", "", stages.table(time.perf_counter() - started), ""])

@@ -9,7 +9,7 @@
 #   STEPS=1500 BATCH=8 LR=2e-3 LABEL=recast_s1500_lr2e-3 bash scripts/memory_arm_budget.sh runs/demo runs/exp_budget
 # Defaults: 1,250 x 16 at lr 1e-3, ARM=recast (the "fewer, larger batches" run); ARM=layer_local for the other
 # memory arm, ARM=recast_paper for the paper-recipe arm (its budget is the `paper` entry). Output: OUT_DIR/LABEL/
-# (the arm in runs/memory/ARM/, its evaluation in evaluations/memory/plain/).
+# (the arm in runs/memory/ARM/, its evaluation in evaluations/memory/plain/ARM/).
 set -euo pipefail
 demo=${1:?the out_dir of a finished main job (its demos/ store is reused)}
 out=${2:-runs/exp_larger_batches}

@@ -45,8 +45,11 @@ parallel_jobs: 2              # stages at once (collect, train, evaluate; an eva
                               #   each training gets `threads` torch threads
 threads: 1
 eval_seed: 100000             # evaluation scene seeds eval_seed .. eval_seed + episodes - 1 (demos use 0, 1, ...)
-processes: 2                 # evaluation processes (each runs whole episodes: policy and simulator together)
+processes: 0                 # processes of each evaluation stage (one stage per policy and group; each runs whole
+                             #   episodes, policy and simulator together; 0: in the stage's own process, so the
+                             #   queue keeps `parallel_jobs` processes on the cores: docs/results.md, "The main job")
 num_workers: 0               # simulator processes under each (0: the env in the evaluation process)
+state_studies_processes: 2   # evaluation processes of the state studies (budget=full; a stage of its own at the end)
 python: null                  # interpreter for the stages; null: this one
 log_level: INFO
 

@@ -218,6 +218,31 @@ def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused():
         demo.recipe_overrides("recast", OmegaConf.create({"recipe_overrides": {"window": 4}}))
 
 
+def test_demo_evaluates_each_policy_in_its_own_stage_after_its_arm():
+    """One evaluate.py stage per policy and group: it waits for its own arm only, writes its own folder, and
+    runs in its own process (processes=0) with the group's env and conditions."""
+    from tests.support.recipes import compose_recipe
+
+    demo = load_recipe("demo")
+    cfg = compose_recipe("demo", [])
+    runs = {arm: Path("runs") / arm for arm in cfg.arms}
+    planned = demo.evaluations(cfg, "memory", runs, Path("evaluations"))
+    by_name = {e.job.name: e for e in planned}
+    assert sorted(by_name) == sorted([*(f"evaluate memory/{a} (plain)" for a in cfg.arms if a != "oracle"),
+                                      "evaluate memory/oracle_privileged (privileged)",
+                                      "evaluate memory/recast (reset)"])
+    reset = by_name["evaluate memory/recast (reset)"]
+    assert reset.job.after == ("train memory/recast",) and reset.folder == Path("evaluations/reset/recast")
+    assert "conditions=[reset_each_call]" in reset.job.overrides and "videos=0" in reset.job.overrides
+    oracle = by_name["evaluate memory/oracle_privileged (privileged)"]
+    assert oracle.job.after == ("train memory/oracle",)
+    assert "++policies={oracle_privileged: [runs/oracle/checkpoints/last]}" in oracle.job.overrides
+    assert "++envs.ButtonSequence-T1.privileged_progress=true" in oracle.job.overrides
+    assert not any("privileged_progress" in o for o in by_name["evaluate memory/matched_base (plain)"].job.overrides)
+    assert all("processes=0" in e.job.overrides for e in planned)
+    assert len({e.folder for e in planned}) == len(planned)
+
+
 def test_demo_passes_its_env_fields_the_hydra_way():
     """Every stage gets ``envs=[...]`` and ``++envs.NAME.FIELD=VALUE`` (no deprecated spelling, so no
     FutureWarning in the main job), the privileged arm's progress flag and per-task fields included;

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-import torchvision.transforms.v2.functional as TF
 from torch import Tensor, nn
 
 from recast_rl.model.backbone.base import VectorToken, VisionLanguageEncoder
@@ -113,7 +112,10 @@ class QwenVLImagePreprocessing:
         n, c, height, width = images.shape
         h, w = self.resized_size(height, width)
         if (h, w) != (height, width):
-            # As the processor does: bicubic, antialiased, on the uint8 image.
+            # As the processor does: bicubic, antialiased, on the uint8 image. torchvision is imported here, not
+            # at the top: importing it costs ~2.4 s, and every process that loads a checkpoint imports this module.
+            import torchvision.transforms.v2.functional as TF
+
             images = TF.resize(images, [h, w], interpolation=TF.InterpolationMode.BICUBIC, antialias=True)
         x = images.float()  # [N, C, H', W'] in [0, 255]
         mean = x.new_tensor(self.image_mean).view(1, c, 1, 1)
