@@ -369,11 +369,11 @@ def evaluations(cfg: DictConfig, training_set: str, runs: dict[str, Path], folde
     ``parallel_jobs`` processes on the cores instead of a stage's workers beside other stages
     (docs/results.md, "The main job")."""
     tasks = list(cfg.training_sets[training_set].tasks)
-    stages = []
+    planned = []
     for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
         for label, (arm, checkpoints) in policies.items():
             out = folder / group / label
-            stages.append(Evaluation(Job(f"evaluate {training_set}/{label} ({group})", "evaluate.py", [
+            planned.append(Evaluation(Job(f"evaluate {training_set}/{label} ({group})", "evaluate.py", [
                 f"++policies={yaml_flow({label: checkpoints})}", *overrides_for_envs(cfg, tasks, privileged),
                 f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
                 f"processes={cfg.processes}", f"num_workers={cfg.num_workers}",
@@ -382,7 +382,7 @@ def evaluations(cfg: DictConfig, training_set: str, runs: dict[str, Path], folde
                 f"videos={cfg.videos if group != 'reset' else 0}", f"threads={cfg.threads}", f"out_dir={out}",
                 f"title='Evaluation of {label} on the {training_set} training set ({group})'"],
                 after=(train_stage(training_set, arm),)), out))
-    return stages
+    return planned
 
 
 def state_studies(stages: Stages, cfg: DictConfig, training_set: str, checkpoint: Path, results: Path) -> None:
@@ -443,8 +443,7 @@ def run(cfg: DictConfig, command: str) -> str:
     runs, jobs = train_jobs(stages, cfg, targets)
     planned = {name: evaluations(cfg, name, runs[name], out_dir / "evaluations" / name) for name in cfg.training_sets}
     # training first where it is ready; an evaluation starts once its arm is trained and a slot is free
-    stages.run_parallel(jobs + [e.job for stages_of_set in planned.values() for e in stages_of_set],
-                        cfg.parallel_jobs)
+    stages.run_parallel(jobs + [e.job for of_set in planned.values() for e in of_set], cfg.parallel_jobs)
     if cfg.state_studies:
         memory_sets = [n for n, spec in cfg.training_sets.items() if len(set(spec.tasks.values())) > 1]
         shared = [arm for arm, spec in cfg.arms.items() if spec.memory == "shared"]
