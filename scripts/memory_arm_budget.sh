@@ -2,7 +2,7 @@
 # Issue 12: one memory arm of the main job trained at another budget (steps x windows per step, Adam lr), then
 # evaluated like the main job's plain evaluation (T1-T3, 50 episodes, seeds 100000-100049, the same noise). It runs
 # recipes/demo.py itself with the other arms removed, so every train.py / evaluate.py override is the main job's
-# (demo.train_job, demo.evaluation_jobs), on a finished job's demo store (linked, not collected again). Compare with
+# (demo.train_job, demo.evaluations), on a finished job's demo store (linked, not collected again). Compare with
 # the same arm's row of that job (docs/results.md, "Fewer, larger batches" and "Fewer steps at a larger learning
 # rate"); scripts/batch_cost.py measures step costs.
 #   bash scripts/memory_arm_budget.sh DEMO_OUT_DIR [OUT_DIR]     # DEMO_OUT_DIR: a finished make demo's out_dir

@@ -251,9 +251,9 @@ class ButtonTaskEnv(BaseEnv):
                 self._program[row, : len(idx)] = torch.tensor(idx)
                 self._program_len[row] = len(idx)
                 self._instructions[row] = self._instruction_for(program)
-            valid = self._program[env_idx] >= 0  # [b, L]
+            presses = self._program[env_idx]  # [b, L] button index of each press, -1 = pad
             onehot = torch.zeros(b, MAX_PROGRAM_LENGTH, self.num_buttons)
-            onehot[valid] = torch.nn.functional.one_hot(self._program[env_idx][valid], self.num_buttons).float()
+            onehot[presses >= 0] = torch.nn.functional.one_hot(presses[presses >= 0], self.num_buttons).float()
             self._program_onehot[env_idx] = onehot.reshape(b, -1)
             self._progress[env_idx] = 0
             self._num_presses[env_idx] = 0
