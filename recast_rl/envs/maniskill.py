@@ -50,6 +50,7 @@ from torchrl.envs import EnvBase
 from recast_rl import keys
 from recast_rl.envs.checks import check_action, check_reset_kwargs
 from recast_rl.envs.hooks import TaskHooks, task_hooks
+from recast_rl.envs.render_context import hold_render_context
 
 logger = logging.getLogger(__name__)
 
@@ -150,6 +151,9 @@ class ManiSkillEnv(EnvBase):
                 raise ValueError(f"control_mode={control_mode!r} for task {task_id}; expected: {err}") from err
             raise
         self._sim = self._gym_env.unwrapped  # ManiSkill BaseEnv: no TimeLimit / auto-reset wrappers
+        if self.use_images and self._sim.backend.render_device is not None:
+            # the next camera env of this process reuses the renderer instead of rebuilding it (~11 s on lavapipe)
+            hold_render_context(self._sim.backend.render_device)
         if robot is not None and self._sim.agent.uid != robot:
             raise ValueError(f"robot={robot!r} for task {task_id}; this task's robot is {self._sim.agent.uid!r}")
         if not hasattr(type(self._sim.agent), "tcp_pose"):
