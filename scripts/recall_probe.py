@@ -1,0 +1,181 @@
+"""Why retention past the window fails on the hard recall task: does W_t lose the cue, or does the model not answer?
+
+    python scripts/recall_probe.py --variant plain --seeds 0,1,2 --out runs/recall_probe/plain.jsonl
+    python scripts/recall_probe.py --variant query --seeds 0,1,2 --out runs/recall_probe/query.jsonl
+    python scripts/recall_probe.py --table runs/recall_probe/plain.jsonl runs/recall_probe/query.jsonl
+
+In the hard recall task (``cue_windows(every_frame=False)``) the chunk is 0 at every frame but the last
+and the cue at the last one, and no input marks which frame is last: a model trained on T = 4 learns
+"answer at the 4th frame", and the data says nothing about frames 5-17. So a high loss at gap 8 can
+mean two things: W_t no longer holds the cue (the memory forgot), or it holds it and the model answers
+the frame-1-2 answer (0) because nothing tells it this frame is the one that counts (the task's
+extrapolation is undefined). This script separates them, per seed, after the recall test's training
+(``tests/objectives/test_recall.py``: ``fast`` flavour, ``tiny``, T = 4, Adam 1e-3, warmup + cosine,
+clip 1, 1,500 steps, its seeding):
+
+- ``loss / floor`` against the cue target (the test's figure) and against a 0 target at the decision
+  frame (low: the model answers "not now");
+- a linear probe of the cue from the fast state W_t the decision frame reads (all fields flattened;
+  least squares on 512 windows, sign accuracy on 512 others): high accuracy = the memory still holds
+  the cue, whatever the model answers.
+
+``--variant query`` trains and evaluates the same task with one more task-state channel that is 1 at the
+decision frame and 0 elsewhere (a query marker, as the button tasks' observation marks when a press is
+due), so "when to answer" is in the input and retention past the window measures only the memory.
+One thread, about 3-4 minutes of one core per seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the recall setting
+from recast_rl.model.memory import state_fields
+from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.policy import RecastPolicy
+from recast_rl.train.optim import make_scheduler
+from tests.objectives.synthetic import ACTION_DIM, cue_blind_floor, cue_windows, make_windows
+from tests.objectives.test_recall import BATCH, FLAVOUR, GRAD_CLIP, LEARN_STEPS, LR, REPLICAS, WINDOW, H
+
+logger = logging.getLogger("recall_probe")
+
+GAPS = (3, 4, 8, 16)
+"""Frames between the cue and the decision frame; 3 is the training window's last frame."""
+FLOOR = cue_blind_floor(H * ACTION_DIM)
+PROBE_WINDOWS = 512
+
+
+def windows_for(variant: str, batch: int, window: int, generator: torch.Generator, scale: float = 1.0):
+    """The recall windows [B, T] and cue [B]; ``query`` appends the decision-frame marker channel."""
+    windows, cue = cue_windows(batch, window, H, generator, scale=scale)
+    if variant == "plain":
+        return windows, cue
+    marker = torch.zeros(batch, window, 1)
+    marker[:, -1] = 1.0
+    task_state = torch.cat([windows.get("task_state"), marker], dim=-1)  # [B, T, 2]
+    return make_windows(task_state, windows.get("action_chunk")), cue
+
+
+def build(variant: str, memory: str, seed: int) -> RecastPolicy:
+    torch.manual_seed(seed)
+    task_state_dim = 1 if variant == "plain" else 2  # the query variant's marker channel
+    return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=task_state_dim,
+                                    memory_flavour=FLAVOUR, on_divergence="reset")
+
+
+def train(policy: RecastPolicy, variant: str, seed: int, steps: int) -> None:
+    """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
+    data = torch.Generator().manual_seed(seed * 7919)
+    loss = SequentialFlowMatchingLoss(policy, replicas=REPLICAS, generator=torch.Generator().manual_seed(seed))
+    adam = torch.optim.Adam(policy.parameters(), lr=LR)
+    scheduler = make_scheduler(adam, warmup_steps=50, total_steps=LEARN_STEPS)
+    for _ in range(steps):
+        windows, _ = windows_for(variant, BATCH, WINDOW, data)
+        adam.zero_grad()
+        loss(windows)["loss_flow"].backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), GRAD_CLIP)
+        adam.step()
+        scheduler.step()
+
+
+@torch.no_grad()
+def loss_ratio(policy: RecastPolicy, variant: str, gap: int, scale: float) -> float:
+    """Decision-frame loss / floor on the test's 128 held-out windows, the decision chunk ``scale`` x cue."""
+    windows, _ = windows_for(variant, 128, gap + 1, torch.Generator().manual_seed(12345), scale=scale)
+    loss = SequentialFlowMatchingLoss(policy, replicas=4, generator=torch.Generator().manual_seed(99))
+    return float(loss(windows)["loss_last_frame"]) / FLOOR
+
+
+@torch.no_grad()
+def probe_accuracy(policy: RecastPolicy, variant: str, gap: int) -> float:
+    """Held-out sign accuracy of a least-squares probe cue ~ W_t (the state the decision frame reads)."""
+    windows, cue = windows_for(variant, 2 * PROBE_WINDOWS, gap + 1, torch.Generator().manual_seed(2024))
+    steps = SequentialFlowMatchingLoss(policy, replicas=1, generator=torch.Generator().manual_seed(7)).unroll(windows)
+    state = steps[-1].state
+    features = torch.cat([field.reshape(len(cue), -1) for field in state_fields(state)], dim=1).double()  # [2N, |W|]
+    features = torch.cat([features, torch.ones(len(cue), 1, dtype=torch.float64)], dim=1)
+    fit, test = slice(0, PROBE_WINDOWS), slice(PROBE_WINDOWS, None)
+    ridge = 1e-6 * torch.eye(features.shape[1], dtype=torch.float64)
+    weights = torch.linalg.solve(features[fit].T @ features[fit] + ridge, features[fit].T @ cue[fit].double())
+    return float(((features[test] @ weights).sign() == cue[test].double()).double().mean())
+
+
+@torch.no_grad()
+def write_sizes(policy: RecastPolicy, variant: str, frames: int = max(GAPS) + 1) -> list[float]:
+    """Mean ‖W_{t+1} − W_t‖ over 128 windows for t = 0 .. frames − 2, each / the cue write's (t = 0)."""
+    windows, _ = windows_for(variant, 128, frames, torch.Generator().manual_seed(12345))
+    steps = SequentialFlowMatchingLoss(policy, replicas=4, generator=torch.Generator().manual_seed(99)).unroll(windows)
+    flat = [torch.cat([f.reshape(128, -1) for f in state_fields(s.state)], dim=1) for s in steps]  # T x [B, |W|]
+    sizes = [float((after - before).norm(dim=1).mean()) for before, after in itertools.pairwise(flat)]
+    return [size / sizes[0] for size in sizes]
+
+
+def run(variant: str, seed: int, steps: int, save: Path | None) -> dict:
+    start = time.time()
+    policy = build(variant, "shared", seed)
+    train(policy, variant, seed, steps)
+    seconds = time.time() - start
+    if save is not None:
+        save.mkdir(parents=True, exist_ok=True)
+        torch.save(policy.state_dict(), save / f"{variant}_seed{seed}_{steps}.pt")
+    result = {"variant": variant, "seed": seed, "steps": steps, "seconds": round(seconds, 1),
+              "guard_trips": policy.memory.num_guard_resets,
+              "cue": {g: loss_ratio(policy, variant, g, 1.0) for g in GAPS},
+              "zero": {g: loss_ratio(policy, variant, g, 0.0) for g in GAPS},
+              "probe": {g: probe_accuracy(policy, variant, g) for g in GAPS},
+              "write_sizes": write_sizes(policy, variant)}
+    logger.info("%s", result)
+    return result
+
+
+def table(paths: list[Path]) -> str:
+    records = [json.loads(line) for path in paths for line in path.read_text().splitlines() if line.strip()]
+    head = " | ".join(f"gap {g}: cue / zero / probe" for g in GAPS)
+    out = [f"| variant | seed | steps | {head} | guard trips | s |", "|---|---|---|" + "---|" * len(GAPS) + "---|---|"]
+    for r in sorted(records, key=lambda r: (r["variant"], r["seed"])):
+        cells = " | ".join(f"{r['cue'][str(g)]:.3f} / {r['zero'][str(g)]:.3f} / {r['probe'][str(g)]:.2f}"
+                           for g in GAPS)
+        out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | {cells} | {r['guard_trips']} | "
+                   f"{r['seconds']:.0f} |")
+    return "\n".join(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--variant", choices=("plain", "query"), default="plain")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--steps", type=int, default=LEARN_STEPS)
+    parser.add_argument("--out", type=Path)
+    parser.add_argument("--save", type=Path, help="write each trained policy's state_dict here")
+    parser.add_argument("--table", type=Path, nargs="+", help="print the table of results files and exit")
+    args = parser.parse_args()
+    if args.table:
+        print(table(args.table))
+        return
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    torch.set_num_threads(1)
+    done = set()
+    if args.out and args.out.exists():
+        done = {(r["variant"], r["seed"], r["steps"]) for r in map(json.loads, args.out.read_text().splitlines()) if r}
+    for seed in map(int, args.seeds.split(",")):
+        if (args.variant, seed, args.steps) in done:
+            continue
+        result = run(args.variant, seed, args.steps, args.save)
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            with args.out.open("a") as f:
+                f.write(json.dumps(result) + "\n")
+    if args.out:
+        print(table([args.out]))
+
+
+if __name__ == "__main__":
+    main()
