@@ -10,9 +10,9 @@ before it starts, so each step can be rerun by hand:
 1. ``collect_demos.py``: scripted-expert demos of every task (state observations) into one store, and
    the same episodes (same seeds) with the task's progress in the task state into a second store for
    the privileged arm (``privileged: true``);
-2. ``train.py`` once per arm (Matched Base, the privileged oracle, RecastVLA and the layer-local
-   control with the CPU memory flavour and the memory recipe, here with noised writes (an arm's
-   ``recipe_overrides``), RecastVLA with the paper's equations and recipe): each recipe's steps,
+2. ``train.py`` once per arm (Matched Base and the privileged oracle: the memory recipe without a memory;
+   RecastVLA and the layer-local control: the CPU memory flavour and the memory recipe, here with noised
+   writes (an arm's ``recipe_overrides``); RecastVLA with the paper's equations and recipe): each recipe's steps,
    windows per step and Adam lr from the budget (``training_sets.<set>.budgets``: docs/demo.md says how
    they were chosen), task-balanced windows, one seed, ``parallel_jobs`` processes at
    once with ``threads`` torch threads each; every arm's validation-loss curve goes into one figure;

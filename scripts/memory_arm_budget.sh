@@ -9,7 +9,7 @@
 #   STEPS=1500 BATCH=8 LR=2e-3 LABEL=recast_s1500_lr2e-3 bash scripts/memory_arm_budget.sh runs/demo runs/exp_budget
 # Defaults: 1,250 x 16 at lr 1e-3, ARM=recast (the "fewer, larger batches" run); ARM=layer_local for the other
 # memory arm, ARM=recast_paper for the paper-recipe arm (its budget is the `paper` entry), ARM=matched_base or
-# ARM=oracle for a memoryless arm (the `decision` entry; the oracle's privileged store is linked too).
+# ARM=oracle for a memoryless arm (the `memory` entry, its recipe in demo.yaml; the oracle's privileged store is linked too).
 # RECIPE=memory trains the arm with another recipe than its own (its budget is that recipe's entry), COMPILE=true
 # through train.py's compile_step. Output: OUT_DIR/LABEL/ (the arm in runs/memory/ARM/, its evaluation in
 # evaluations/memory/<plain|privileged>/ARM/).
@@ -25,7 +25,7 @@ python=${PYTHON:-python}
 case "$arm" in
     recast | layer_local) recipe=memory ;;
     recast_paper) recipe=paper ;;
-    matched_base | oracle) recipe=decision ;;
+    matched_base | oracle) recipe=memory ;;
     *) echo "ARM=$arm is invalid: expected recast, layer_local, recast_paper, matched_base or oracle (an arm of recipes/configs/demo.yaml)" >&2
        exit 2 ;;
 esac

@@ -22,13 +22,16 @@ encoder_overrides: {state_token: joint}   # SmallEncoderConfig fields for every 
 arms:                         # label -> memory kind, training recipe (recipes/configs/recipe/) and its field
                               #   overrides, memory flavour, whether it sees the task's progress and whether its
                               #   training step goes through torch.compile (train.py compile_step)
-  matched_base: {memory: none, recipe: decision}
-  oracle: {memory: none, recipe: decision, privileged: true}    # upper bound: progress in its task state
+  # Matched Base and the oracle: recast's recipe, budget and seed without the memory, so the two differ only in
+  # the memory (docs/results.md, "The memoryless arms on the memory recipe": 4.0 min against 7.2 for the
+  # decision recipe's 3,500 x 32, Matched Base 12 / 10 / 70 % on T1-T3 against 10 / 6 / 64)
+  matched_base: {memory: none, recipe: memory, compile_step: true}
+  oracle: {memory: none, recipe: memory, privileged: true, compile_step: true}    # upper bound: progress in its task state
   # the memory arms write from the replicas' noised-action features (the paper's Algorithm 1) instead of a
   # K-step generation per frame: the same success at half the step time (docs/results.md, "Main job preset").
   # compile_step: ~1.6x faster memory-recipe steps after ~70 s of compilation (benchmarks/compile_step.py);
-  # the decision and paper recipes gain 1.13x / 1.30x, which 3,500 steps do not turn into a saving beside
-  # another run (recast_paper compiled: 8.9 min against 7.4 eager; docs/results.md), so they stay eager
+  # the paper recipe gains 1.30x, which its steps do not turn into a saving beside another run (recast_paper
+  # compiled: 8.9 min against 7.4 eager at 3,500 steps; docs/results.md), so it stays eager
   recast: {memory: shared, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},
            compile_step: true}
   layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},

@@ -204,16 +204,16 @@ def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused():
     assert demo.recipe_overrides("matched_base", cfg.arms.matched_base) == {}
     _, job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "recast", cfg.arms.recast, Path("store"))
     assert "recipe.write_source=noised" in job[2] and "policy=demo" in job[2]
-    assert "compile_step=true" in job[2]  # the memory arms' step through torch.compile; the decision arms eager
+    assert "compile_step=true" in job[2]  # the memory recipe's step through torch.compile; the paper arm eager
     # the budget's lr comes after train_overrides, so it is the one train.py uses
     lr_cfg = compose_recipe("demo", ["train_overrides=['optim.lr=5e-4']"])
     _, lr_job = demo.train_job(demo.Stages("python", Path(".")), lr_cfg, "memory", "recast", lr_cfg.arms.recast,
                                Path("store"))
     memory_lr = lr_cfg.training_sets.memory.budgets.memory.lr
     assert [a for a in lr_job[2] if a.startswith("optim.lr=")] == ["optim.lr=5e-4", f"optim.lr={memory_lr:g}"]
-    _, base_job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "matched_base", cfg.arms.matched_base,
-                                 Path("store"))
-    assert "compile_step=false" in base_job[2]
+    _, paper_job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "recast_paper",
+                                  cfg.arms.recast_paper, Path("store"))
+    assert "compile_step=false" in paper_job[2]
     with pytest.raises(ValueError, match=r"arms\.recast\.recipe_overrides=\{'window': 4\} is invalid"):
         demo.recipe_overrides("recast", OmegaConf.create({"recipe_overrides": {"window": 4}}))
 
@@ -339,7 +339,7 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
                  "paper: {steps: 2, windows: 2}}", "policy=tiny", "demos_per_task=2",
                  "episodes=2", "videos=1", "num_workers=0",
                  # eager steps: 2 steps cannot win back a compilation (tests/test_objectives.py checks compile_step)
-                 *[f"arms.{arm}.compile_step=false" for arm in ("recast", "layer_local")],
+                 *[f"arms.{arm}.compile_step=false" for arm in ("recast", "layer_local", "matched_base", "oracle")],
                  "train_overrides=['schedule.warmup_steps=1','val_fraction=0','progress=false']"]
     run_recipe("demo", overrides)
     first = capsys.readouterr().out
