@@ -140,11 +140,18 @@ def table(paths: list[Path]) -> str:
     records = [json.loads(line) for path in paths for line in path.read_text().splitlines() if line.strip()]
     head = " | ".join(f"gap {g}: cue / zero / probe" for g in GAPS)
     out = [f"| variant | seed | steps | {head} | guard trips | s |", "|---|---|---|" + "---|" * len(GAPS) + "---|---|"]
-    for r in sorted(records, key=lambda r: (r["variant"], r["seed"])):
+    for r in sorted(records, key=lambda r: (r["variant"], r["seed"], r["steps"])):
         cells = " | ".join(f"{r['cue'][str(g)]:.3f} / {r['zero'][str(g)]:.3f} / {r['probe'][str(g)]:.2f}"
                            for g in GAPS)
         out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | {cells} | {r['guard_trips']} | "
                    f"{r['seconds']:.0f} |")
+    frames = (1, 2, 3, 4, 8, 15)
+    out += ["", "‖W_{t+1} − W_t‖ / ‖W_1 − W_0‖ (the write at frame t over the cue's, mean of 128 windows):", "",
+            "| variant | seed | steps | " + " | ".join(f"t = {t}" for t in frames) + " |",
+            "|---|---|---|" + "---|" * len(frames)]
+    for r in sorted(records, key=lambda r: (r["variant"], r["seed"], r["steps"])):
+        out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | "
+                   + " | ".join(f"{r['write_sizes'][t]:.2f}" for t in frames) + " |")
     return "\n".join(out)
 
 

@@ -27,6 +27,12 @@ both). Last-frame loss / floor, seeds 0 / 1 / 2 after 1,500 steps
     fast path (issue 13)   0.017/0.021/0.012     0.213/0.244/2.715   0.695/0.066/2.166   0.249/0.152/2.866
     main (f148d1f)         0.025/0.016/0.010     0.490/0.732/4.496   0.488/0.084/2.902   0.326/0.192/3.966
 
+Why (``scripts/recall_probe.py``, docs/results.md "Why retention past the window fails"): no input marks the
+decision frame, so the memory must count frames, and every seed writes at distractor frames 0.4-1.6x what it
+writes at the cue; the cue stays linearly decodable from W_t at every gap (97-100 %), but the read past the
+window meets states it never saw. With a decision-frame marker in the task state, the seeds whose distractor
+writes are small (~0.1 of the cue's) retain to gap 8 (2 of 3) and 16 (1 of 3); the third does not.
+
 A bar that passes under one numerics and fails under the other is not a bar: seed 0 after 3,000
 steps (what the retention tests asserted on before) measured 0.054 / 0.081 / 0.345 at gaps 4 / 8 / 16
 on main and 0.041 / 0.166 / 0.082 with issue 13's fused projections (same math, float32 rounding
