@@ -320,16 +320,18 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
 def train_jobs(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> tuple[dict[str, dict[str, Path]],
                                                                                  list[Job]]:
     """Every arm of every training set: ``{set: {arm: run dir}}`` and the train.py jobs of the arms that
-    have not finished, longest first (a recipe's cost grows with its window: T=16 unrolls are the
-    slowest), so the parallel slots finish close together."""
+    have not finished, longest first, so the parallel slots finish close together: the arms with a memory
+    before those without (a write and reads at every position), each by its recipe's window (a recipe's cost
+    grows with it: T=16 unrolls are the slowest). The main job: recast and layer_local, then recast_paper,
+    then Matched Base and the oracle (docs/results.md, "The main job")."""
     runs: dict[str, dict[str, Path]] = {}
     jobs = []
     for name in cfg.training_sets:
         runs[name] = {}
         for arm, spec in arms_for(cfg, name).items():
             runs[name][arm], job = train_job(stages, cfg, name, arm, spec, targets[is_privileged(spec)])
-            jobs += [(recipe_window(spec.recipe), job)] if job is not None else []
-    jobs.sort(key=lambda item: -item[0])
+            jobs += [((spec.memory != "none", recipe_window(spec.recipe)), job)] if job is not None else []
+    jobs.sort(key=lambda item: item[0], reverse=True)  # stable: config order among equals
     return runs, [job for _, job in jobs]
 
 

@@ -370,3 +370,16 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
     assert second.count("skipped (finished at step 2)") == 5
     table = lambda text: text.split("## Details")[0].split("Command:")[1].split("\n", 1)[1]  # noqa: E731
     assert table(first) == table(second)
+
+
+def test_demo_trains_the_arms_with_a_memory_first_longest_recipe_first(tmp_path):
+    """Longest first, so the two slots finish close together: the memory arms' T=16 unrolls, then the paper
+    recipe's T=4 one, then the memoryless arms (no write, no reads), config order among equals."""
+    from tests.support.recipes import compose_recipe
+
+    demo = load_recipe("demo")
+    cfg = compose_recipe("demo", [f"out_dir={tmp_path}"])
+    targets = {False: tmp_path / "demos", True: tmp_path / "demos_privileged"}
+    _, jobs = demo.train_jobs(demo.Stages("python", tmp_path), cfg, targets)
+    assert [job.name for job in jobs] == [f"train memory/{arm}" for arm in
+                                          ("recast", "layer_local", "recast_paper", "matched_base", "oracle")]
