@@ -41,9 +41,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: t
 from recast_rl.model.memory import state_fields
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy
-from recast_rl.train.optim import make_scheduler
 from tests.objectives.synthetic import ACTION_DIM, cue_blind_floor, cue_windows, make_windows
-from tests.objectives.test_recall import BATCH, FLAVOUR, GRAD_CLIP, LEARN_STEPS, LR, REPLICAS, WINDOW, H
+from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, H, _train
 
 logger = logging.getLogger("recall_probe")
 
@@ -73,17 +72,7 @@ def build(variant: str, memory: str, seed: int) -> RecastPolicy:
 
 def train(policy: RecastPolicy, variant: str, seed: int, steps: int) -> None:
     """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
-    data = torch.Generator().manual_seed(seed * 7919)
-    loss = SequentialFlowMatchingLoss(policy, replicas=REPLICAS, generator=torch.Generator().manual_seed(seed))
-    adam = torch.optim.Adam(policy.parameters(), lr=LR)
-    scheduler = make_scheduler(adam, warmup_steps=50, total_steps=LEARN_STEPS)
-    for _ in range(steps):
-        windows, _ = windows_for(variant, BATCH, WINDOW, data)
-        adam.zero_grad()
-        loss(windows)["loss_flow"].backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), GRAD_CLIP)
-        adam.step()
-        scheduler.step()
+    _train(policy, seed, steps, windows_fn=lambda batch, window, _, data: windows_for(variant, batch, window, data))
 
 
 @torch.no_grad()

@@ -81,8 +81,11 @@ def _policy(memory: str, seed: int) -> RecastPolicy:
                                     memory_flavour=FLAVOUR, on_divergence="reset")
 
 
-def _train(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimizer=None):
-    """Adam with train.py's schedule: 50 warmup steps, cosine to 0.1 x LR at LEARN_STEPS, then 0.1 x LR."""
+def _train(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimizer=None, windows_fn=cue_windows):
+    """Adam with train.py's schedule: 50 warmup steps, cosine to 0.1 x LR at LEARN_STEPS, then 0.1 x LR.
+
+    ``windows_fn(batch, window, horizon, generator) -> (windows, cue)`` draws each step's data (the hard recall
+    task; ``scripts/recall_probe.py`` passes a variant of it)."""
     data = torch.Generator().manual_seed(seed * 7919 + start)
     loss = SequentialFlowMatchingLoss(policy, replicas=REPLICAS, generator=torch.Generator().manual_seed(seed + start))
     if optimizer is None:
@@ -90,7 +93,7 @@ def _train(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimize
         optimizer = (adam, make_scheduler(adam, warmup_steps=50, total_steps=LEARN_STEPS))
     adam, scheduler = optimizer
     for _ in range(steps):
-        windows, _ = cue_windows(BATCH, WINDOW, H, data)
+        windows, _ = windows_fn(BATCH, WINDOW, H, data)
         adam.zero_grad()
         loss(windows)["loss_flow"].backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), GRAD_CLIP)
