@@ -22,7 +22,9 @@ clip 1, 1,500 steps, its seeding):
 ``--variant query`` trains and evaluates the same task with one more task-state channel that is 1 at the
 decision frame and 0 elsewhere (a query marker, as the button tasks' observation marks when a press is
 due), so "when to answer" is in the input and retention past the window measures only the memory.
-One thread, about 3-4 minutes of one core per seed.
+``--write-source generated`` writes W from the policy's own K-step generation (as at deployment) instead of
+the replicas' noised-action features, in training and evaluation (records: ``query+generated``).
+One thread, about 2-4 minutes of one core per seed (noised writes).
 """
 
 from __future__ import annotations
@@ -63,6 +65,11 @@ def windows_for(variant: str, batch: int, window: int, generator: torch.Generato
     return make_windows(task_state, windows.get("action_chunk")), cue
 
 
+def label(variant: str, write_source: str) -> str:
+    """The records' variant name: ``plain`` / ``query``, ``+generated`` when the generation writes W."""
+    return variant if write_source == "noised" else f"{variant}+{write_source}"
+
+
 def build(variant: str, memory: str, seed: int) -> RecastPolicy:
     torch.manual_seed(seed)
     task_state_dim = 1 if variant == "plain" else 2  # the query variant's marker channel
@@ -70,24 +77,27 @@ def build(variant: str, memory: str, seed: int) -> RecastPolicy:
                                     memory_flavour=FLAVOUR, on_divergence="reset")
 
 
-def train(policy: RecastPolicy, variant: str, seed: int, steps: int) -> None:
+def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_source: str) -> None:
     """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
-    _train(policy, seed, steps, windows_fn=lambda batch, window, _, data: windows_for(variant, batch, window, data))
+    _train(policy, seed, steps, windows_fn=lambda batch, window, _, data: windows_for(variant, batch, window, data),
+           write_source=write_source)
 
 
 @torch.no_grad()
-def loss_ratio(policy: RecastPolicy, variant: str, gap: int, scale: float) -> float:
+def loss_ratio(policy: RecastPolicy, variant: str, gap: int, scale: float, write_source: str) -> float:
     """Decision-frame loss / floor on the test's 128 held-out windows, the decision chunk ``scale`` x cue."""
     windows, _ = windows_for(variant, 128, gap + 1, torch.Generator().manual_seed(12345), scale=scale)
-    loss = SequentialFlowMatchingLoss(policy, replicas=4, generator=torch.Generator().manual_seed(99))
+    loss = SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
+                                      generator=torch.Generator().manual_seed(99))
     return float(loss(windows)["loss_last_frame"]) / FLOOR
 
 
 @torch.no_grad()
-def probe_accuracy(policy: RecastPolicy, variant: str, gap: int) -> float:
+def probe_accuracy(policy: RecastPolicy, variant: str, gap: int, write_source: str) -> float:
     """Held-out sign accuracy of a least-squares probe cue ~ W_t (the state the decision frame reads)."""
     windows, cue = windows_for(variant, 2 * PROBE_WINDOWS, gap + 1, torch.Generator().manual_seed(2024))
-    steps = SequentialFlowMatchingLoss(policy, replicas=1, generator=torch.Generator().manual_seed(7)).unroll(windows)
+    steps = SequentialFlowMatchingLoss(policy, replicas=1, write_source=write_source,
+                                       generator=torch.Generator().manual_seed(7)).unroll(windows)
     state = steps[-1].state
     features = torch.cat([field.reshape(len(cue), -1) for field in state_fields(state)], dim=1).double()  # [2N, |W|]
     features = torch.cat([features, torch.ones(len(cue), 1, dtype=torch.float64)], dim=1)
@@ -98,29 +108,30 @@ def probe_accuracy(policy: RecastPolicy, variant: str, gap: int) -> float:
 
 
 @torch.no_grad()
-def write_sizes(policy: RecastPolicy, variant: str, frames: int = max(GAPS) + 1) -> list[float]:
+def write_sizes(policy: RecastPolicy, variant: str, write_source: str, frames: int = max(GAPS) + 1) -> list[float]:
     """Mean ‖W_{t+1} − W_t‖ over 128 windows for t = 0 .. frames − 2, each / the cue write's (t = 0)."""
     windows, _ = windows_for(variant, 128, frames, torch.Generator().manual_seed(12345))
-    steps = SequentialFlowMatchingLoss(policy, replicas=4, generator=torch.Generator().manual_seed(99)).unroll(windows)
+    steps = SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
+                                       generator=torch.Generator().manual_seed(99)).unroll(windows)
     flat = [torch.cat([f.reshape(128, -1) for f in state_fields(s.state)], dim=1) for s in steps]  # T x [B, |W|]
     sizes = [float((after - before).norm(dim=1).mean()) for before, after in itertools.pairwise(flat)]
     return [size / sizes[0] for size in sizes]
 
 
-def run(variant: str, seed: int, steps: int, save: Path | None) -> dict:
+def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str) -> dict:
     start = time.time()
     policy = build(variant, "shared", seed)
-    train(policy, variant, seed, steps)
+    train(policy, variant, seed, steps, write_source)
     seconds = time.time() - start
     if save is not None:
         save.mkdir(parents=True, exist_ok=True)
-        torch.save(policy.state_dict(), save / f"{variant}_seed{seed}_{steps}.pt")
-    result = {"variant": variant, "seed": seed, "steps": steps, "seconds": round(seconds, 1),
+        torch.save(policy.state_dict(), save / f"{label(variant, write_source)}_seed{seed}_{steps}.pt")
+    result = {"variant": label(variant, write_source), "seed": seed, "steps": steps, "seconds": round(seconds, 1),
               "guard_trips": policy.memory.num_guard_resets,
-              "cue": {g: loss_ratio(policy, variant, g, 1.0) for g in GAPS},
-              "zero": {g: loss_ratio(policy, variant, g, 0.0) for g in GAPS},
-              "probe": {g: probe_accuracy(policy, variant, g) for g in GAPS},
-              "write_sizes": write_sizes(policy, variant)}
+              "cue": {g: loss_ratio(policy, variant, g, 1.0, write_source) for g in GAPS},
+              "zero": {g: loss_ratio(policy, variant, g, 0.0, write_source) for g in GAPS},
+              "probe": {g: probe_accuracy(policy, variant, g, write_source) for g in GAPS},
+              "write_sizes": write_sizes(policy, variant, write_source)}
     logger.info("%s", result)
     return result
 
@@ -150,6 +161,8 @@ def main() -> None:
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--steps", type=int, default=LEARN_STEPS)
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--write-source", choices=("noised", "generated"), default="noised",
+                        help="what writes W, in training and evaluation (the recall test: noised)")
     parser.add_argument("--save", type=Path, help="write each trained policy's state_dict here")
     parser.add_argument("--table", type=Path, nargs="+", help="print the table of results files and exit")
     args = parser.parse_args()
@@ -162,9 +175,9 @@ def main() -> None:
     if args.out and args.out.exists():
         done = {(r["variant"], r["seed"], r["steps"]) for r in map(json.loads, args.out.read_text().splitlines()) if r}
     for seed in map(int, args.seeds.split(",")):
-        if (args.variant, seed, args.steps) in done:
+        if (label(args.variant, args.write_source), seed, args.steps) in done:
             continue
-        result = run(args.variant, seed, args.steps, args.save)
+        result = run(args.variant, seed, args.steps, args.save, args.write_source)
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with args.out.open("a") as f:
