@@ -15,9 +15,9 @@ clip 1, 1,500 steps, its seeding):
 
 - ``loss / floor`` against the cue target (the test's figure) and against a 0 target at the decision
   frame (low: the model answers "not now");
-- a linear probe of the cue from the fast state W_t the decision frame reads (all fields flattened;
-  least squares on 512 windows, sign accuracy on 512 others): high accuracy = the memory still holds
-  the cue, whatever the model answers.
+- a linear probe of the cue from the fast state W_t the decision frame reads (all fields flattened; the
+  progress probe's ridge, ``recast_rl.evaluation.probe.ridge_predict``, fit on 512 windows, sign accuracy on
+  512 others): high accuracy = the memory still holds the cue, whatever the model answers.
 
 ``--variant query`` trains and evaluates the same task with one more task-state channel that is 1 at the
 decision frame and 0 elsewhere (a query marker, as the button tasks' observation marks when a press is
@@ -40,7 +40,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the recall setting
-from recast_rl.model.memory import state_fields
+from recast_rl.evaluation.probe import ridge_predict
+from recast_rl.evaluation.rollout import flat_state
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy
 from tests.objectives.synthetic import ACTION_DIM, cue_blind_floor, cue_windows, make_windows
@@ -52,6 +53,7 @@ GAPS = (3, 4, 8, 16)
 """Frames between the cue and the decision frame; 3 is the training window's last frame."""
 FLOOR = cue_blind_floor(H * ACTION_DIM)
 PROBE_WINDOWS = 512
+PROBE_RIDGE = 1e-2  # progress_probe's default
 
 
 def windows_for(variant: str, batch: int, window: int, generator: torch.Generator, scale: float = 1.0):
@@ -98,13 +100,10 @@ def probe_accuracy(policy: RecastPolicy, variant: str, gap: int, write_source: s
     windows, cue = windows_for(variant, 2 * PROBE_WINDOWS, gap + 1, torch.Generator().manual_seed(2024))
     steps = SequentialFlowMatchingLoss(policy, replicas=1, write_source=write_source,
                                        generator=torch.Generator().manual_seed(7)).unroll(windows)
-    state = steps[-1].state
-    features = torch.cat([field.reshape(len(cue), -1) for field in state_fields(state)], dim=1).double()  # [2N, |W|]
-    features = torch.cat([features, torch.ones(len(cue), 1, dtype=torch.float64)], dim=1)
+    features, cue = flat_state(steps[-1].state).double(), cue.double()  # [2N, |W|], [2N]
     fit, test = slice(0, PROBE_WINDOWS), slice(PROBE_WINDOWS, None)
-    ridge = 1e-6 * torch.eye(features.shape[1], dtype=torch.float64)
-    weights = torch.linalg.solve(features[fit].T @ features[fit] + ridge, features[fit].T @ cue[fit].double())
-    return float(((features[test] @ weights).sign() == cue[test].double()).double().mean())
+    predicted = ridge_predict(features[fit], cue[fit], features[test], PROBE_RIDGE)  # [N]
+    return float((predicted.sign() == cue[test]).double().mean())
 
 
 @torch.no_grad()
@@ -113,20 +112,26 @@ def write_sizes(policy: RecastPolicy, variant: str, write_source: str, frames: i
     windows, _ = windows_for(variant, 128, frames, torch.Generator().manual_seed(12345))
     steps = SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
                                        generator=torch.Generator().manual_seed(99)).unroll(windows)
-    flat = [torch.cat([f.reshape(128, -1) for f in state_fields(s.state)], dim=1) for s in steps]  # T x [B, |W|]
+    flat = [flat_state(s.state) for s in steps]  # T x [B, |W|]
     sizes = [float((after - before).norm(dim=1).mean()) for before, after in itertools.pairwise(flat)]
     return [size / sizes[0] for size in sizes]
 
 
-def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str) -> dict:
+def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str, saved: bool = False) -> dict:
+    """Train (or, ``saved``, load the policy ``save`` holds for this run) and measure it."""
     start = time.time()
     policy = build(variant, "shared", seed)
-    train(policy, variant, seed, steps, write_source)
-    seconds = time.time() - start
-    if save is not None:
-        save.mkdir(parents=True, exist_ok=True)
-        torch.save(policy.state_dict(), save / f"{label(variant, write_source)}_seed{seed}_{steps}.pt")
-    result = {"variant": label(variant, write_source), "seed": seed, "steps": steps, "seconds": round(seconds, 1),
+    path = None if save is None else save / f"{label(variant, write_source)}_seed{seed}_{steps}.pt"
+    if saved:
+        policy.load_state_dict(torch.load(path))
+        seconds = None
+    else:
+        train(policy, variant, seed, steps, write_source)
+        seconds = round(time.time() - start, 1)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            torch.save(policy.state_dict(), path)
+    result = {"variant": label(variant, write_source), "seed": seed, "steps": steps, "seconds": seconds,
               "guard_trips": policy.memory.num_guard_resets,
               "cue": {g: loss_ratio(policy, variant, g, 1.0, write_source) for g in GAPS},
               "zero": {g: loss_ratio(policy, variant, g, 0.0, write_source) for g in GAPS},
@@ -143,8 +148,8 @@ def table(paths: list[Path]) -> str:
     for r in sorted(records, key=lambda r: (r["variant"], r["seed"], r["steps"])):
         cells = " | ".join(f"{r['cue'][str(g)]:.3f} / {r['zero'][str(g)]:.3f} / {r['probe'][str(g)]:.2f}"
                            for g in GAPS)
-        out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | {cells} | {r['guard_trips']} | "
-                   f"{r['seconds']:.0f} |")
+        seconds = "-" if r["seconds"] is None else f"{r['seconds']:.0f}"
+        out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | {cells} | {r['guard_trips']} | {seconds} |")
     frames = (1, 2, 3, 4, 8, 15)
     out += ["", "‖W_{t+1} − W_t‖ / ‖W_1 − W_0‖ (the write at frame t over the cue's, mean of 128 windows):", "",
             "| variant | seed | steps | " + " | ".join(f"t = {t}" for t in frames) + " |",
@@ -164,11 +169,16 @@ def main() -> None:
     parser.add_argument("--write-source", choices=("noised", "generated"), default="noised",
                         help="what writes W, in training and evaluation (the recall test: noised)")
     parser.add_argument("--save", type=Path, help="write each trained policy's state_dict here")
+    parser.add_argument("--evaluate-saved", action="store_true",
+                        help="measure the policies --save holds instead of training (no training time; guard "
+                             "trips of the measurement only)")
     parser.add_argument("--table", type=Path, nargs="+", help="print the table of results files and exit")
     args = parser.parse_args()
     if args.table:
         print(table(args.table))
         return
+    if args.evaluate_saved and args.save is None:
+        parser.error("--evaluate-saved reads the policies of --save DIR: give it")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     torch.set_num_threads(1)
     done = set()
@@ -177,7 +187,7 @@ def main() -> None:
     for seed in map(int, args.seeds.split(",")):
         if (label(args.variant, args.write_source), seed, args.steps) in done:
             continue
-        result = run(args.variant, seed, args.steps, args.save, args.write_source)
+        result = run(args.variant, seed, args.steps, args.save, args.write_source, args.evaluate_saved)
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with args.out.open("a") as f:

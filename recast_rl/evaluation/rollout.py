@@ -76,14 +76,14 @@ class CallTrace:
             getattr(self, f.name).extend(getattr(other, f.name))
 
 
-def _flat_state(state: TensorDictBase) -> torch.Tensor:
+def flat_state(state: TensorDictBase) -> torch.Tensor:
     """A fast state [*B] -> [*B, S] (fields in key order)."""
     return torch.cat([state.get(k).flatten(len(state.batch_size)) for k in sorted(state.keys())], dim=-1)
 
 
 def _flat_init_state(policy: RecastPolicy) -> torch.Tensor:
-    """W_0 flattened like :func:`_flat_state` [S]."""
-    return _flat_state(TensorDict({k: v.detach() for k, v in policy.memory.init_state.items()}, batch_size=[]))
+    """W_0 flattened like :func:`flat_state` [S]."""
+    return flat_state(TensorDict({k: v.detach() for k, v in policy.memory.init_state.items()}, batch_size=[]))
 
 
 @torch.no_grad()
@@ -194,7 +194,7 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
     drift: list[float] = []
     if policy.state_keys:
         init = _flat_init_state(policy)  # [S]
-        drift = [float((_flat_state(c.get(keys.NEXT_FAST_STATE)) - init).norm()) for c in calls]
+        drift = [float((flat_state(c.get(keys.NEXT_FAST_STATE)) - init).norm()) for c in calls]
     return EpisodeRecord(
         policy=policy_label,
         condition=condition,
@@ -218,7 +218,7 @@ def _append_trace(trace: CallTrace, calls: list[TensorDictBase], task: str) -> N
     for index, c in enumerate(calls):
         if keys.FAST_STATE not in c:
             raise ValueError("a call trace needs a policy with a fast state (Matched Base has none)")
-        trace.states.append(_flat_state(c.get(keys.FAST_STATE)).float())
+        trace.states.append(flat_state(c.get(keys.FAST_STATE)).float())
         trace.progress.append(int(c.get(progress_key)) if progress_key in c.keys(True) else -1)
         trace.call.append(index)
         trace.episode.append(int(c.get(keys.EPISODE_SEED)))

@@ -16,7 +16,7 @@ from recast_rl import keys
 from recast_rl.envs.config import load_env_config
 from recast_rl.envs.factory import make_worker_env
 from recast_rl.evaluation.conditions import RESET_EACH_CALL, SIMILAR_TASK
-from recast_rl.evaluation.rollout import CallTrace, _flat_state, evaluate_episodes
+from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes, flat_state
 from recast_rl.policy import RecastPolicy
 
 STATE_CFG = load_env_config("PushCube", {"obs_mode": "state"})  # 50 steps, chunk 8: <= 7 calls
@@ -138,7 +138,7 @@ def test_records_in_seed_order_with_consistent_counts(runs):
 
 def test_drift_is_the_distance_of_each_written_state_from_w0(runs):
     policy, records, trace = runs["a"], runs["records"], runs["trace"]
-    w0 = _flat_state(policy.initial_state(1))[0]  # [S]
+    w0 = flat_state(policy.initial_state(1))[0]  # [S]
     start = 0
     for r in records:
         states = trace.states[start:start + r.calls]
@@ -147,14 +147,14 @@ def test_drift_is_the_distance_of_each_written_state_from_w0(runs):
         # the state call k + 1 read is the one call k wrote: its distance from W_0 is drift[k]
         for k in range(r.calls - 1):
             assert r.drift[k] == pytest.approx(float((states[k + 1] - w0).norm().detach()), rel=1e-5)
-        final = _flat_state(runs["final_states"][r.episode_seed].unsqueeze(0))[0]
+        final = flat_state(runs["final_states"][r.episode_seed].unsqueeze(0))[0]
         assert r.drift[-1] == pytest.approx(float((final - w0).norm().detach()), rel=1e-5)
     assert start == len(trace.states)
 
 
 def test_trace_lists_every_counted_call(runs):
     records, trace = runs["records"], runs["trace"]
-    w0 = _flat_state(runs["a"].initial_state(1))[0]
+    w0 = flat_state(runs["a"].initial_state(1))[0]
     assert trace.episode == [r.episode_seed for r in records for _ in range(r.calls)]
     assert trace.call == [k for r in records for k in range(r.calls)]
     assert trace.task == ["PushCube"] * len(trace.states)
@@ -232,7 +232,7 @@ def test_reset_each_call_reads_w0_at_every_call():
     policy = _policy(0)
     trace = CallTrace()
     records = _evaluate(policy, episodes=1, condition=RESET_EACH_CALL, trace=trace)
-    w0 = _flat_state(policy.initial_state(1))[0]
+    w0 = flat_state(policy.initial_state(1))[0]
     assert records[0].condition == RESET_EACH_CALL and len(trace.states) == records[0].calls == 7
     assert all(torch.equal(s, w0) for s in trace.states)
     assert len(records[0].drift) == 7 and all(d > 0 for d in records[0].drift)
@@ -243,7 +243,7 @@ def test_imported_state_is_read_at_the_first_call(runs):
     imported = runs["final_states"][SEEDS[1]]
     trace = CallTrace()
     _evaluate(policy, episodes=2, condition=SIMILAR_TASK, imported_state=imported, trace=trace)
-    flat = _flat_state(imported.unsqueeze(0))[0]
+    flat = flat_state(imported.unsqueeze(0))[0]
     for i, call in enumerate(trace.call):
         assert torch.equal(trace.states[i], flat) == (call == 0)
 

@@ -29,7 +29,7 @@ both). Last-frame loss / floor, seeds 0 / 1 / 2 after 1,500 steps
 
 Why (``scripts/recall_probe.py``, docs/results.md "Why retention past the window fails"): no input marks the
 decision frame, so the memory must count frames, and every seed writes at distractor frames 0.4-1.6x what it
-writes at the cue; the cue stays linearly decodable from W_t at every gap (97-100 %), but the read past the
+writes at the cue; the cue stays linearly decodable from W_t at every gap (98-100 %), but the read past the
 window meets states it never saw. With a decision-frame marker in the task state, the seeds whose distractor
 writes are small (~0.1 of the cue's) retain to gap 8 (2 of 3) and 16 (1 of 3); the third does not.
 
