@@ -23,15 +23,15 @@ from recast_rl.envs.experts.base import GRIPPER_CLOSED, move_toward, unwrap
 from recast_rl.envs.tasks.button_base import (
     CAP_REST_TOP,
     EXPERT_MAX_DWELL_CALLS,
+    HOME_JITTER_XY,  # uniform +- jitter of the home target, drawn per decision
+    HOME_JITTER_Z,
+    PRE_HOME_LIFT,  # every return to home ends with the same short descent from this height above it
     PRESS_THRESHOLD,
     ButtonTaskEnv,
 )
 
-HOME_JITTER_XY = 0.015  # uniform +- jitter of the home target, drawn per decision
-HOME_JITTER_Z = 0.015
 HOME_TOLERANCE = 0.001  # m: at home when the TCP is this close to the home target ...
 SETTLE_QVEL = 0.05  # rad/s: ... and every joint (fingers included) is slower than this
-PRE_HOME_LIFT = 0.015  # every return to home ends with the same short descent from this height above it
 APPROACH_CLEARANCE = 0.015  # fingertip height above the cap top before descending
 APPROACH_TOLERANCE = 0.006
 PRESS_OVERSHOOT = 0.004  # aim this far past the press threshold: 8 + 4 mm = the cap's full travel (housing stop)

@@ -54,6 +54,15 @@ BUTTON_SPACING = 0.07  # centre-to-centre distance along y
 BUTTON_POS_JITTER = 0.01  # uniform +- xy jitter of each button, per episode
 HOME_CLEARANCE = 0.05  # fingertip height above the cap tops at the home pose
 HOME_POS = (0.0, 0.0, CAP_REST_TOP + HOME_CLEARANCE + TCP_TIP_OFFSET)  # nominal home TCP position
+HOME_JITTER_XY = 0.015  # the expert's home targets lie within +- this of HOME_POS in x and y ...
+HOME_JITTER_Z = 0.015  # ... and in z; every return reaches its target from PRE_HOME_LIFT above it
+PRE_HOME_LIFT = 0.015
+# the oracle's "back home" region (privileged_progress): the TCP within HOME_RETURN_RADIUS in xy of the nominal
+# home and no lower than HOME_RETURN_BELOW under it. Every expert return passes through it before its next decision
+# (its pre-home point lies at or above the nominal home, within the jitter in xy); the buttons lie >= 0.04 m away in
+# xy and are approached from 0.035 m below home, so the middle of the way between home and a button lies outside it
+HOME_RETURN_RADIUS = 0.025
+HOME_RETURN_BELOW = 0.01
 HIDDEN_Z = -1.0  # z where objects not in the scene right now are parked (under the table)
 CAMERA_EYE = (0.25, 0.0, 0.22)  # base camera: in front of the row, looking back at the buttons and the arm
 CAMERA_TARGET = (-0.02, 0.0, 0.03)
@@ -99,8 +108,9 @@ class ButtonTaskEnv(BaseEnv):
 
     Args:
         colors: button colours, one button each (2 or 3 of ``PALETTE``).
-        privileged_progress: append the one-hot of the correct presses so far to the task state (the
-            oracle arm's upper bound, ``EnvConfig.privileged_progress``); a leak, so off everywhere else.
+        privileged_progress: append the one-hot of the correct presses so far and whether the arm is on its
+            way back from the last of them (:attr:`returning`) to the task state (the oracle arm's upper bound,
+            ``EnvConfig.privileged_progress``); a leak, so off everywhere else.
         chunk_size: the policy's action-chunk length H; the success hold is ``HOLD_CALLS * H`` steps.
         robot_init_qpos_noise: std of the rest-pose joint noise (ManiSkill's table scene).
     """
@@ -222,6 +232,7 @@ class ButtonTaskEnv(BaseEnv):
             self._extra_press = torch.zeros(e, dtype=torch.bool)  # [E] failed on a press after the program
             self._armed = torch.ones(e, n, dtype=torch.bool)  # [E, N]
             self._steps_since_press = torch.zeros(e, dtype=torch.long)  # [E]
+            self._returning = torch.zeros(e, dtype=torch.bool)  # [E] correct press made, not back home since
             self._pressed_now = torch.zeros(e, n, dtype=torch.bool)  # [E, N] registered this step
             self._button_pos = torch.zeros(e, n, 3)  # [E, N, 3] housing centre on the table
             # [E, N] the depression each cap is drawn at; NaN: not drawn since the env's reset (draw it)
@@ -263,6 +274,7 @@ class ButtonTaskEnv(BaseEnv):
             self._armed[env_idx] = True
             self._pressed_now[env_idx] = False
             self._steps_since_press[env_idx] = 0
+            self._returning[env_idx] = False
             for i in range(self.num_buttons):
                 p = self._button_pos[:, i].clone()  # [E, 3]
                 p[:, 2] = BASE_HALF_SIZE[2]
@@ -314,6 +326,7 @@ class ButtonTaskEnv(BaseEnv):
         self._progress += correct.long()
         self._num_presses += any_press.long()
         self._steps_since_press = torch.where(any_press, 0, self._steps_since_press + 1)
+        self._returning = (self._returning & ~self.tcp_at_home()) | correct
         self._update_caps(depression)
         if self.gpu_sim_enabled:
             self.scene._gpu_apply_all()
@@ -357,6 +370,18 @@ class ButtonTaskEnv(BaseEnv):
     def pressed_this_step(self) -> torch.Tensor:
         """Buttons that registered a press in the last step ``[E, N]``."""
         return self._pressed_now
+
+    def tcp_at_home(self) -> torch.Tensor:
+        """Whether the TCP is in the home region ``[E]`` (``HOME_RETURN_RADIUS``, ``HOME_RETURN_BELOW``)."""
+        tcp = self.agent.tcp.pose.p  # [E, 3]
+        home = torch.tensor(self.home_tcp_pos, device=tcp.device, dtype=tcp.dtype)  # [3]
+        near = torch.linalg.norm(tcp[:, :2] - home[:2], dim=-1) <= HOME_RETURN_RADIUS  # [E]
+        return near & (tcp[:, 2] >= home[2] - HOME_RETURN_BELOW)
+
+    @property
+    def returning(self) -> torch.Tensor:
+        """Whether a correct press was made and the TCP has not been in the home region since ``[E]``."""
+        return self._returning
 
     # --- evaluation ------------------------------------------------------------------------------
     def program_complete(self) -> torch.Tensor:
@@ -411,9 +436,12 @@ class ButtonTaskEnv(BaseEnv):
             "button_pos": self._button_pos[..., :2].reshape(e, -1),  # [E, N*2]
             "button_color": self._button_color_onehot.expand(e, -1, -1).reshape(e, -1),  # [E, N*P]
             "program": self._program_onehot.clone(),  # [E, L*N] (one-hot of each press; built at reset)
-            # privileged (``privileged_progress=True`` only): correct presses so far, one-hot [E, L+1]
-            PRIVILEGED_PROGRESS_FIELD: torch.nn.functional.one_hot(
+            # privileged (``privileged_progress=True`` only): correct presses so far, one-hot [E, L+1], then
+            # whether the arm is on its way back from the last of them [E, 1] (on a repeated press, progress alone
+            # does not say whether the arm goes to the button or comes back from it)
+            PRIVILEGED_PROGRESS_FIELD: torch.cat([torch.nn.functional.one_hot(
                 self._progress.clamp(max=MAX_PROGRAM_LENGTH).to(self.device), MAX_PROGRAM_LENGTH + 1).float(),
+                self._returning[:, None].float()], dim=-1),
         }
 
     def _task_state_dict(self) -> dict[str, torch.Tensor]:

@@ -187,17 +187,46 @@ def test_dense_reward_rises_with_progress_and_marks_failure(make_driver):
 
 
 def test_privileged_progress_is_the_only_extra_field_and_tracks_presses(make_driver):
-    """The oracle arm's env: the task state gains a progress one-hot, which the whitelist check refuses."""
+    """The oracle arm's env: the task state gains a progress one-hot and the returning flag, which the
+    whitelist check refuses."""
     d = make_driver(ENV, sequence="T1", privileged_progress=True)
     layout = dict(d.base.task_state_layout())
-    assert layout == {"button_pos": 2 * 2, "button_color": 2 * 3, "program": 4 * 2, "privileged_progress": 5}
+    assert layout == {"button_pos": 2 * 2, "button_color": 2 * 3, "program": 4 * 2, "privileged_progress": 5 + 1}
     obs = d.base.get_obs(unflattened=True)
     assert set(obs["extra"]) - {"tcp_pos", "button_pos", "button_color", "program"} == {"privileged_progress"}
-    assert d.base.memory_task_state()[0, -5:].tolist() == [1.0, 0.0, 0.0, 0.0, 0.0]
-    d.press(idx(d, "orange"))  # T1's first press
-    assert d.base.memory_task_state()[0, -5:].tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]
+    assert d.base.memory_task_state()[0, -6:].tolist() == [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    d.press(idx(d, "orange"))  # T1's first press: one correct press, and the arm is away from home
+    assert d.base.memory_task_state()[0, -6:].tolist() == [0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
     plain = make_driver(ENV, sequence="T1")  # off by default: the whitelist holds
     assert "privileged_progress" not in dict(plain.base.task_state_layout())
+
+
+def test_returning_is_set_by_each_correct_press_and_cleared_back_home():
+    """On the expert's T3 episodes (three presses of one button) the flag is set from each press until the arm
+    is back home, and never at a decision: it tells the way back from a press from the way to the next one."""
+    env = gym.make(ENV, sequence="T3", obs_mode="state", privileged_progress=True)
+    base = env.unwrapped
+    for seed in range(3):
+        env.reset(seed=seed)
+        expert = ButtonExpert()
+        expert.reset(env, seed=seed)
+        flags, done = [], False
+        while not done:
+            action = expert.act(env)
+            assert not (expert.decision_frame[0] and base.returning[0])  # a decision is always made from home
+            progress = int(base.progress[0])
+            _, _, terminated, truncated, _ = env.step(action)
+            done = bool(terminated[0] or truncated[0])
+            pressed = int(base.progress[0]) > progress
+            flags.append((pressed, bool(base.returning[0]), bool(base.tcp_at_home()[0])))
+        assert sum(p for p, _, _ in flags) == 3
+        for t, (pressed, returning, at_home) in enumerate(flags):
+            if pressed:
+                assert returning
+            elif t > 0:  # otherwise the flag stays as it was until the arm is home
+                assert returning == (flags[t - 1][1] and not at_home)
+        assert [f[1] for f in flags].count(True) >= 3 * 2  # each return takes steps: the flag is seen
+    env.close()
 
 
 def test_privileged_progress_refuses_a_non_bool():
