@@ -3,8 +3,9 @@
     python scripts/press_diagnostic.py CHECKPOINT ENV [--seeds 100000,100001] [--privileged-progress]
 
 Per call: the TCP position, the nearest button's xy distance, the deepest cap depression reached
-during the chunk (m; a press registers at 0.008), the presses and progress so far. Per episode:
-success, the closest xy approach to any button and the deepest depression. Runs the raw ManiSkill
+during the chunk (m; a press registers at 0.008), the presses and progress so far, and whether the
+arm is on its way back from its last correct press (the oracle's flag, ``ButtonTaskEnv.returning``).
+Per episode: success, the closest xy approach to any button and the deepest depression. Runs the raw ManiSkill
 env (state observations) with the policy's ``act`` interface, one thread.
 """
 
@@ -62,8 +63,8 @@ def main() -> None:
                     break
             deepest = max(deepest, depth)
             logger.info("seed %d call %2d: tcp (%.3f, %.3f, %.3f) nearest button xy %.3f m, depth %.4f, presses %d, "
-                        "progress %d", seed, call, *tcp.tolist(), dist, depth, int(base.num_presses[0]),
-                        int(base.progress[0]))
+                        "progress %d, returning %d", seed, call, *tcp.tolist(), dist, depth, int(base.num_presses[0]),
+                        int(base.progress[0]), int(base.returning[0]))
             if bool(td.get("done").any()):
                 success = bool(td.get("success").any())
                 break
