@@ -23,6 +23,11 @@ Normalisation: ℓ_{t,r} divides the squared error summed over the chunk's valid
 Eq. 7's 1/(TR) Σ_t Σ_r averaged over the batch when nothing is padded. The first ``burn_in``
 positions advance the state without a graph and add no loss.
 
+``write_penalty`` λ > 0 (off by default, not in the paper) adds λ·mean_t ‖W_{t+1} − W_t‖² / ‖W_0‖² (the
+trained positions' writes, averaged over the windows) to ``loss_flow``: a price on every write, so that
+frames whose write no later loss needs learn to write nothing (docs/results.md, "Why retention past the
+window fails").
+
 Matched Base (``NoMemory``) and the layer-local control use the same objective: only the
 policy's memory differs (NoMemory's update is the identity, so its loss is T independent
 single-frame flow-matching losses).
@@ -30,6 +35,7 @@ single-frame flow-matching losses).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -149,11 +155,13 @@ class SequentialFlowMatchingLoss(LossModule):
         compile_step: run each position's expert forward and memory step through ``torch.compile``
             (``compiled_position``; off by default: the first step pays 1-2 minutes of compilation
             on a CPU core, then a step is faster, docs/results.md "Compiling the training step").
+        write_penalty: λ of the write penalty (module docstring); 0 (the default) adds nothing. When
+            positive, the output also holds ``loss_write_penalty`` (detached, before the λ).
     """
 
     def __init__(self, policy: RecastPolicy, *, replicas: int = 4, write_source: str = "noised",
                  burn_in: int = 0, generator: torch.Generator | None = None, compile_generation: bool = False,
-                 compile_step: bool = False) -> None:
+                 compile_step: bool = False, write_penalty: float = 0.0) -> None:
         super().__init__()
         require(is_positive_int(replicas), "replicas", replicas, "a positive integer")
         require(write_source in WRITE_SOURCES, "write_source", write_source, f"one of {WRITE_SOURCES}")
@@ -170,7 +178,13 @@ class SequentialFlowMatchingLoss(LossModule):
         self.compile_step = compile_step
         observation_keys = [k for k in policy.in_keys if k not in policy.state_keys and k != keys.IS_INIT]
         self.in_keys = [*observation_keys, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK, keys.WINDOW_MASK]
+        require(isinstance(write_penalty, int | float) and not isinstance(write_penalty, bool)
+                and math.isfinite(write_penalty) and write_penalty >= 0, "write_penalty", write_penalty,
+                "a finite float >= 0")
+        self.write_penalty = float(write_penalty)
         self.out_keys = ["loss_flow", "loss_per_frame", "loss_last_frame"]
+        if self.write_penalty > 0:
+            self.out_keys.append("loss_write_penalty")
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:  # no value estimator
         pass
@@ -182,7 +196,27 @@ class SequentialFlowMatchingLoss(LossModule):
                       compile_step=self.compile_step)
 
     def forward(self, windows: TensorDictBase) -> TensorDict:
-        return reduce_frame_losses(self.unroll(windows), windows, burn_in=self.burn_in)
+        steps = self.unroll(windows)
+        out = reduce_frame_losses(steps, windows, burn_in=self.burn_in)
+        if self.write_penalty > 0:
+            penalty = write_penalty(self.policy, steps, burn_in=self.burn_in)
+            out.set("loss_flow", out.get("loss_flow") + self.write_penalty * penalty)
+            out.set("loss_write_penalty", penalty.detach())
+        return out
+
+
+def write_penalty(policy: RecastPolicy, steps: list[FrameStep], *, burn_in: int = 0) -> Tensor:
+    """mean over the writes of the trained positions t >= burn_in and the windows of ‖W_{t+1} − W_t‖² / ‖W_0‖²
+    (all state fields; ‖W_0‖ without gradient). A scalar; 0 for a memoryless policy or a window of one frame."""
+    device = steps[0].velocity.device
+    writes = range(burn_in, len(steps) - 1)
+    if not policy.memory.has_state or not writes:
+        return torch.zeros((), device=device)
+    init = torch.stack([w.detach().pow(2).sum() for w in policy.memory.init_state.values()]).sum().to(device)
+    sizes = [sum((after - before).pow(2).flatten(1).sum(1) for before, after in
+                 zip(state_fields(steps[t].state), state_fields(steps[t + 1].state), strict=True))
+             for t in writes]  # per write [B]
+    return torch.stack(sizes).mean() / init
 
 
 def reduce_frame_losses(steps: list[FrameStep], windows: TensorDictBase, *, burn_in: int = 0) -> TensorDict:

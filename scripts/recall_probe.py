@@ -67,22 +67,26 @@ def windows_for(variant: str, batch: int, window: int, generator: torch.Generato
     return make_windows(task_state, windows.get("action_chunk")), cue
 
 
-def label(variant: str, write_source: str) -> str:
-    """The records' variant name: ``plain`` / ``query``, ``+generated`` when the generation writes W."""
-    return variant if write_source == "noised" else f"{variant}+{write_source}"
+def label(variant: str, write_source: str, write_gate: str = "none", write_penalty: float = 0.0) -> str:
+    """The records' variant name: ``plain`` / ``query``, ``+generated`` when the generation writes W,
+    ``+gate`` with the per-token write gate, ``+penalty<λ>`` with the objective's write penalty."""
+    name = variant if write_source == "noised" else f"{variant}+{write_source}"
+    name += "" if write_gate == "none" else f"+gate_{write_gate}"
+    return name + ("" if write_penalty == 0 else f"+penalty{write_penalty:g}")
 
 
-def build(variant: str, memory: str, seed: int) -> RecastPolicy:
+def build(variant: str, memory: str, seed: int, write_gate: str = "none") -> RecastPolicy:
     torch.manual_seed(seed)
     task_state_dim = 1 if variant == "plain" else 2  # the query variant's marker channel
     return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=task_state_dim,
-                                    memory_flavour=FLAVOUR, on_divergence="reset")
+                                    memory_flavour=FLAVOUR, on_divergence="reset", write_gate=write_gate)
 
 
-def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_source: str) -> None:
+def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_source: str,
+          write_penalty: float = 0.0) -> None:
     """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
     _train(policy, seed, steps, windows_fn=lambda batch, window, _, data: windows_for(variant, batch, window, data),
-           write_source=write_source)
+           write_source=write_source, write_penalty=write_penalty)
 
 
 @torch.no_grad()
@@ -117,21 +121,23 @@ def write_sizes(policy: RecastPolicy, variant: str, write_source: str, frames: i
     return [size / sizes[0] for size in sizes]
 
 
-def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str, saved: bool = False) -> dict:
+def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str, saved: bool = False,
+        write_gate: str = "none", write_penalty: float = 0.0) -> dict:
     """Train (or, ``saved``, load the policy ``save`` holds for this run) and measure it."""
     start = time.time()
-    policy = build(variant, "shared", seed)
-    path = None if save is None else save / f"{label(variant, write_source)}_seed{seed}_{steps}.pt"
+    policy = build(variant, "shared", seed, write_gate)
+    name = label(variant, write_source, write_gate, write_penalty)
+    path = None if save is None else save / f"{name}_seed{seed}_{steps}.pt"
     if saved:
         policy.load_state_dict(torch.load(path))
         seconds = None
     else:
-        train(policy, variant, seed, steps, write_source)
+        train(policy, variant, seed, steps, write_source, write_penalty)
         seconds = round(time.time() - start, 1)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             torch.save(policy.state_dict(), path)
-    result = {"variant": label(variant, write_source), "seed": seed, "steps": steps, "seconds": seconds,
+    result = {"variant": name, "seed": seed, "steps": steps, "seconds": seconds,
               "guard_trips": policy.memory.num_guard_resets,
               "cue": {g: loss_ratio(policy, variant, g, 1.0, write_source) for g in GAPS},
               "zero": {g: loss_ratio(policy, variant, g, 0.0, write_source) for g in GAPS},
@@ -168,6 +174,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     parser.add_argument("--write-source", choices=("noised", "generated"), default="noised",
                         help="what writes W, in training and evaluation (the recall test: noised)")
+    parser.add_argument("--write-gate", choices=("none", "token"), default="none",
+                        help="memory.write_gate of the trained policy (token: a learned per-token write weight)")
+    parser.add_argument("--write-penalty", type=float, default=0.0,
+                        help="SequentialFlowMatchingLoss(write_penalty=): λ of the price on every write in training")
     parser.add_argument("--save", type=Path, help="write each trained policy's state_dict here")
     parser.add_argument("--evaluate-saved", action="store_true",
                         help="measure the policies --save holds instead of training (no training time; guard "
@@ -185,9 +195,10 @@ def main() -> None:
     if args.out and args.out.exists():
         done = {(r["variant"], r["seed"], r["steps"]) for r in map(json.loads, args.out.read_text().splitlines()) if r}
     for seed in map(int, args.seeds.split(",")):
-        if (label(args.variant, args.write_source), seed, args.steps) in done:
+        if (label(args.variant, args.write_source, args.write_gate, args.write_penalty), seed, args.steps) in done:
             continue
-        result = run(args.variant, seed, args.steps, args.save, args.write_source, args.evaluate_saved)
+        result = run(args.variant, seed, args.steps, args.save, args.write_source, args.evaluate_saved,
+                     args.write_gate, args.write_penalty)
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with args.out.open("a") as f:
