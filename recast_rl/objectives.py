@@ -24,9 +24,9 @@ Eq. 7's 1/(TR) Σ_t Σ_r averaged over the batch when nothing is padded. The fir
 positions advance the state without a graph and add no loss.
 
 ``write_penalty`` λ > 0 (off by default, not in the paper) adds λ·mean_t ‖W_{t+1} − W_t‖² / ‖W_0‖² (the
-trained positions' writes, averaged over the windows) to ``loss_flow``: a price on every write, so that
-frames whose write no later loss needs learn to write nothing (docs/results.md, "Why retention past the
-window fails").
+trained positions' writes, averaged over the windows) to ``loss_flow``: a price on every write, meant to make
+frames whose write no later loss needs write nothing. On the recall task it shrank every write alike and did
+not buy retention past the window (docs/results.md, "A price on writes").
 
 Matched Base (``NoMemory``) and the layer-local control use the same objective: only the
 policy's memory differs (NoMemory's update is the identity, so its loss is T independent

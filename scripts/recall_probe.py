@@ -58,13 +58,26 @@ PROBE_RIDGE = 1e-2  # progress_probe's default
 
 def windows_for(variant: str, batch: int, window: int, generator: torch.Generator, scale: float = 1.0):
     """The recall windows [B, T] and cue [B]; ``query`` appends the decision-frame marker channel."""
-    windows, cue = cue_windows(batch, window, H, generator, scale=scale)
+    windows, cue = cue_windows(batch, window, H, generator, scale=scale)  # query_varied: evaluated as query
     if variant == "plain":
         return windows, cue
     marker = torch.zeros(batch, window, 1)
     marker[:, -1] = 1.0
     task_state = torch.cat([windows.get("task_state"), marker], dim=-1)  # [B, T, 2]
     return make_windows(task_state, windows.get("action_chunk")), cue
+
+
+def varied_query_windows(batch: int, window: int, generator: torch.Generator):
+    """``query`` training windows whose decision frame d is drawn per window from 1 .. T-1: the marker and the
+    cue's chunk at d, frames after d padded (``("collector", "mask")`` False). So the read at the decision frame
+    meets 0 .. T-2 distractor writes instead of always T-2."""
+    windows, cue = windows_for("query", batch, window, generator)
+    decision = torch.randint(1, window, (batch,), generator=generator)  # [B]
+    frame = torch.arange(window)[None, :]  # [1, T]
+    task_state, chunk = windows.get("task_state").clone(), torch.zeros_like(windows.get("action_chunk"))
+    task_state[..., 1] = (frame == decision[:, None]).float()  # [B, T]: the marker
+    chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, H, ACTION_DIM)
+    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None]), cue
 
 
 def label(variant: str, write_source: str, write_gate: str = "none", write_penalty: float = 0.0) -> str:
@@ -77,7 +90,7 @@ def label(variant: str, write_source: str, write_gate: str = "none", write_penal
 
 def build(variant: str, memory: str, seed: int, write_gate: str = "none") -> RecastPolicy:
     torch.manual_seed(seed)
-    task_state_dim = 1 if variant == "plain" else 2  # the query variant's marker channel
+    task_state_dim = 1 if variant == "plain" else 2  # the query variants' marker channel
     return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=task_state_dim,
                                     memory_flavour=FLAVOUR, on_divergence="reset", write_gate=write_gate)
 
@@ -85,8 +98,11 @@ def build(variant: str, memory: str, seed: int, write_gate: str = "none") -> Rec
 def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_source: str,
           write_penalty: float = 0.0) -> None:
     """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
-    _train(policy, seed, steps, windows_fn=lambda batch, window, _, data: windows_for(variant, batch, window, data),
-           write_source=write_source, write_penalty=write_penalty)
+    def windows_fn(batch, window, _, data):
+        if variant == "query_varied":
+            return varied_query_windows(batch, window, data)
+        return windows_for(variant, batch, window, data)
+    _train(policy, seed, steps, windows_fn=windows_fn, write_source=write_source, write_penalty=write_penalty)
 
 
 @torch.no_grad()
@@ -168,7 +184,7 @@ def table(paths: list[Path]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--variant", choices=("plain", "query"), default="plain")
+    parser.add_argument("--variant", choices=("plain", "query", "query_varied"), default="plain")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--steps", type=int, default=LEARN_STEPS)
     parser.add_argument("--out", type=Path)

@@ -326,7 +326,8 @@ class ButtonTaskEnv(BaseEnv):
         self._progress += correct.long()
         self._num_presses += any_press.long()
         self._steps_since_press = torch.where(any_press, 0, self._steps_since_press + 1)
-        self._returning = (self._returning & ~self.tcp_at_home()) | correct
+        if self.privileged_progress:  # only the oracle's env observes it
+            self._returning = (self._returning & ~self.tcp_at_home()) | correct
         self._update_caps(depression)
         if self.gpu_sim_enabled:
             self.scene._gpu_apply_all()
@@ -380,7 +381,8 @@ class ButtonTaskEnv(BaseEnv):
 
     @property
     def returning(self) -> torch.Tensor:
-        """Whether a correct press was made and the TCP has not been in the home region since ``[E]``."""
+        """Whether a correct press was made and the TCP has not been in the home region since ``[E]``
+        (tracked only with ``privileged_progress=True``; always False otherwise)."""
         return self._returning
 
     # --- evaluation ------------------------------------------------------------------------------
