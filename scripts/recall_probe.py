@@ -2,6 +2,7 @@
 
     python scripts/recall_probe.py --variant plain --seeds 0,1,2 --out runs/recall_probe/plain.jsonl
     python scripts/recall_probe.py --variant query --seeds 0,1,2 --out runs/recall_probe/query.jsonl
+    python scripts/recall_probe.py --variant query_varied --seeds 0,1,2 --out runs/recall_probe/query_varied.jsonl
     python scripts/recall_probe.py --table runs/recall_probe/plain.jsonl runs/recall_probe/query.jsonl
 
 In the hard recall task (``cue_windows(every_frame=False)``) the chunk is 0 at every frame but the last
@@ -22,6 +23,9 @@ clip 1, 1,500 steps, its seeding):
 ``--variant query`` trains and evaluates the same task with one more task-state channel that is 1 at the
 decision frame and 0 elsewhere (a query marker, as the button tasks' observation marks when a press is
 due), so "when to answer" is in the input and retention past the window measures only the memory.
+``--variant query_varied`` trains on ``query`` windows whose decision frame is drawn per window from 1 .. 3
+(frames after it padded), so the read at the decision frame meets 0-2 distractor writes instead of always 2;
+it is evaluated as ``query`` (the decision frame last, 3-15 distractors).
 ``--write-source generated`` writes W from the policy's own K-step generation (as at deployment) instead of
 the replicas' noised-action features, in training and evaluation (records: ``query+generated``).
 One thread, about 2-4 minutes of one core per seed (noised writes).
