@@ -82,7 +82,8 @@ class EnvConfig:
     ``collect_demos pad_to=...`` did to a multi-task store, so a policy trained on it sees the same widths."""
     privileged_progress: bool = False
     """Button tasks only: the task state also holds the task's progress (one-hot of the correct presses
-    so far). The privileged "oracle" arm's env; a leak the whitelist forbids, so off everywhere else."""
+    so far, and whether the arm is on its way back from the last of them: ``ButtonTaskEnv.returning``). The
+    privileged "oracle" arm's env; a leak the whitelist forbids, so off everywhere else."""
     pad_offset: dict[str, int] = field(default_factory=dict)
     """First padded column of each ``pad_to`` field (default 0). Tasks whose ``task_state`` means different
     things (PushCube's poses, the button tasks' layout) take disjoint columns, so no column mixes meanings
