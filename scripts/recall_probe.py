@@ -25,7 +25,8 @@ decision frame and 0 elsewhere (a query marker, as the button tasks' observation
 due), so "when to answer" is in the input and retention past the window measures only the memory.
 ``--variant query_varied`` trains on ``query`` windows whose decision frame is drawn per window from 1 .. 3
 (frames after it padded), so the read at the decision frame meets 0-2 distractor writes instead of always 2;
-it is evaluated as ``query`` (the decision frame last, 3-15 distractors).
+it is evaluated as ``query`` (the decision frame last, 3-15 distractors). ``--variant query_varied_cue`` also
+draws the cue's frame per window (0 .. 2, the decision after it), evaluated as ``query`` too.
 ``--write-source generated`` writes W from the policy's own K-step generation (as at deployment) instead of
 the replicas' noised-action features, in training and evaluation (records: ``query+generated``).
 One thread, about 2-4 minutes of one core per seed (noised writes).
@@ -62,7 +63,7 @@ PROBE_RIDGE = 1e-2  # progress_probe's default
 
 def windows_for(variant: str, batch: int, window: int, generator: torch.Generator, scale: float = 1.0):
     """The recall windows [B, T] and cue [B]; ``query`` appends the decision-frame marker channel."""
-    windows, cue = cue_windows(batch, window, H, generator, scale=scale)  # query_varied: evaluated as query
+    windows, cue = cue_windows(batch, window, H, generator, scale=scale)  # query_varied*: evaluated as query
     if variant == "plain":
         return windows, cue
     marker = torch.zeros(batch, window, 1)
@@ -80,6 +81,21 @@ def varied_query_windows(batch: int, window: int, generator: torch.Generator):
     frame = torch.arange(window)[None, :]  # [1, T]
     task_state, chunk = windows.get("task_state").clone(), torch.zeros_like(windows.get("action_chunk"))
     task_state[..., 1] = (frame == decision[:, None]).float()  # [B, T]: the marker
+    chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, H, ACTION_DIM)
+    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None]), cue
+
+
+def varied_cue_query_windows(batch: int, window: int, generator: torch.Generator):
+    """``query_varied`` windows whose cue frame c is drawn per window too, from 0 .. T-2, the decision frame then
+    from c+1 .. T-1: the cue is written into a state that may already hold distractor writes."""
+    windows, cue = windows_for("query", batch, window, generator)
+    shown = torch.randint(0, window - 1, (batch,), generator=generator)  # [B] c
+    decision = shown + 1 + (torch.rand(batch, generator=generator) * (window - 1 - shown)).long()  # [B] d
+    frame = torch.arange(window)[None, :]  # [1, T]
+    task_state = torch.zeros_like(windows.get("task_state"))
+    task_state[..., 0] = (frame == shown[:, None]).float() * cue[:, None]  # the cue at c
+    task_state[..., 1] = (frame == decision[:, None]).float()  # the marker at d
+    chunk = torch.zeros_like(windows.get("action_chunk"))
     chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, H, ACTION_DIM)
     return make_windows(task_state, chunk, window_mask=frame <= decision[:, None]), cue
 
@@ -105,6 +121,8 @@ def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_sourc
     def windows_fn(batch, window, _, data):
         if variant == "query_varied":
             return varied_query_windows(batch, window, data)
+        if variant == "query_varied_cue":
+            return varied_cue_query_windows(batch, window, data)
         return windows_for(variant, batch, window, data)
     _train(policy, seed, steps, windows_fn=windows_fn, write_source=write_source, write_penalty=write_penalty)
 
@@ -188,7 +206,7 @@ def table(paths: list[Path]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--variant", choices=("plain", "query", "query_varied"), default="plain")
+    parser.add_argument("--variant", choices=("plain", "query", "query_varied", "query_varied_cue"), default="plain")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--steps", type=int, default=LEARN_STEPS)
     parser.add_argument("--out", type=Path)
