@@ -358,7 +358,7 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
     assert flavours == {"recast": True, "recast_paper": False}  # fast flavour vs the paper's equations
     task_state = {p: read_checkpoint_metadata(out / "runs" / "memory" / p / "checkpoints" / "last")
                   ["encoder"]["config"]["task_state_dim"] for p in ("matched_base", "oracle")}
-    assert task_state["oracle"] == task_state["matched_base"] + 5  # + the progress one-hot
+    assert task_state["oracle"] == task_state["matched_base"] + 5 + 1  # + the progress one-hot and the returning bit
     records = json.loads((out / "results" / "episodes.json").read_text())
     by_condition = {c: sum(r["condition"] == c for r in records) for c in ("full", "reset_each_call")}
     assert by_condition == {"full": 5 * 2, "reset_each_call": 2}  # arms x episodes; Reset for recast only
