@@ -208,15 +208,19 @@ class SequentialFlowMatchingLoss(LossModule):
 def write_penalty(policy: RecastPolicy, steps: list[FrameStep], *, burn_in: int = 0) -> Tensor:
     """mean over the writes of the trained positions t >= burn_in and the windows of ‖W_{t+1} − W_t‖² / ‖W_0‖²
     (all state fields; ‖W_0‖ without gradient). A scalar; 0 for a memoryless policy or a window of one frame."""
-    device = steps[0].velocity.device
-    writes = range(burn_in, len(steps) - 1)
-    if not policy.memory.has_state or not writes:
-        return torch.zeros((), device=device)
-    init = torch.stack([w.detach().pow(2).sum() for w in policy.memory.init_state.values()]).sum().to(device)
-    sizes = [sum((after - before).pow(2).flatten(1).sum(1) for before, after in
-                 zip(state_fields(steps[t].state), state_fields(steps[t + 1].state), strict=True))
-             for t in writes]  # per write [B]
-    return torch.stack(sizes).mean() / init
+    if not policy.memory.has_state or len(steps) - 1 <= burn_in:
+        return torch.zeros((), device=steps[0].velocity.device)
+    init = torch.stack([w.detach().pow(2).sum() for w in policy.memory.init_state.values()]).sum()
+    return squared_writes(steps, start=burn_in).mean() / init.to(steps[0].velocity.device)
+
+
+def squared_writes(steps: list[FrameStep], *, start: int = 0) -> Tensor:
+    """‖W_{t+1} − W_t‖² over all state fields, for each write t = start .. len(steps) − 2: [writes, B] (with a
+    graph where the states have one). Needs a policy with a fast state and at least one write."""
+    return torch.stack([
+        sum((after - before).pow(2).flatten(1).sum(1) for before, after in
+            zip(state_fields(steps[t].state), state_fields(steps[t + 1].state), strict=True))
+        for t in range(start, len(steps) - 1)])
 
 
 def reduce_frame_losses(steps: list[FrameStep], windows: TensorDictBase, *, burn_in: int = 0) -> TensorDict:

@@ -35,7 +35,6 @@ One thread, about 2-4 minutes of one core per seed (noised writes).
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import logging
 import sys
@@ -47,7 +46,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the recall setting
 from recast_rl.evaluation.probe import ridge_predict
 from recast_rl.evaluation.rollout import flat_state
-from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.objectives import SequentialFlowMatchingLoss, squared_writes
 from recast_rl.policy import RecastPolicy
 from tests.objectives.synthetic import ACTION_DIM, cue_blind_floor, cue_windows, make_windows
 from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, H, _train
@@ -154,9 +153,8 @@ def write_sizes(policy: RecastPolicy, variant: str, write_source: str, frames: i
     windows, _ = windows_for(variant, 128, frames, torch.Generator().manual_seed(12345))
     steps = SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
                                        generator=torch.Generator().manual_seed(99)).unroll(windows)
-    flat = [flat_state(s.state) for s in steps]  # T x [B, |W|]
-    sizes = [float((after - before).norm(dim=1).mean()) for before, after in itertools.pairwise(flat)]
-    return [size / sizes[0] for size in sizes]
+    sizes = squared_writes(steps).sqrt().mean(1)  # [T-1]
+    return (sizes / sizes[0]).tolist()
 
 
 def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str, saved: bool = False,
