@@ -19,7 +19,7 @@ import statistics
 import time
 
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+from flops import count_flops  # benchmarks/flops.py: run as a script, this folder is on the path
 
 from recast_rl.config import preset
 from recast_rl.model.action_expert import ActionExpert, sample_chunk
@@ -46,12 +46,6 @@ def build(preset_name: str, memory_kind: str, context_len: int, batch: int, comp
         chunk(expert, memory, expert.encode_context(tokens, mask), noise, state, cfg.num_flow_steps)
 
     return call
-
-
-def flops(call) -> int:
-    with FlopCounterMode(display=False) as counter:
-        call()
-    return counter.get_total_flops()
 
 
 def main() -> None:
@@ -82,7 +76,7 @@ def main() -> None:
     print("-" * len(header))
     for name in args.presets:
         for batch in args.batches:
-            counted = {m: flops(build(name, m, args.context_len, batch)) for m in MEMORIES}  # eager: same math
+            counted = {m: count_flops(build(name, m, args.context_len, batch)) for m in MEMORIES}  # eager: same math
             calls = {(compiled, m): build(name, m, args.context_len, batch, compiled)
                      for compiled in variants for m in MEMORIES}
             for c in calls.values():  # warm-up (and the compilation)

@@ -6,8 +6,8 @@ backward, and one Adam step. The three policies share the encoder, the DiT and i
 shapes; only the memory differs. Timings are interleaved in rotating order (A, B, C, B, C, A,
 C, A, B, ...) so machine noise hits all three alike and no kind always runs first (at the paper
 size the first of a round measured up to 1.4x slower, whichever kind it was); the median is
-reported, with the FLOP ratio from ``torch.utils.flop_counter`` (matmuls, convolutions and
-attention only) next to the time ratio.
+reported, with the FLOP ratio (``benchmarks/flops.py``: ``torch.utils.flop_counter``'s formulas, matmuls,
+convolutions and attention only, generated writes' no-graph generation included) next to the time ratio.
 
 Peak memory, per step:
 - CUDA: ``torch.cuda.max_memory_allocated`` during the step minus the allocation before it
@@ -31,8 +31,8 @@ import statistics
 import time
 
 import torch
+from flops import count_flops  # benchmarks/flops.py: run as a script, this folder is on the path
 from tensordict import NonTensorStack, TensorDict
-from torch.utils.flop_counter import FlopCounterMode
 
 from recast_rl import keys
 from recast_rl.config import MEMORY_FLAVOURS, preset
@@ -112,13 +112,6 @@ def peak_step_bytes(step, windows: TensorDict, device: torch.device, policy: Rec
     return sum(storages.values())
 
 
-def step_flops(step, windows: TensorDict) -> int:
-    """FLOPs of one step (forward, backward, Adam) as ``torch.utils.flop_counter`` counts them."""
-    with FlopCounterMode(display=False) as counter:
-        step(windows)
-    return counter.get_total_flops()
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="+", default=["small"])
@@ -160,8 +153,7 @@ def main() -> None:
             windows = make_windows(batch, args.window, chunk_size, args.image_size, args.cameras, device)
             for s in steps.values():  # warm-up (allocates gradients and Adam state)
                 s(windows)
-            # FlopCounterMode's module tracker asserts on the generation's no_grad DiT calls: not counted there
-            counted = {m: step_flops(s, windows) for m, s in steps.items()} if args.write_source == "noised" else None
+            counted = {m: count_flops(s, windows) for m, s in steps.items()}  # forward, backward, Adam
             peak = {m: peak_step_bytes(s, windows, device, built[m][1]) / 2**20 for m, s in steps.items()}
             times: dict[str, list[float]] = {m: [] for m in MEMORIES}
             for i in range(args.repeats):
@@ -178,10 +170,7 @@ def main() -> None:
             row += f"{med['shared'] / med['none']:>13.3f}{med['layer_local'] / med['none']:>12.3f}"
             row += "".join(f"{peak[m]:>16.1f}" for m in MEMORIES)
             row += f"{peak['shared'] / peak['none']:>9.3f}{peak['layer_local'] / peak['none']:>9.3f}"
-            if counted is None:
-                row += f"{'n/a':>11}{'n/a':>11}"
-            else:
-                row += f"{counted['shared'] / counted['none']:>11.3f}{counted['layer_local'] / counted['none']:>11.3f}"
+            row += f"{counted['shared'] / counted['none']:>11.3f}{counted['layer_local'] / counted['none']:>11.3f}"
             print(row, flush=True)
             del built, steps
 
