@@ -1,5 +1,6 @@
 """The optimised expert and memory (stacked projections, folded fast-MLP GEMMs, precomputed
-conditioning, plain tensors inside the forward) against a straightforward reference, to 1e-6."""
+conditioning, plain tensors inside the forward, the one-evaluation read and the no-graph write of a
+deployment call) against a straightforward reference, to 1e-6."""
 
 import pytest
 import torch
@@ -10,7 +11,7 @@ from recast_rl.model.action_expert import euler_chunk
 from recast_rl.policy import RecastPolicy
 from tests.support.expert_reference import reference_forward, reference_update
 
-B, C = 3, 2
+B = 3
 
 
 def _policy(memory_kind: str, flavour: str, **overrides) -> RecastPolicy:
@@ -23,7 +24,7 @@ def _policy(memory_kind: str, flavour: str, **overrides) -> RecastPolicy:
     return policy.double()  # float64: a 1e-6 tolerance then catches algebra, not summation order
 
 
-def _inputs(policy: RecastPolicy):
+def _inputs(policy: RecastPolicy, evaluations: int = 2):
     torch.manual_seed(1)
     obs = TensorDict({"proprio": torch.randn(B, 6, dtype=torch.float64)}, batch_size=[B])
     obs.set("instruction", ["press red", "press green twice", "stack"])
@@ -31,18 +32,19 @@ def _inputs(policy: RecastPolicy):
     cfg = policy.config.expert
     state = policy.memory.initial_state(B)
     state = TensorDict({k: v + 0.1 * torch.randn_like(v) for k, v in state.items()}, [B])
-    return (context, state, torch.randn(C, B, cfg.chunk_size, cfg.action_dim, dtype=torch.float64),
-            torch.rand(C, B, dtype=torch.float64))
+    return (context, state, torch.randn(evaluations, B, cfg.chunk_size, cfg.action_dim, dtype=torch.float64),
+            torch.rand(evaluations, B, dtype=torch.float64))
 
 
 CASES = [("shared", "fast", {}), ("shared", "paper", {}), ("layer_local", "fast", {}),
          ("shared", "fast", {"write_gate": "token"}), ("none", "paper", {})]
 
 
+@pytest.mark.parametrize("evaluations", [1, 2], ids=["C=1", "C=2"])  # C = 1: a deployment step's read
 @pytest.mark.parametrize(("memory_kind", "flavour", "overrides"), CASES)
-def test_forward_and_update_match_the_reference(memory_kind, flavour, overrides):
+def test_forward_and_update_match_the_reference(memory_kind, flavour, overrides, evaluations):
     policy = _policy(memory_kind, flavour, **overrides)
-    context, state, actions, tau = _inputs(policy)
+    context, state, actions, tau = _inputs(policy, evaluations)
     velocity, features = policy.expert(actions, tau, context, policy.memory, state)
     ref_velocity, ref_features = reference_forward(policy.expert, policy.memory, actions, tau, context, state)
     torch.testing.assert_close(velocity, ref_velocity, rtol=0, atol=1e-6)
@@ -63,6 +65,10 @@ def test_forward_and_update_match_the_reference(memory_kind, flavour, overrides)
     for got, want in zip(torch.autograd.grad(probe, params, retain_graph=True),
                          torch.autograd.grad(ref_probe, params), strict=True):
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    with torch.no_grad():  # a deployment write: no graph, η computed once for the four fields
+        deployed = policy.memory.update(state, features, tau)
+    for name in FAST_STATE_FIELDS:
+        torch.testing.assert_close(deployed[name], expected[name], rtol=0, atol=1e-6)
 
 
 def test_euler_chunk_matches_step_by_step_reference():
