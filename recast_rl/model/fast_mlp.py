@@ -45,9 +45,6 @@ def fast_mlp(w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor, x: Tensor, inner_no
         return _fast_mlp_tokens(w1, b1, w2, b2, x, inner_norm)
     state_dims = w1.dim() - 2
     lead, tokens = x.shape[:extra], x.shape[-2]
-    if all(size == 1 for size in lead):  # one evaluation (a deployment step): drop the dims, no transpose
-        out = _fast_mlp_tokens(w1, b1, w2, b2, x.reshape(x.shape[extra:]), inner_norm)  # [*S, L, M]
-        return out.reshape(*lead, *out.shape)
     moved = x.movedim(tuple(range(extra)), tuple(range(state_dims, state_dims + extra)))  # [*S, *E, L, M]
     folded = moved.reshape(*moved.shape[:state_dims], -1, x.shape[-1])  # [*S, E·L, M]
     out = _fast_mlp_tokens(w1, b1, w2, b2, folded, inner_norm)  # [*S, E·L, M]

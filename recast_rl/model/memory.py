@@ -189,8 +189,8 @@ class _FastWeightMemory(nn.Module):
         w1, b1, w2, b2 = self.site_fields(fields, site)
         query_proj, out_proj = self.query_proj[site], self.out_proj[site]
         query = self._normalise_key(F.linear(_layer_norm(h), query_proj.weight, query_proj.bias))  # [*C, B, N, M]
-        recalled = fast_mlp(w1, b1, w2, b2, _as_dtype(query, w1.dtype), self.config.inner_norm)  # [*C, B, N, M]
-        read = F.linear(_as_dtype(recalled, h.dtype), out_proj.weight, out_proj.bias)  # [*C, B, N, D]
+        recalled = fast_mlp(w1, b1, w2, b2, query.to(w1.dtype), self.config.inner_norm)  # [*C, B, N, M]
+        read = F.linear(recalled.to(h.dtype), out_proj.weight, out_proj.bias)  # [*C, B, N, D]
         return torch.addcmul(h, torch.tanh(self.read_gate[site]), read)
 
     # --- write: Eq. 3 ----------------------------------------------------------------------------
@@ -264,13 +264,9 @@ class _FastWeightMemory(nn.Module):
         """
         with torch.autocast(device_type=write_features.device.type, enabled=False):
             keys, values, weights = self._write_terms(write_features, tau)
-            state32 = [_as_dtype(w, self.state_dtype) for w in fields]
+            state32 = [w.to(self.state_dtype) for w in fields]
             grads = write_loss_grad(*state32, keys, values, weights, self.config.inner_norm)
-            # η once without a graph (deployment); with one, one η node per field, as the meta-gradient's
-            # rounding has always been (one shared node sums the four fields' gradients in another order)
-            shared_eta = None if torch.is_grad_enabled() else self.step_size
-            stepped = [w - self._step_size_like(self.step_size if shared_eta is None else shared_eta, w) * g
-                       for w, g in zip(state32, grads, strict=True)]
+            stepped = [w - self._step_size_like(w) * g for w, g in zip(state32, grads, strict=True)]
             if self.config.weight_norm:
                 stepped = self._project_to_init_norms(stepped)
         return tuple(stepped)
@@ -310,8 +306,8 @@ class _FastWeightMemory(nn.Module):
     def _write_terms(self, write_features: Tensor, tau: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         raise NotImplementedError
 
-    def _step_size_like(self, eta: Tensor, field: Tensor) -> Tensor:
-        """η (``step_size``) shaped to broadcast against one state field [B, *P, ...]."""
+    def _step_size_like(self, field: Tensor) -> Tensor:
+        """η shaped to broadcast against one state field [B, *P, ...]."""
         raise NotImplementedError
 
     # --- guard -----------------------------------------------------------------------------------
@@ -320,9 +316,8 @@ class _FastWeightMemory(nn.Module):
         with torch.no_grad():
             fields = list(state_fields(state))
             batch = fields[0].shape[0]
-            init = [self.init_state[name] for name in FAST_STATE_FIELDS]  # no_grad: no detach needed
-            if init[0].device != fields[0].device:
-                init = [w.to(fields[0].device) for w in init]
+            init = [self.init_state[name].detach().to(w.device) for name, w in zip(FAST_STATE_FIELDS, fields,
+                                                                                     strict=True)]
             diffs = torch._foreach_sub(fields, init)  # W_t - W_0, one dispatch for the four fields
             return torch.linalg.vector_norm(torch.cat([d.reshape(batch, -1) for d in diffs], dim=1), dim=1)
 
@@ -381,8 +376,8 @@ class SharedMemory(_FastWeightMemory):
         weights = self._gate_tokens(weights[..., None].expand(c, j, b, n), z)  # [C, J, B, N]
         return _pool_sites(keys), _pool_sites(values), _pool_sites(weights)
 
-    def _step_size_like(self, eta: Tensor, field: Tensor) -> Tensor:
-        return eta  # []
+    def _step_size_like(self, field: Tensor) -> Tensor:
+        return self.step_size  # []
 
 
 class LayerLocalMemory(_FastWeightMemory):
@@ -412,13 +407,9 @@ class LayerLocalMemory(_FastWeightMemory):
         weights = self._gate_tokens((gate / (c * n * m))[..., None].expand(c, j, b, n), z)  # [C, J, B, N]
         return _per_site(keys), _per_site(values), _per_site(weights)
 
-    def _step_size_like(self, eta: Tensor, field: Tensor) -> Tensor:
-        return eta.view(1, -1, *([1] * (field.dim() - 2)))  # [J] -> [1, J, 1, ...]
-
-
-def _as_dtype(x: Tensor, dtype: torch.dtype) -> Tensor:
-    """``x.to(dtype)`` without the dispatch when it already has it (the same tensor either way)."""
-    return x if x.dtype == dtype else x.to(dtype)
+    def _step_size_like(self, field: Tensor) -> Tensor:
+        eta = self.step_size  # [J]
+        return eta.view(1, -1, *([1] * (field.dim() - 2)))  # [1, J, 1, ...]
 
 
 def state_fields(state: TensorDictBase) -> FastState:

@@ -1,6 +1,6 @@
 """The optimised expert and memory (stacked projections, folded fast-MLP GEMMs, precomputed
-conditioning, plain tensors inside the forward, the one-evaluation read and the no-graph write of a
-deployment call) against a straightforward reference, to 1e-6."""
+conditioning, plain tensors inside the forward) against a straightforward reference, to 1e-6, for one
+evaluation (a deployment step's read) and two, and for the write with and without a graph."""
 
 import pytest
 import torch
@@ -65,7 +65,7 @@ def test_forward_and_update_match_the_reference(memory_kind, flavour, overrides,
     for got, want in zip(torch.autograd.grad(probe, params, retain_graph=True),
                          torch.autograd.grad(ref_probe, params), strict=True):
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
-    with torch.no_grad():  # a deployment write: no graph, η computed once for the four fields
+    with torch.no_grad():  # a deployment write: no graph
         deployed = policy.memory.update(state, features, tau)
     for name in FAST_STATE_FIELDS:
         torch.testing.assert_close(deployed[name], expected[name], rtol=0, atol=1e-6)
