@@ -27,6 +27,10 @@ due), so "when to answer" is in the input and retention past the window measures
 (frames after it padded), so the read at the decision frame meets 0-2 distractor writes instead of always 2;
 it is evaluated as ``query`` (the decision frame last, 3-15 distractors). ``--variant query_varied_cue`` also
 draws the cue's frame per window (0 .. 2, the decision after it), evaluated as ``query`` too.
+``--variant query_burn`` trains on ``query`` windows of 4 + T frames whose first 4 only advance the state (the
+loss's ``burn_in``: truncated back-propagation through the last T = 4): half show the cue inside the burn-in
+and the decision 4-7 frames later, half are ``query_varied`` windows after 4 blank frames; gaps 8 and 16 are
+never seen in training. Evaluated as ``query``.
 ``--write-source generated`` writes W from the policy's own K-step generation (as at deployment) instead of
 the replicas' noised-action features, in training and evaluation (records: ``query+generated``).
 One thread, about 2-4 minutes of one core per seed (noised writes).
@@ -48,7 +52,14 @@ from recast_rl.evaluation.probe import ridge_predict
 from recast_rl.evaluation.rollout import flat_state
 from recast_rl.objectives import SequentialFlowMatchingLoss, squared_writes
 from recast_rl.policy import RecastPolicy
-from tests.objectives.synthetic import ACTION_DIM, cue_blind_floor, cue_windows, make_windows
+from tests.objectives.synthetic import (
+    ACTION_DIM,
+    cue_blind_floor,
+    cue_windows,
+    make_windows,
+    query_windows,
+    varied_query_windows,
+)
 from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, H, _train
 
 logger = logging.getLogger("recall_probe")
@@ -58,60 +69,78 @@ GAPS = (3, 4, 8, 16)
 FLOOR = cue_blind_floor(H * ACTION_DIM)
 PROBE_WINDOWS = 512
 PROBE_RIDGE = 1e-2  # progress_probe's default
+BURN_IN = 4
+"""``query_burn``'s frames before the trained T = 4: its training gaps are 1 .. 7, so gaps 8 and 16 stay unseen."""
 
 
 def windows_for(variant: str, batch: int, window: int, generator: torch.Generator, scale: float = 1.0):
     """The recall windows [B, T] and cue [B]; ``query`` appends the decision-frame marker channel."""
-    windows, cue = cue_windows(batch, window, H, generator, scale=scale)  # query_varied*: evaluated as query
     if variant == "plain":
-        return windows, cue
-    marker = torch.zeros(batch, window, 1)
-    marker[:, -1] = 1.0
-    task_state = torch.cat([windows.get("task_state"), marker], dim=-1)  # [B, T, 2]
-    return make_windows(task_state, windows.get("action_chunk")), cue
+        return cue_windows(batch, window, H, generator, scale=scale)
+    return query_windows(batch, window, H, generator, scale=scale)  # query_varied*, query_burn: evaluated as query
 
 
-def varied_query_windows(batch: int, window: int, generator: torch.Generator):
-    """``query`` training windows whose decision frame d is drawn per window from 1 .. T-1: the marker and the
-    cue's chunk at d, frames after d padded (``("collector", "mask")`` False). So the read at the decision frame
-    meets 0 .. T-2 distractor writes instead of always T-2."""
-    windows, cue = windows_for("query", batch, window, generator)
-    decision = torch.randint(1, window, (batch,), generator=generator)  # [B]
-    frame = torch.arange(window)[None, :]  # [1, T]
-    task_state, chunk = windows.get("task_state").clone(), torch.zeros_like(windows.get("action_chunk"))
-    task_state[..., 1] = (frame == decision[:, None]).float()  # [B, T]: the marker
+def draw_cue(batch: int, generator: torch.Generator) -> torch.Tensor:
+    """[B] ±1, as ``cue_windows`` draws it."""
+    return torch.randint(0, 2, (batch,), generator=generator).float() * 2 - 1
+
+
+def placed_query_windows(cue: torch.Tensor, length: int, shown: torch.Tensor, decision: torch.Tensor):
+    """``query`` windows [B, length] with the cue [B] at frame ``shown`` [B] and the marker and the cue's chunk
+    at frame ``decision`` [B] (> shown); frames after the decision padded."""
+    batch = cue.shape[0]
+    frame = torch.arange(length)[None, :]  # [1, T]
+    task_state = torch.zeros(batch, length, 2)
+    task_state[..., 0] = (frame == shown[:, None]).float() * cue[:, None]  # the cue at c
+    task_state[..., 1] = (frame == decision[:, None]).float()  # the marker at d
+    chunk = torch.zeros(batch, length, H, ACTION_DIM)
     chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, H, ACTION_DIM)
-    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None]), cue
+    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None])
 
 
 def varied_cue_query_windows(batch: int, window: int, generator: torch.Generator):
     """``query_varied`` windows whose cue frame c is drawn per window too, from 0 .. T-2, the decision frame then
     from c+1 .. T-1: the cue is written into a state that may already hold distractor writes."""
-    windows, cue = windows_for("query", batch, window, generator)
+    cue = draw_cue(batch, generator)
     shown = torch.randint(0, window - 1, (batch,), generator=generator)  # [B] c
     decision = shown + 1 + (torch.rand(batch, generator=generator) * (window - 1 - shown)).long()  # [B] d
-    frame = torch.arange(window)[None, :]  # [1, T]
-    task_state = torch.zeros_like(windows.get("task_state"))
-    task_state[..., 0] = (frame == shown[:, None]).float() * cue[:, None]  # the cue at c
-    task_state[..., 1] = (frame == decision[:, None]).float()  # the marker at d
-    chunk = torch.zeros_like(windows.get("action_chunk"))
-    chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, H, ACTION_DIM)
-    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None]), cue
+    return placed_query_windows(cue, window, shown, decision), cue
 
 
-def label(variant: str, write_source: str, write_gate: str = "none", write_penalty: float = 0.0) -> str:
+def burned_query_windows(batch: int, window: int, generator: torch.Generator, burn_in: int = BURN_IN):
+    """``query`` windows of ``burn_in`` + T frames, trained with the loss's ``burn_in`` (the first ``burn_in``
+    frames only advance the state, without a graph; truncated back-propagation through T frames). Per window,
+    half show the cue at frame 0, inside the burn-in, and the decision at a trained frame drawn from
+    ``burn_in`` .. ``burn_in`` + T - 1 (gaps ``burn_in`` .. ``burn_in`` + T - 1; no gradient reaches the cue's
+    write, only the later writes and the read); the other half show it at frame ``burn_in``, the first trained
+    frame, and the decision after it (``query_varied`` behind ``burn_in`` blank frames)."""
+    length = burn_in + window
+    cue = draw_cue(batch, generator)
+    early = torch.rand(batch, generator=generator) < 0.5  # [B]
+    shown = torch.where(early, 0, burn_in)  # [B] c
+    first = torch.where(early, burn_in, burn_in + 1)  # [B] the earliest decision frame
+    decision = first + (torch.rand(batch, generator=generator) * (length - first)).long()  # [B] d
+    return placed_query_windows(cue, length, shown, decision), cue
+
+
+def label(variant: str, write_source: str, write_gate: str = "none", write_penalty: float = 0.0,
+          gate_bias: float = 0.0) -> str:
     """The records' variant name: ``plain`` / ``query``, ``+generated`` when the generation writes W,
-    ``+gate`` with the per-token write gate, ``+penalty<λ>`` with the objective's write penalty."""
+    ``+gate`` with the per-token write gate (``_bias<c>`` when its bias starts at c), ``+penalty<λ>`` with
+    the objective's write penalty."""
     name = variant if write_source == "noised" else f"{variant}+{write_source}"
-    name += "" if write_gate == "none" else f"+gate_{write_gate}"
+    name += "" if write_gate == "none" else f"+gate_{write_gate}" + ("" if gate_bias == 0 else f"_bias{gate_bias:g}")
     return name + ("" if write_penalty == 0 else f"+penalty{write_penalty:g}")
 
 
-def build(variant: str, memory: str, seed: int, write_gate: str = "none") -> RecastPolicy:
+def build(variant: str, memory: str, seed: int, write_gate: str = "none", gate_bias: float = 0.0) -> RecastPolicy:
+    """The recall test's policy; ``gate_bias`` is ``memory.write_gate_init``, the token gate's bias c_j at init
+    (0: every token's weight starts at 1/2; below 0, writes start sparse)."""
     torch.manual_seed(seed)
     task_state_dim = 1 if variant == "plain" else 2  # the query variants' marker channel
     return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=task_state_dim,
-                                    memory_flavour=FLAVOUR, on_divergence="reset", write_gate=write_gate)
+                                    memory_flavour=FLAVOUR, on_divergence="reset", write_gate=write_gate,
+                                    write_gate_init=gate_bias)
 
 
 def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_source: str,
@@ -119,11 +148,14 @@ def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_sourc
     """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
     def windows_fn(batch, window, _, data):
         if variant == "query_varied":
-            return varied_query_windows(batch, window, data)
+            return varied_query_windows(batch, window, H, data)
         if variant == "query_varied_cue":
             return varied_cue_query_windows(batch, window, data)
+        if variant == "query_burn":
+            return burned_query_windows(batch, window, data)
         return windows_for(variant, batch, window, data)
-    _train(policy, seed, steps, windows_fn=windows_fn, write_source=write_source, write_penalty=write_penalty)
+    _train(policy, seed, steps, windows_fn=windows_fn, write_source=write_source, write_penalty=write_penalty,
+           burn_in=BURN_IN if variant == "query_burn" else 0)
 
 
 @torch.no_grad()
@@ -158,11 +190,11 @@ def write_sizes(policy: RecastPolicy, variant: str, write_source: str, frames: i
 
 
 def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str, saved: bool = False,
-        write_gate: str = "none", write_penalty: float = 0.0) -> dict:
+        write_gate: str = "none", write_penalty: float = 0.0, gate_bias: float = 0.0) -> dict:
     """Train (or, ``saved``, load the policy ``save`` holds for this run) and measure it."""
     start = time.time()
-    policy = build(variant, "shared", seed, write_gate)
-    name = label(variant, write_source, write_gate, write_penalty)
+    policy = build(variant, "shared", seed, write_gate, gate_bias)
+    name = label(variant, write_source, write_gate, write_penalty, gate_bias)
     path = None if save is None else save / f"{name}_seed{seed}_{steps}.pt"
     if saved:
         policy.load_state_dict(torch.load(path))
@@ -204,7 +236,8 @@ def table(paths: list[Path]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--variant", choices=("plain", "query", "query_varied", "query_varied_cue"), default="plain")
+    parser.add_argument("--variant", choices=("plain", "query", "query_varied", "query_varied_cue", "query_burn"),
+                        default="plain")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--steps", type=int, default=LEARN_STEPS)
     parser.add_argument("--out", type=Path)
@@ -212,6 +245,9 @@ def main() -> None:
                         help="what writes W, in training and evaluation (the recall test: noised)")
     parser.add_argument("--write-gate", choices=("none", "token"), default="none",
                         help="memory.write_gate of the trained policy (token: a learned per-token write weight)")
+    parser.add_argument("--write-gate-init", type=float, default=0.0,
+                        help="memory.write_gate_init: the token gate's bias c_j at init (with --write-gate token; "
+                             "0: weights start at 1/2; records: gate_token_bias<c>)")
     parser.add_argument("--write-penalty", type=float, default=0.0,
                         help="SequentialFlowMatchingLoss(write_penalty=): λ of the price on every write in training")
     parser.add_argument("--save", type=Path, help="write each trained policy's state_dict here")
@@ -231,10 +267,11 @@ def main() -> None:
     if args.out and args.out.exists():
         done = {(r["variant"], r["seed"], r["steps"]) for r in map(json.loads, args.out.read_text().splitlines()) if r}
     for seed in map(int, args.seeds.split(",")):
-        if (label(args.variant, args.write_source, args.write_gate, args.write_penalty), seed, args.steps) in done:
+        name = label(args.variant, args.write_source, args.write_gate, args.write_penalty, args.write_gate_init)
+        if (name, seed, args.steps) in done:
             continue
         result = run(args.variant, seed, args.steps, args.save, args.write_source, args.evaluate_saved,
-                     args.write_gate, args.write_penalty)
+                     args.write_gate, args.write_penalty, args.write_gate_init)
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with args.out.open("a") as f:

@@ -62,6 +62,32 @@ def cue_windows(batch: int, window: int, horizon: int, generator: torch.Generato
     return make_windows(task_state, chunk), cue
 
 
+def query_windows(batch: int, window: int, horizon: int, generator: torch.Generator, *,
+                  scale: float = 1.0) -> tuple[TensorDict, torch.Tensor]:
+    """``cue_windows`` (the hard task) with one more task-state channel, 1 at the last (decision) frame and 0
+    elsewhere: a query marker, so "when to answer" is in the input. task_state [B, T, 2]."""
+    windows, cue = cue_windows(batch, window, horizon, generator, scale=scale)
+    marker = torch.zeros(batch, window, 1)
+    marker[:, -1] = 1.0
+    task_state = torch.cat([windows.get(keys.TASK_STATE), marker], dim=-1)  # [B, T, 2]
+    return make_windows(task_state, windows.get(keys.ACTION_CHUNK)), cue
+
+
+def varied_query_windows(batch: int, window: int, horizon: int,
+                         generator: torch.Generator) -> tuple[TensorDict, torch.Tensor]:
+    """``query_windows`` whose decision frame d is drawn per window from 1 .. T-1: the marker and the cue's chunk
+    at d, frames after d padded (the window mask False). So the read at the decision frame meets 0 .. T-2
+    distractor writes instead of always T-2."""
+    windows, cue = query_windows(batch, window, horizon, generator)
+    decision = torch.randint(1, window, (batch,), generator=generator)  # [B]
+    frame = torch.arange(window)[None, :]  # [1, T]
+    task_state = windows.get(keys.TASK_STATE).clone()
+    chunk = torch.zeros_like(windows.get(keys.ACTION_CHUNK))
+    task_state[..., 1] = (frame == decision[:, None]).float()  # [B, T]: the marker
+    chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, horizon, ACTION_DIM)
+    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None]), cue
+
+
 def cue_blind_floor(num_entries: int, samples: int = 400_000) -> float:
     """E‖A - E[A | A^τ, τ]‖² / ((1-τ)²·num_entries) for A = ±1 (all entries), the best a cue-blind v can do.
 
