@@ -75,6 +75,10 @@ class MemoryConfig:
     """Each write token's weight: "none", g_ψ(τ)·α_j (the paper); "token", also times a learned gate
     sigmoid(u_j·LN(sg(z)) + c_j) per token and site (DeltaNet's β_t, Titans' data-dependent step), so the
     memory can learn which calls to write and which to pass over."""
+    write_gate_init: float = 0.0
+    """Initial c_j of ``write_gate="token"`` (u_j starts at 0): every token's weight starts at sigmoid(c_j),
+    1/2 for 0. Below 0 the writes start sparse and the training opens the gate where a write pays (an LSTM
+    forget-gate bias, the other way round). Only with ``write_gate="token"``."""
 
     def __post_init__(self) -> None:
         for name in ("width", "num_sites"):  # None: derived from the expert by PolicyConfig
@@ -92,6 +96,11 @@ class MemoryConfig:
         require(self.out_proj_init in OUT_PROJ_INITS, "memory.out_proj_init", self.out_proj_init,
                  f"one of {OUT_PROJ_INITS}")
         require(self.write_gate in WRITE_GATES, "memory.write_gate", self.write_gate, f"one of {WRITE_GATES}")
+        value = self.write_gate_init
+        require(isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value),
+                "memory.write_gate_init", value, "a finite float")
+        require(value == 0 or self.write_gate == "token", "memory.write_gate_init", value,
+                f"0 unless memory.write_gate='token' (got write_gate={self.write_gate!r}: there is no gate)")
         for name in ("base_lr", "max_lr", "w0_init"):
             value = getattr(self, name)
             require(isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)

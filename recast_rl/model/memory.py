@@ -128,11 +128,11 @@ class _FastWeightMemory(nn.Module):
         self.key_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.value_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.read_gate = nn.Parameter(torch.full((j,), float(config.read_gate_init)))
-        if config.write_gate == "token":  # u_j, c_j; zero init: every token starts at weight 1/2
+        if config.write_gate == "token":  # u_j = 0, c_j = write_gate_init: every token starts at sigmoid(c_j)
             self.write_gate_proj = nn.ModuleList(nn.Linear(d, 1) for _ in range(j))
             for proj in self.write_gate_proj:
                 nn.init.zeros_(proj.weight)
-                nn.init.zeros_(proj.bias)
+                nn.init.constant_(proj.bias, config.write_gate_init)
         self.num_guard_resets = 0
         self._step_scale = 1.0
 

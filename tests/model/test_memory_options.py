@@ -166,7 +166,7 @@ def test_fast_flavour_reaches_the_preset():
 @pytest.mark.parametrize(("field", "value"), [
     ("key_norm", "layer"), ("step_size", "linear"), ("out_proj_init", "xavier"), ("inner_norm", "yes"),
     ("weight_norm", 1), ("base_lr", -0.1), ("base_lr", math.inf), ("max_lr", 0.0), ("max_lr", math.nan),
-    ("w0_init", -1.0), ("write_gate", "scalar"),
+    ("w0_init", -1.0), ("write_gate", "scalar"), ("write_gate_init", math.nan), ("write_gate_init", True),
 ])
 def test_bad_option_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=rf"memory\.{field}="):
@@ -189,6 +189,14 @@ def test_weight_norm_refuses_a_zero_norm_init_column():
     state, (z, tau) = _state(memory), _inputs()
     with pytest.raises(ValueError, match=r"memory\.weight_norm.*init_state\['w2'\]"):
         memory.update(state, z, tau)
+
+
+def test_write_gate_init_sets_every_tokens_starting_weight_and_needs_the_gate():
+    memory = SharedMemory(dataclasses.replace(BASE, write_gate="token", write_gate_init=-2.0)).double()
+    gate = memory.token_gate(_inputs()[0])  # [C, J, B, N]; at init u_j = 0: the bias alone
+    torch.testing.assert_close(gate, torch.full_like(gate, 1 / (1 + math.exp(2.0))))
+    with pytest.raises(ValueError, match=r"memory\.write_gate_init=-2\.0 .*write_gate='none'"):
+        dataclasses.replace(BASE, write_gate_init=-2.0)
 
 
 @pytest.mark.parametrize("cls", [SharedMemory, LayerLocalMemory])
