@@ -33,7 +33,10 @@ and the decision 4-7 frames later, half are ``query_varied`` windows after 4 bla
 never seen in training. Evaluated as ``query``.
 ``--write-source generated`` writes W from the policy's own K-step generation (as at deployment) instead of
 the replicas' noised-action features, in training and evaluation (records: ``query+generated``).
-One thread, about 2-4 minutes of one core per seed (noised writes).
+``--write-gate token`` adds the per-token write gate, ``--write-gate-init C`` starts its bias at C (records:
+``+gate_token_biasC``; ``tests/objectives/test_retention.py`` is ``query_varied``, generated, token, -2), and
+``--write-penalty L`` prices every write in training.
+One thread, about 2-4 minutes of one core per seed (noised writes; generated: 2.5-3).
 """
 
 from __future__ import annotations
