@@ -192,6 +192,28 @@ def write_sizes(policy: RecastPolicy, variant: str, write_source: str, frames: i
     return (sizes / sizes[0]).tolist()
 
 
+@torch.no_grad()
+def gate_by_frame(policy: RecastPolicy, variant: str, write_source: str, frames: int = max(GAPS) + 1) -> list:
+    """The token gate's mean weight per write frame t = 0 .. frames − 2 and site, [[site 0, site 1, ...], ...],
+    over 128 windows (t = 0 writes the cue): does the gate tell the cue's write from the distractors'?"""
+    windows, _ = windows_for(variant, 128, frames, torch.Generator().manual_seed(12345))
+    gates: list[torch.Tensor] = []
+    token_gate = policy.memory._token_gate
+
+    def recorded(z: torch.Tensor) -> torch.Tensor:
+        gate = token_gate(z)  # [C, J, B, N]
+        gates.append(gate.mean(dim=(0, 2, 3)))  # [J]
+        return gate
+
+    policy.memory._token_gate = recorded  # an instance attribute: this policy only
+    try:
+        SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
+                                   generator=torch.Generator().manual_seed(99)).unroll(windows)
+    finally:
+        del policy.memory._token_gate
+    return [g.tolist() for g in gates]
+
+
 def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str, saved: bool = False,
         write_gate: str = "none", write_penalty: float = 0.0, gate_bias: float = 0.0) -> dict:
     """Train (or, ``saved``, load the policy ``save`` holds for this run) and measure it."""
@@ -214,6 +236,8 @@ def run(variant: str, seed: int, steps: int, save: Path | None, write_source: st
               "zero": {g: loss_ratio(policy, variant, g, 0.0, write_source) for g in GAPS},
               "probe": {g: probe_accuracy(policy, variant, g, write_source) for g in GAPS},
               "write_sizes": write_sizes(policy, variant, write_source)}
+    if write_gate == "token":
+        result["gates"] = gate_by_frame(policy, variant, write_source)
     logger.info("%s", result)
     return result
 
@@ -234,6 +258,15 @@ def table(paths: list[Path]) -> str:
     for r in sorted(records, key=lambda r: (r["variant"], r["seed"], r["steps"])):
         out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | "
                    + " | ".join(f"{r['write_sizes'][t]:.2f}" for t in frames) + " |")
+    gated = [r for r in records if "gates" in r]
+    if gated:
+        gate_frames = (0, 1, 2, 3, 8, 15)
+        out += ["", "The token gate's mean weight at write frame t, site 0 / site 1 (t = 0 writes the cue):", "",
+                "| variant | seed | steps | " + " | ".join(f"t = {t}" for t in gate_frames) + " |",
+                "|---|---|---|" + "---|" * len(gate_frames)]
+        for r in sorted(gated, key=lambda r: (r["variant"], r["seed"], r["steps"])):
+            out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | "
+                       + " | ".join(" / ".join(f"{g:.3f}" for g in r["gates"][t]) for t in gate_frames) + " |")
     return "\n".join(out)
 
 
