@@ -11,7 +11,8 @@ the gaps measure only whether the memory keeps the cue.
 
 The memory: the ``fast`` flavour, writes from the policy's own K-step generation (``write_source="generated"``,
 as at deployment), and a token write gate whose bias starts at -2 (``write_gate_init``: every token starts at
-weight 0.12, so writes start sparse). The training is ``test_recall.py``'s (tiny, Adam 1e-3, warmup + cosine,
+weight 0.12; what the gate learns is one write scale per site, not a choice of frames: docs/results.md). The
+training is ``test_recall.py``'s (tiny, Adam 1e-3, warmup + cosine,
 clip 1, 1,500 steps, its seeding). Decision-frame loss / cue-blind floor over six seeds
 (``scripts/recall_probe.py``, docs/results.md "A sparse write gate"; the test runs seeds 0-2):
 
