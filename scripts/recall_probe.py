@@ -27,6 +27,8 @@ due), so "when to answer" is in the input and retention past the window measures
 (frames after it padded), so the read at the decision frame meets 0-2 distractor writes instead of always 2;
 it is evaluated as ``query`` (the decision frame last, 3-15 distractors). ``--variant query_varied_cue`` also
 draws the cue's frame per window (0 .. 2, the decision after it), evaluated as ``query`` too.
+``--variant query_varied_t8`` is ``query_varied`` on T = 8 windows (decision frames 1 .. 7): a reference
+outside the issue's "trained on T = 4", to see whether a longer horizon in training buys gap 16.
 ``--variant query_burn`` trains on ``query`` windows of 4 + T frames whose first 4 only advance the state (the
 loss's ``burn_in``: truncated back-propagation through the last T = 4): half show the cue inside the burn-in
 and the decision 4-7 frames later, half are ``query_varied`` windows after 4 blank frames; gaps 8 and 16 are
@@ -152,6 +154,8 @@ def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_sourc
     def windows_fn(batch, window, _, data):
         if variant == "query_varied":
             return varied_query_windows(batch, window, H, data)
+        if variant == "query_varied_t8":  # a reference past the T = 4: decisions 1 .. 7 frames after the cue
+            return varied_query_windows(batch, 2 * window, H, data)
         if variant == "query_varied_cue":
             return varied_cue_query_windows(batch, window, data)
         if variant == "query_burn":
@@ -272,8 +276,8 @@ def table(paths: list[Path]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--variant", choices=("plain", "query", "query_varied", "query_varied_cue", "query_burn"),
-                        default="plain")
+    parser.add_argument("--variant", choices=("plain", "query", "query_varied", "query_varied_t8", "query_varied_cue",
+                                              "query_burn"), default="plain")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--steps", type=int, default=LEARN_STEPS)
     parser.add_argument("--out", type=Path)
