@@ -246,6 +246,16 @@ def run(variant: str, seed: int, steps: int, save: Path | None, write_source: st
     return result
 
 
+def per_frame_table(title: str, records: list[dict], frames: tuple[int, ...], cell) -> list[str]:
+    """The lines of one table with a row per record and a column per write frame t: ``cell(record, t)``."""
+    lines = ["", title, "", "| variant | seed | steps | " + " | ".join(f"t = {t}" for t in frames) + " |",
+             "|---|---|---|" + "---|" * len(frames)]
+    for r in sorted(records, key=lambda r: (r["variant"], r["seed"], r["steps"])):
+        lines.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | " + " | ".join(cell(r, t) for t in frames)
+                     + " |")
+    return lines
+
+
 def table(paths: list[Path]) -> str:
     records = [json.loads(line) for path in paths for line in path.read_text().splitlines() if line.strip()]
     head = " | ".join(f"gap {g}: cue / zero / probe" for g in GAPS)
@@ -255,22 +265,13 @@ def table(paths: list[Path]) -> str:
                            for g in GAPS)
         seconds = "-" if r["seconds"] is None else f"{r['seconds']:.0f}"
         out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | {cells} | {r['guard_trips']} | {seconds} |")
-    frames = (1, 2, 3, 4, 8, 15)
-    out += ["", "‖W_{t+1} − W_t‖ / ‖W_1 − W_0‖ (the write at frame t over the cue's, mean of 128 windows):", "",
-            "| variant | seed | steps | " + " | ".join(f"t = {t}" for t in frames) + " |",
-            "|---|---|---|" + "---|" * len(frames)]
-    for r in sorted(records, key=lambda r: (r["variant"], r["seed"], r["steps"])):
-        out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | "
-                   + " | ".join(f"{r['write_sizes'][t]:.2f}" for t in frames) + " |")
+    out += per_frame_table("‖W_{t+1} − W_t‖ / ‖W_1 − W_0‖ (the write at frame t over the cue's, mean of 128 "
+                           "windows):", records, (1, 2, 3, 4, 8, 15), lambda r, t: f"{r['write_sizes'][t]:.2f}")
     gated = [r for r in records if "gates" in r]
     if gated:
-        gate_frames = (0, 1, 2, 3, 8, 15)
-        out += ["", "The token gate's mean weight at write frame t, site 0 / site 1 (t = 0 writes the cue):", "",
-                "| variant | seed | steps | " + " | ".join(f"t = {t}" for t in gate_frames) + " |",
-                "|---|---|---|" + "---|" * len(gate_frames)]
-        for r in sorted(gated, key=lambda r: (r["variant"], r["seed"], r["steps"])):
-            out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | "
-                       + " | ".join(" / ".join(f"{g:.3f}" for g in r["gates"][t]) for t in gate_frames) + " |")
+        out += per_frame_table("The token gate's mean weight at write frame t, site 0 / site 1 (t = 0 writes the "
+                               "cue):", gated, (0, 1, 2, 3, 8, 15),
+                               lambda r, t: " / ".join(f"{g:.3f}" for g in r["gates"][t]))
     return "\n".join(out)
 
 
