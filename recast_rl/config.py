@@ -77,8 +77,8 @@ class MemoryConfig:
     memory can learn which calls to write and which to pass over."""
     write_gate_init: float = 0.0
     """Initial c_j of ``write_gate="token"`` (u_j starts at 0): every token's weight starts at sigmoid(c_j),
-    1/2 for 0. Below 0 the writes start sparse and the training opens the gate where a write pays (an LSTM
-    forget-gate bias, the other way round). Only with ``write_gate="token"``."""
+    1/2 for 0; below 0 every write starts down-weighted and training may open the gate (on the recall task it
+    learned one scale per site, not which frames to write: docs/results.md). Only with ``write_gate="token"``."""
 
     def __post_init__(self) -> None:
         for name in ("width", "num_sites"):  # None: derived from the expert by PolicyConfig
