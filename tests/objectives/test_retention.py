@@ -24,7 +24,8 @@ clip 1, 1,500 steps, its seeding). Decision-frame loss / cue-blind floor over si
                             no gate:       0.408/0.013/0.016/9.339/0.011/0.023   (4 of 6)
 
 So gap 8 is asserted on every seed, and gap 16 (the issue's other target, met on four seeds of six in every
-setting tried, and on seeds 0-2 only by the luck of those seeds with bias -2) is logged, not asserted. Matched
+T = 4 setting tried, and on seeds 0-2 only by the luck of those seeds with bias -2) is logged, not asserted.
+Trained on T = 8 windows without the gate, gap 16 held on six seeds of six (docs/results.md). Matched
 Base, trained the same way, stays at the floor (so the test can fail). Run with
 ``-o log_cli=true --log-cli-level=INFO`` to see the figures.
 """
