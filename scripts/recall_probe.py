@@ -59,19 +59,18 @@ from recast_rl.objectives import SequentialFlowMatchingLoss, squared_writes
 from recast_rl.policy import RecastPolicy
 from tests.objectives.synthetic import (
     ACTION_DIM,
-    cue_blind_floor,
     cue_windows,
-    make_windows,
+    draw_cue,
+    placed_query_windows,
     query_windows,
     varied_query_windows,
 )
-from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, H, _train
+from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, H, _last_frame_ratio, _train
 
 logger = logging.getLogger("recall_probe")
 
 GAPS = (3, 4, 8, 16)
 """Frames between the cue and the decision frame; 3 is the training window's last frame."""
-FLOOR = cue_blind_floor(H * ACTION_DIM)
 PROBE_WINDOWS = 512
 PROBE_RIDGE = 1e-2  # progress_probe's default
 BURN_IN = 4
@@ -85,31 +84,13 @@ def windows_for(variant: str, batch: int, window: int, generator: torch.Generato
     return query_windows(batch, window, H, generator, scale=scale)  # query_varied*, query_burn: evaluated as query
 
 
-def draw_cue(batch: int, generator: torch.Generator) -> torch.Tensor:
-    """[B] ±1, as ``cue_windows`` draws it."""
-    return torch.randint(0, 2, (batch,), generator=generator).float() * 2 - 1
-
-
-def placed_query_windows(cue: torch.Tensor, length: int, shown: torch.Tensor, decision: torch.Tensor):
-    """``query`` windows [B, length] with the cue [B] at frame ``shown`` [B] and the marker and the cue's chunk
-    at frame ``decision`` [B] (> shown); frames after the decision padded."""
-    batch = cue.shape[0]
-    frame = torch.arange(length)[None, :]  # [1, T]
-    task_state = torch.zeros(batch, length, 2)
-    task_state[..., 0] = (frame == shown[:, None]).float() * cue[:, None]  # the cue at c
-    task_state[..., 1] = (frame == decision[:, None]).float()  # the marker at d
-    chunk = torch.zeros(batch, length, H, ACTION_DIM)
-    chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, H, ACTION_DIM)
-    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None])
-
-
 def varied_cue_query_windows(batch: int, window: int, generator: torch.Generator):
     """``query_varied`` windows whose cue frame c is drawn per window too, from 0 .. T-2, the decision frame then
     from c+1 .. T-1: the cue is written into a state that may already hold distractor writes."""
     cue = draw_cue(batch, generator)
     shown = torch.randint(0, window - 1, (batch,), generator=generator)  # [B] c
     decision = shown + 1 + (torch.rand(batch, generator=generator) * (window - 1 - shown)).long()  # [B] d
-    return placed_query_windows(cue, window, shown, decision), cue
+    return placed_query_windows(cue, window, shown, decision, H), cue
 
 
 def burned_query_windows(batch: int, window: int, generator: torch.Generator, burn_in: int = BURN_IN):
@@ -125,7 +106,7 @@ def burned_query_windows(batch: int, window: int, generator: torch.Generator, bu
     shown = torch.where(early, 0, burn_in)  # [B] c
     first = torch.where(early, burn_in, burn_in + 1)  # [B] the earliest decision frame
     decision = first + (torch.rand(batch, generator=generator) * (length - first)).long()  # [B] d
-    return placed_query_windows(cue, length, shown, decision), cue
+    return placed_query_windows(cue, length, shown, decision, H), cue
 
 
 def label(variant: str, write_source: str, write_gate: str = "none", write_penalty: float = 0.0,
@@ -168,10 +149,8 @@ def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_sourc
 @torch.no_grad()
 def loss_ratio(policy: RecastPolicy, variant: str, gap: int, scale: float, write_source: str) -> float:
     """Decision-frame loss / floor on the test's 128 held-out windows, the decision chunk ``scale`` x cue."""
-    windows, _ = windows_for(variant, 128, gap + 1, torch.Generator().manual_seed(12345), scale=scale)
-    loss = SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
-                                      generator=torch.Generator().manual_seed(99))
-    return float(loss(windows)["loss_last_frame"]) / FLOOR
+    windows_fn = cue_windows if variant == "plain" else query_windows  # every query variant: evaluated as query
+    return _last_frame_ratio(policy, gap, windows_fn=windows_fn, write_source=write_source, scale=scale)
 
 
 @torch.no_grad()

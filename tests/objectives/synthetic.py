@@ -43,6 +43,11 @@ def random_windows(batch: int, window: int, horizon: int, generator: torch.Gener
     return make_windows(task_state, chunk)
 
 
+def draw_cue(batch: int, generator: torch.Generator) -> torch.Tensor:
+    """The recall cue, ±1 with equal odds: [B]."""
+    return torch.randint(0, 2, (batch,), generator=generator).float() * 2 - 1
+
+
 def cue_windows(batch: int, window: int, horizon: int, generator: torch.Generator, *, scale: float = 1.0,
                 every_frame: bool = False) -> tuple[TensorDict, torch.Tensor]:
     """Recall data: task_state = ±1 cue at frame 0 and 0 afterwards.
@@ -51,7 +56,7 @@ def cue_windows(batch: int, window: int, horizon: int, generator: torch.Generato
     ``every_frame=True``: every frame after frame 0 has chunk ``scale * cue`` (frame 0's is 0).
     Returns the windows and the cue [B].
     """
-    cue = torch.randint(0, 2, (batch,), generator=generator).float() * 2 - 1  # [B] ±1
+    cue = draw_cue(batch, generator)
     task_state = torch.zeros(batch, window, TASK_STATE_DIM)
     task_state[:, 0, 0] = cue
     chunk = torch.zeros(batch, window, horizon, ACTION_DIM)
@@ -73,19 +78,28 @@ def query_windows(batch: int, window: int, horizon: int, generator: torch.Genera
     return make_windows(task_state, windows.get(keys.ACTION_CHUNK)), cue
 
 
+def placed_query_windows(cue: torch.Tensor, window: int, shown: torch.Tensor, decision: torch.Tensor,
+                         horizon: int) -> TensorDict:
+    """Query-marked windows [B, T]: the cue [B] in the task state at frame ``shown`` [B], the marker and the cue's
+    chunk at frame ``decision`` [B] (> shown), frames after the decision padded (the window mask False)."""
+    batch = cue.shape[0]
+    frame = torch.arange(window)[None, :]  # [1, T]
+    task_state = torch.zeros(batch, window, 2)
+    task_state[..., 0] = torch.where(frame == shown[:, None], cue[:, None], 0.0)  # the cue at its frame
+    task_state[..., 1] = (frame == decision[:, None]).float()  # the marker at the decision frame
+    chunk = torch.zeros(batch, window, horizon, ACTION_DIM)
+    chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, horizon, ACTION_DIM)
+    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None])
+
+
 def varied_query_windows(batch: int, window: int, horizon: int,
                          generator: torch.Generator) -> tuple[TensorDict, torch.Tensor]:
     """``query_windows`` whose decision frame d is drawn per window from 1 .. T-1: the marker and the cue's chunk
     at d, frames after d padded (the window mask False). So the read at the decision frame meets 0 .. T-2
     distractor writes instead of always T-2."""
-    windows, cue = query_windows(batch, window, horizon, generator)
+    cue = draw_cue(batch, generator)
     decision = torch.randint(1, window, (batch,), generator=generator)  # [B]
-    frame = torch.arange(window)[None, :]  # [1, T]
-    task_state = windows.get(keys.TASK_STATE).clone()
-    chunk = torch.zeros_like(windows.get(keys.ACTION_CHUNK))
-    task_state[..., 1] = (frame == decision[:, None]).float()  # [B, T]: the marker
-    chunk[frame == decision[:, None]] = cue[:, None, None].expand(batch, horizon, ACTION_DIM)
-    return make_windows(task_state, chunk, window_mask=frame <= decision[:, None]), cue
+    return placed_query_windows(cue, window, torch.zeros_like(decision), decision, horizon), cue
 
 
 def cue_blind_floor(num_entries: int, samples: int = 400_000) -> float:

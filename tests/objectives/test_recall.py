@@ -109,10 +109,14 @@ def _train(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimize
 
 
 @torch.no_grad()
-def _last_frame_ratio(policy: RecastPolicy, gap: int = WINDOW - 1) -> float:
-    """Last-frame loss / floor on 128 held-out windows whose decision frame lies ``gap`` frames after the cue."""
-    windows, _ = cue_windows(128, gap + 1, H, torch.Generator().manual_seed(12345))
-    loss = SequentialFlowMatchingLoss(policy, replicas=4, generator=torch.Generator().manual_seed(99))
+def _last_frame_ratio(policy: RecastPolicy, gap: int = WINDOW - 1, *, windows_fn=cue_windows,
+                      write_source: str = "noised", scale: float = 1.0) -> float:
+    """Last-frame loss / floor on 128 held-out windows whose decision frame lies ``gap`` frames after the cue
+    (``windows_fn``'s data, the decision chunk ``scale`` x the cue; ``test_retention.py`` and
+    ``scripts/recall_probe.py`` pass the query-marked task and generated writes)."""
+    windows, _ = windows_fn(128, gap + 1, H, torch.Generator().manual_seed(12345), scale=scale)
+    loss = SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
+                                      generator=torch.Generator().manual_seed(99))
     return float(loss(windows)["loss_last_frame"]) / FLOOR
 
 

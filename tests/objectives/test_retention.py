@@ -35,10 +35,9 @@ import logging
 import pytest
 import torch
 
-from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy
 from tests.objectives.synthetic import ACTION_DIM, query_windows, varied_query_windows
-from tests.objectives.test_recall import FLAVOUR, FLOOR, LEARN_STEPS, H, _train
+from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, _last_frame_ratio, _train
 
 logger = logging.getLogger(__name__)
 
@@ -66,13 +65,10 @@ def _trained(memory: str, seed: int) -> RecastPolicy:
     return policy
 
 
-@torch.no_grad()
 def _decision_ratio(policy: RecastPolicy, gap: int) -> float:
-    """Decision-frame loss / floor on 128 held-out windows whose decision frame lies ``gap`` frames after the cue."""
-    windows, _ = query_windows(128, gap + 1, H, torch.Generator().manual_seed(12345))
-    loss = SequentialFlowMatchingLoss(policy, replicas=4, write_source=WRITE_SOURCE,
-                                      generator=torch.Generator().manual_seed(99))
-    return float(loss(windows)["loss_last_frame"]) / FLOOR
+    """Decision-frame loss / floor on ``test_recall.py``'s 128 held-out windows, query-marked, decision ``gap``
+    frames after the cue."""
+    return _last_frame_ratio(policy, gap, windows_fn=query_windows, write_source=WRITE_SOURCE)
 
 
 @pytest.mark.slow
