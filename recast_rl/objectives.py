@@ -76,11 +76,14 @@ class FrameStep:
 
 def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, write_source: str = "noised",
            burn_in: int = 0, generator: torch.Generator | None = None,
-           compile_generation: bool = False, compile_step: bool = False) -> list[FrameStep]:
+           compile_generation: bool = False, compile_step: bool = False, write_repeats: int = 1) -> list[FrameStep]:
     """Run Algorithm 1's forward pass over ``windows`` [B, T]; one ``FrameStep`` per position.
 
     Draw order per position (so a seeded ``generator`` reproduces a call): τ [R, B], ε [R, B, H, d_a],
-    then the generation noise [B, H, d_a] (generated write source, all positions but the last).
+    then the generation noise [B, H, d_a] (generated write source, all positions but the last), then, with
+    ``write_repeats`` > 1, the position's repeat count r (all positions but the last). Each write is then
+    applied r times, r drawn per position from 1 .. ``write_repeats`` for the whole batch (the module
+    docstring); ``write_repeats=1`` draws nothing and writes once, as at deployment.
     ``compile_generation`` runs that generation through ``torch.compile`` (``compiled_euler_chunk``);
     ``compile_step`` runs each position's expert forward and memory step through it (``compiled_position``),
     the guard and the checks staying eager.
@@ -127,12 +130,23 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                 else:
                     write_tau = tau
                 next_fields = step(memory, fields, write_features, write_tau)  # C = R or K
+                for _ in range(_draw_repeats(write_repeats, device, generator) - 1):  # the same write again
+                    repeated = state_fields(memory.guard(next_fields, state.batch_size, state.device))
+                    next_fields = step(memory, dense_fields(repeated) if compile_step else repeated,
+                                       write_features, write_tau)
                 next_state = memory.guard(next_fields, state.batch_size, state.device)
         steps.append(FrameStep(state=state, noise=noise, tau=tau, actions_tau=actions_tau,
                                target=flow.velocity_target(clean, noise), velocity=v,
                                generation_noise=generation_noise))
         state = next_state
     return steps
+
+
+def _draw_repeats(most: int, device: torch.device, generator: torch.Generator | None) -> int:
+    """r from 1 .. ``most`` (uniform; no draw when ``most`` is 1): how many times a position's write is applied."""
+    if most == 1:
+        return 1
+    return int(torch.randint(1, most + 1, (), device=device, generator=generator))
 
 
 class SequentialFlowMatchingLoss(LossModule):
@@ -157,12 +171,18 @@ class SequentialFlowMatchingLoss(LossModule):
             on a CPU core, then a step is faster, docs/results.md "Compiling the training step").
         write_penalty: λ of the write penalty (module docstring); 0 (the default) adds nothing. When
             positive, the output also holds ``loss_write_penalty`` (detached, before the λ).
+        write_repeats: the most times a position's write is applied in training (module docstring); 1 (the
+            default) writes once, as at deployment. For the training loss only: a validation loss that
+            should measure the deployed policy keeps 1.
     """
 
     def __init__(self, policy: RecastPolicy, *, replicas: int = 4, write_source: str = "noised",
                  burn_in: int = 0, generator: torch.Generator | None = None, compile_generation: bool = False,
-                 compile_step: bool = False, write_penalty: float = 0.0) -> None:
+                 compile_step: bool = False, write_penalty: float = 0.0, write_repeats: int = 1) -> None:
         super().__init__()
+        require(is_positive_int(write_repeats), "write_repeats", write_repeats,
+                "a positive integer (the most times a write is applied; 1: once, as at deployment)")
+        self.write_repeats = write_repeats
         require(is_positive_int(replicas), "replicas", replicas, "a positive integer")
         require(write_source in WRITE_SOURCES, "write_source", write_source, f"one of {WRITE_SOURCES}")
         require(isinstance(burn_in, int) and not isinstance(burn_in, bool) and burn_in >= 0, "burn_in", burn_in,
@@ -193,7 +213,7 @@ class SequentialFlowMatchingLoss(LossModule):
         """The per-frame predictions ``forward`` reduces (for inspection and tests)."""
         return unroll(self.policy, windows, replicas=self.replicas, write_source=self.write_source,
                       burn_in=self.burn_in, generator=self.generator, compile_generation=self.compile_generation,
-                      compile_step=self.compile_step)
+                      compile_step=self.compile_step, write_repeats=self.write_repeats)
 
     def forward(self, windows: TensorDictBase) -> TensorDict:
         steps = self.unroll(windows)

@@ -185,6 +185,7 @@ class RecipeSpec:
     replicas: int  # noise draws per window in the flow-matching loss
     write_source: str  # what the memory writes: "noised" or "generated" actions
     burn_in: int  # leading calls of a window written to memory but not in the loss
+    write_repeats: int  # the training loss applies each write 1 .. this many times (1: once, as deployed)
 
     @classmethod
     def from_config(cls, cfg: DictConfig, *, chunk_size: int) -> RecipeSpec:
@@ -193,7 +194,7 @@ class RecipeSpec:
         return cls(window=recipe.window, batch_size=cfg.batch_size,
                    stride=recipe.stride if recipe.stride is not None else chunk_size, anchor=recipe.anchor,
                    strict_length=recipe.strict_length, replicas=recipe.replicas, write_source=recipe.write_source,
-                   burn_in=recipe.burn_in)
+                   burn_in=recipe.burn_in, write_repeats=recipe.write_repeats)
 
     def windows(self, store: DemoStore, policy: RecastPolicy, episodes: torch.Tensor, generator: torch.Generator,
                 *, window: int | None = None, balance_by: dict[int, str] | None = None) -> TensorDictReplayBuffer:
@@ -203,12 +204,14 @@ class RecipeSpec:
                            strict_length=self.strict_length, episodes=episodes, generator=generator,
                            balance_by=balance_by)
 
-    def loss(self, policy: torch.nn.Module, generator: torch.Generator, *,
+    def loss(self, policy: torch.nn.Module, generator: torch.Generator, *, training: bool = False,
              compile_step: bool = False) -> SequentialFlowMatchingLoss:
-        """The sequential flow-matching loss of ``policy``, drawing its noise with ``generator``
-        (``compile_step``: through ``torch.compile``, for the training loss only)."""
+        """The sequential flow-matching loss of ``policy``, drawing its noise with ``generator``. ``training``:
+        the optimised loss, with the recipe's ``write_repeats`` (validation measures one write per call, as
+        deployed); ``compile_step``: through ``torch.compile``, for the training loss only."""
         return SequentialFlowMatchingLoss(policy, replicas=self.replicas, write_source=self.write_source,
-                                          burn_in=self.burn_in, generator=generator, compile_step=compile_step)
+                                          burn_in=self.burn_in, generator=generator, compile_step=compile_step,
+                                          write_repeats=self.write_repeats if training else 1)
 
 
 class Validator:
@@ -444,7 +447,7 @@ def main(cfg: DictConfig) -> None:
                                   balance_by=demos.balance_by)
                   for t in window_schedule.windows}  # one window buffer per T of the curriculum
     freeze_what_the_loss_leaves(spec, demos, policy, cfg.seed, info.device)
-    loss_module = spec.loss(policy, generators["noise"], compile_step=cfg.compile_step)
+    loss_module = spec.loss(policy, generators["noise"], training=True, compile_step=cfg.compile_step)
     optimizer, scheduler = make_optimisation(cfg, policy)
     validate = (Validator(cfg, spec, demos.store, ema.module, demos.val_episodes, info.device, demos.balance_by)
                 if demos.val_episodes.numel() else None)

@@ -29,6 +29,10 @@ it is evaluated as ``query`` (the decision frame last, 3-15 distractors). ``--va
 draws the cue's frame per window (0 .. 2, the decision after it), evaluated as ``query`` too.
 ``--variant query_varied_t8`` is ``query_varied`` on T = 8 windows (decision frames 1 .. 7): a reference
 outside the issue's "trained on T = 4", to see whether a longer horizon in training buys gap 16.
+``--variant query_varied_rep`` is ``query_varied`` whose training repeats each distractor frame's write (frames
+t >= 1) r times, r drawn per frame from 1 .. ``WRITE_REPEATS`` (the same write features, each repeat a full
+write step from the state the last one left): T = 4 windows whose reads meet up to 2 x 4 = 8 distractor writes,
+as T = 8 windows' do, at T = 4's generation cost. Evaluated as ``query`` (one write per frame).
 ``--variant query_burn`` trains on ``query`` windows of 4 + T frames whose first 4 only advance the state (the
 loss's ``burn_in``: truncated back-propagation through the last T = 4): half show the cue inside the burn-in
 and the decision 4-7 frames later, half are ``query_varied`` windows after 4 blank frames; gaps 8 and 16 are
@@ -44,6 +48,7 @@ One thread, about 2-4 minutes of one core per seed (noised writes; generated: 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import sys
@@ -51,6 +56,8 @@ import time
 from pathlib import Path
 
 import torch
+
+import recast_rl.objectives as objectives
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the recall setting
 from recast_rl.evaluation.probe import ridge_predict
@@ -74,6 +81,8 @@ GAPS = (3, 4, 8, 16)
 PROBE_WINDOWS = 512
 PROBE_RIDGE = 1e-2  # progress_probe's default
 BURN_IN = 4
+WRITE_REPEATS = 4
+"""``query_varied_rep``'s most write steps per distractor frame in training."""
 """``query_burn``'s frames before the trained T = 4: its training gaps are 1 .. 7, so gaps 8 and 16 stay unseen."""
 
 
@@ -109,14 +118,43 @@ def burned_query_windows(batch: int, window: int, generator: torch.Generator, bu
     return placed_query_windows(cue, length, shown, decision, H), cue
 
 
+@contextlib.contextmanager
+def repeated_distractor_writes(most: int, generator: torch.Generator):
+    """Inside: every unroll (``SequentialFlowMatchingLoss``) writes each frame t >= 1 r times, r drawn per frame
+    from 1 .. ``most`` (the frame's write features each time; the guard after each); frame 0, the cue, once."""
+    unroll, memory_step = objectives.unroll, objectives.memory_step
+    frame = [0]
+
+    def counted_unroll(*args, **kwargs):
+        frame[0] = 0
+        return unroll(*args, **kwargs)
+
+    def repeated_step(memory, fields, write_features, write_tau):
+        repeats = 1 if frame[0] == 0 else int(torch.randint(1, most + 1, (), generator=generator))
+        frame[0] += 1
+        for i in range(repeats):
+            if i:  # the guard the unroll runs after the last one
+                batch = fields[0].shape[0]
+                fields = objectives.state_fields(memory.guard(fields, torch.Size([batch]), fields[0].device))
+            fields = memory_step(memory, fields, write_features, write_tau)
+        return fields
+
+    objectives.unroll, objectives.memory_step = counted_unroll, repeated_step
+    try:
+        yield
+    finally:
+        objectives.unroll, objectives.memory_step = unroll, memory_step
+
+
 def label(variant: str, write_source: str, write_gate: str = "none", write_penalty: float = 0.0,
-          gate_bias: float = 0.0) -> str:
+          gate_bias: float = 0.0, write_repeats: int = 1) -> str:
     """The records' variant name: ``plain`` / ``query``, ``+generated`` when the generation writes W,
     ``+gate`` with the per-token write gate (``_bias<c>`` when its bias starts at c), ``+penalty<λ>`` with
     the objective's write penalty."""
     name = variant if write_source == "noised" else f"{variant}+{write_source}"
     name += "" if write_gate == "none" else f"+gate_{write_gate}" + ("" if gate_bias == 0 else f"_bias{gate_bias:g}")
-    return name + ("" if write_penalty == 0 else f"+penalty{write_penalty:g}")
+    name += "" if write_penalty == 0 else f"+penalty{write_penalty:g}"
+    return name + ("" if write_repeats == 1 else f"+repeats{write_repeats}")
 
 
 def build(variant: str, memory: str, seed: int, write_gate: str = "none", gate_bias: float = 0.0) -> RecastPolicy:
@@ -130,20 +168,25 @@ def build(variant: str, memory: str, seed: int, write_gate: str = "none", gate_b
 
 
 def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_source: str,
-          write_penalty: float = 0.0) -> None:
+          write_penalty: float = 0.0, write_repeats: int = 1) -> None:
     """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
     def windows_fn(batch, window, _, data):
         if variant == "query_varied":
             return varied_query_windows(batch, window, H, data)
         if variant == "query_varied_t8":  # a reference past the issue's T = 4: decisions 1 .. 7 frames after the cue
             return varied_query_windows(batch, 2 * window, H, data)
+        if variant == "query_varied_rep":
+            return varied_query_windows(batch, window, H, data)
         if variant == "query_varied_cue":
             return varied_cue_query_windows(batch, window, data)
         if variant == "query_burn":
             return burned_query_windows(batch, window, data)
         return windows_for(variant, batch, window, data)
-    _train(policy, seed, steps, windows_fn=windows_fn, write_source=write_source, write_penalty=write_penalty,
-           burn_in=BURN_IN if variant == "query_burn" else 0)
+    repeats = (repeated_distractor_writes(WRITE_REPEATS, torch.Generator().manual_seed(seed + 31))
+               if variant == "query_varied_rep" else contextlib.nullcontext())
+    with repeats:
+        _train(policy, seed, steps, windows_fn=windows_fn, write_source=write_source, write_penalty=write_penalty,
+               burn_in=BURN_IN if variant == "query_burn" else 0, write_repeats=write_repeats)
 
 
 @torch.no_grad()
@@ -198,17 +241,17 @@ def gate_by_frame(policy: RecastPolicy, variant: str, write_source: str, frames:
 
 
 def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str, saved: bool = False,
-        write_gate: str = "none", write_penalty: float = 0.0, gate_bias: float = 0.0) -> dict:
+        write_gate: str = "none", write_penalty: float = 0.0, gate_bias: float = 0.0, write_repeats: int = 1) -> dict:
     """Train (or, ``saved``, load the policy ``save`` holds for this run) and measure it."""
     start = time.time()
     policy = build(variant, "shared", seed, write_gate, gate_bias)
-    name = label(variant, write_source, write_gate, write_penalty, gate_bias)
+    name = label(variant, write_source, write_gate, write_penalty, gate_bias, write_repeats)
     path = None if save is None else save / f"{name}_seed{seed}_{steps}.pt"
     if saved:
         policy.load_state_dict(torch.load(path))
         seconds = None
     else:
-        train(policy, variant, seed, steps, write_source, write_penalty)
+        train(policy, variant, seed, steps, write_source, write_penalty, write_repeats)
         seconds = round(time.time() - start, 1)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -257,7 +300,7 @@ def table(paths: list[Path]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--variant", choices=("plain", "query", "query_varied", "query_varied_t8", "query_varied_cue",
-                                              "query_burn"), default="plain")
+                                              "query_varied_rep", "query_burn"), default="plain")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--steps", type=int, default=LEARN_STEPS)
     parser.add_argument("--out", type=Path)
@@ -270,6 +313,9 @@ def main() -> None:
                              "0: weights start at 1/2; records: gate_token_bias<c>)")
     parser.add_argument("--write-penalty", type=float, default=0.0,
                         help="SequentialFlowMatchingLoss(write_penalty=): λ of the price on every write in training")
+    parser.add_argument("--write-repeats", type=int, default=1,
+                        help="SequentialFlowMatchingLoss(write_repeats=): each training write applied 1 .. N times "
+                             "(records: +repeats<N>)")
     parser.add_argument("--save", type=Path, help="write each trained policy's state_dict here")
     parser.add_argument("--evaluate-saved", action="store_true",
                         help="measure the policies --save holds instead of training (no training time; guard "
@@ -287,11 +333,12 @@ def main() -> None:
     if args.out and args.out.exists():
         done = {(r["variant"], r["seed"], r["steps"]) for r in map(json.loads, args.out.read_text().splitlines()) if r}
     for seed in map(int, args.seeds.split(",")):
-        name = label(args.variant, args.write_source, args.write_gate, args.write_penalty, args.write_gate_init)
+        name = label(args.variant, args.write_source, args.write_gate, args.write_penalty, args.write_gate_init,
+                     args.write_repeats)
         if (name, seed, args.steps) in done:
             continue
         result = run(args.variant, seed, args.steps, args.save, args.write_source, args.evaluate_saved,
-                     args.write_gate, args.write_penalty, args.write_gate_init)
+                     args.write_gate, args.write_penalty, args.write_gate_init, args.write_repeats)
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with args.out.open("a") as f:

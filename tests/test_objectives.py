@@ -6,7 +6,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from recast_rl import keys
-from recast_rl.model.action_expert import sample_chunk
+from recast_rl.model.action_expert import euler_chunk, sample_chunk
 from recast_rl.model.memory import SharedMemory
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy
@@ -341,3 +341,48 @@ def test_write_penalty_is_zero_without_a_memory_and_refused_unless_finite_and_no
     for bad in (-0.1, float("nan"), float("inf"), True, "1"):
         with pytest.raises(ValueError, match=f"write_penalty={bad!r}"):
             SequentialFlowMatchingLoss(policy, write_penalty=bad)
+
+
+@pytest.mark.parametrize("write_source", ["noised", "generated"])
+def test_write_repeats_apply_each_position_write_r_times(write_source, monkeypatch):
+    """W_{t+1} = the update applied r_t times to W_t with the position's own write features, r_t the drawn count."""
+    import recast_rl.objectives as objectives
+
+    drawn = []
+
+    def recorded(most, device, generator):
+        drawn.append(objectives_draw(most, device, generator))
+        return drawn[-1]
+
+    objectives_draw = objectives._draw_repeats
+    monkeypatch.setattr(objectives, "_draw_repeats", recorded)
+    policy, windows = _policy(), _windows(batch=2, window=4)
+    steps = _loss(policy, replicas=2, write_source=write_source, write_repeats=3).unroll(windows)
+    assert len(drawn) == 3 and all(1 <= r <= 3 for r in drawn) and max(drawn) > 1  # 1, 3, 1 (noised); 3, 1, 3
+    state = policy.memory.initial_state(2)
+    for t, step in enumerate(steps):
+        frame = windows[:, t]
+        for name in keys.FAST_STATE_FIELDS:
+            torch.testing.assert_close(step.state[name], state[name], rtol=1e-5, atol=1e-6)
+        if t == len(steps) - 1:
+            break
+        if write_source == "generated":
+            _, z, write_tau = euler_chunk(policy.expert, policy.memory, policy.encode(frame), step.generation_noise,
+                                          state, policy.config.num_flow_steps)
+        else:
+            _, z = policy.velocity(frame, step.actions_tau, step.tau, state)
+            write_tau = step.tau
+        for _ in range(drawn[t]):
+            state = policy.memory.update(state, z, write_tau)
+
+
+def test_write_repeats_of_one_is_the_plain_unroll_and_bad_values_are_refused():
+    policy, windows = _policy(), _windows(batch=2, window=3)
+    plain, once = _loss(policy), _loss(policy, write_repeats=1)
+    torch.testing.assert_close(once(windows)["loss_flow"], plain(windows)["loss_flow"], rtol=0, atol=0)
+    assert torch.equal(once.generator.get_state(), plain.generator.get_state())  # no extra draw
+    repeated = _loss(policy, write_repeats=4)
+    assert float(repeated(windows)["loss_flow"].detach()) != float(plain(windows)["loss_flow"].detach())
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match=f"write_repeats={bad!r}"):
+            SequentialFlowMatchingLoss(policy, write_repeats=bad)

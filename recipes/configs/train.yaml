@@ -22,7 +22,7 @@ memory_flavour: paper  # paper: the paper's memory equations | fast: the CPU fla
 policy_overrides: {}   # extra preset fields, e.g. +policy_overrides.num_blocks=2 on the command line
 encoder_overrides: {}  # SmallEncoderConfig fields, e.g. +encoder_overrides.state_token=joint (docs/backbone.md)
 
-# window, stride, anchor, strict_length, replicas, write_source, burn_in: set by the recipe group
+# window, stride, anchor, strict_length, replicas, write_source, burn_in, write_repeats: set by the recipe group
 window_schedule: null  # window-length curriculum [[first_step, T], ...], e.g. [[0,2],[300,4]]; null: the recipe's T
 memory_schedule:
   inner_lr_warmup_steps: 0    # ramp the memory's step size eta from start x eta to eta over these steps; 0: off

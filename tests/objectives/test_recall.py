@@ -84,16 +84,16 @@ def _policy(memory: str, seed: int) -> RecastPolicy:
 
 
 def _train(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimizer=None, windows_fn=cue_windows,
-           write_source: str = "noised", write_penalty: float = 0.0, burn_in: int = 0):
+           write_source: str = "noised", write_penalty: float = 0.0, burn_in: int = 0, write_repeats: int = 1):
     """Adam with train.py's schedule: 50 warmup steps, cosine to 0.1 x LR at LEARN_STEPS, then 0.1 x LR.
 
     ``windows_fn(batch, window, horizon, generator) -> (windows, cue)`` draws each step's data (the hard recall
     task; ``scripts/recall_probe.py`` passes a variant of it, and may write from the generation, price the
-    writes or advance the state through ``burn_in`` leading frames without a graph)."""
+    writes, advance the state through ``burn_in`` leading frames without a graph or repeat the writes)."""
     data = torch.Generator().manual_seed(seed * 7919 + start)
     loss = SequentialFlowMatchingLoss(policy, replicas=REPLICAS, write_source=write_source,
                                       generator=torch.Generator().manual_seed(seed + start),
-                                      write_penalty=write_penalty, burn_in=burn_in)
+                                      write_penalty=write_penalty, burn_in=burn_in, write_repeats=write_repeats)
     if optimizer is None:
         adam = torch.optim.Adam(policy.parameters(), lr=LR)
         optimizer = (adam, make_scheduler(adam, warmup_steps=50, total_steps=LEARN_STEPS))

@@ -78,7 +78,7 @@ def test_smoke_run_writes_a_loadable_checkpoint(button_store, tmp_path):
     assert meta["extra"]["store"]["metadata_sha256"] == digest
     assert meta["train_config"]["recipe"] == {"name": "paper", "window": 4, "stride": 1, "anchor": "random",
                                               "strict_length": True, "replicas": 4, "write_source": "noised",
-                                              "burn_in": 0}
+                                              "burn_in": 0, "write_repeats": 1}
     # one loss per step logged; validation at steps 2 and 4; the PNG exists
     assert {s: len(v) for s, v in _losses(out).items()} == {1: 1, 2: 1, 3: 1, 4: 1}
     history = LossHistory.load(out)
@@ -165,7 +165,7 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
     paper = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "batch_size=3"]),
                                          chunk_size=8)
     assert paper == train.RecipeSpec(window=4, batch_size=3, stride=1, anchor="random", strict_length=True,
-                                     replicas=4, write_source="noised", burn_in=0)
+                                     replicas=4, write_source="noised", burn_in=0, write_repeats=1)
     memory = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "recipe=memory"]),
                                           chunk_size=8)
     assert (memory.window, memory.batch_size, memory.stride, memory.anchor, memory.strict_length) == (
@@ -185,6 +185,10 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
     policy = RecastPolicy.from_preset("tiny", "none", action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM)
     loss = memory.loss(policy, generator)
     assert (loss.replicas, loss.write_source, loss.burn_in, loss.generator) == (2, "generated", 0, generator)
+    repeated = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "recipe.write_repeats=4"]),
+                                            chunk_size=8)
+    assert repeated.loss(policy, generator, training=True).write_repeats == 4  # the optimised loss only:
+    assert repeated.loss(policy, generator).write_repeats == 1  # validation measures one write per call
 
 
 def test_rng_capture_restores_every_generator():

@@ -8,3 +8,4 @@ strict_length: false   # short episodes give one padded window (masked positions
 replicas: 2
 write_source: generated
 burn_in: 0
+write_repeats: 1       # training writes applied 1 .. N times (drawn per call); 1: once, as at deployment
