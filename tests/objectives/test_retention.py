@@ -1,34 +1,31 @@
-"""Retention past the training window (slow): trained on T = 4, the memory still recalls the cue 8 frames after
-it.
+"""Retention past the training window (slow): trained on T = 4, the memory still recalls the cue 8 and 16 frames
+after it.
 
 The task is the hard recall task with a query marker (``tests/objectives/synthetic.py``): frame 0 shows a ±1 cue,
 later frames hide it, one more task-state channel marks the decision frame (as the button tasks' observation
 marks when a press is due), and only the decision frame's chunk depends on the cue. Training draws the decision
-frame per T = 4 window from 1 .. 3 (``varied_query_windows``: the read there meets 0-2 distractor writes, never
-more); evaluation puts it 8 and 16 frames after the cue (7 and 15 distractor writes). Where the plain task
-(``test_recall.py``) leaves what to answer past the window undefined, here "when to answer" is in the input, so
-the gaps measure only whether the memory keeps the cue.
+frame per T = 4 window from 1 .. 3 (``varied_query_windows``); evaluation puts it 8 and 16 frames after the cue
+(7 and 15 distractor writes). Where the plain task (``test_recall.py``) leaves what to answer past the window
+undefined, here "when to answer" is in the input, so the gaps measure only whether the memory keeps the cue.
 
 The memory: the ``fast`` flavour, writes from the policy's own K-step generation (``write_source="generated"``,
-as at deployment), and a token write gate whose bias starts at -2 (``write_gate_init``: every token starts at
-weight 0.12; what the gate learns is one write scale per site, not a choice of frames: docs/results.md). The
-training is ``test_recall.py``'s (tiny, Adam 1e-3, warmup + cosine,
-clip 1, 1,500 steps, its seeding). Decision-frame loss / cue-blind floor over six seeds
-(``scripts/recall_probe.py``, docs/results.md "A sparse write gate"; the test runs seeds 0-2):
+as at deployment), and in training every write applied 1 .. 4 times (``write_repeats=4``, drawn per position:
+the reads of a T = 4 window meet states of up to 12 writes; evaluation writes once per frame). The training is
+otherwise ``test_recall.py``'s (tiny, Adam 1e-3, warmup + cosine, clip 1, 1,500 steps, its seeding).
+Decision-frame loss / cue-blind floor over six seeds (``scripts/recall_probe.py``, docs/results.md "Repeated
+writes in training"; the test runs seeds 0-2):
 
-    gap 8, seeds 0-5        gate, bias -2: 0.021/0.012/0.013/0.024/0.053/0.022   (6 of 6 <= 0.1)
-                            gate, bias 0:  0.024/0.012/0.015/0.080/0.015/0.013   (6 of 6)
-                            no gate:       0.044/0.012/0.014/3.097/0.014/0.015   (5 of 6)
-    gap 16, seeds 0-5       gate, bias -2: 0.065/0.015/0.027/0.238/2.892/0.075   (4 of 6)
-                            gate, bias 0:  0.127/0.029/0.029/2.509/0.012/0.025   (4 of 6)
-                            no gate:       0.408/0.013/0.016/9.339/0.011/0.023   (4 of 6)
+    gap 8, seeds 0-5     write_repeats 4:           0.009/0.012/0.009/0.023/0.014/0.012   (6 of 6 <= 0.1)
+                         once, token gate bias -2:  0.021/0.012/0.013/0.024/0.053/0.022   (6 of 6)
+                         once:                      0.044/0.012/0.014/3.097/0.014/0.015   (5 of 6)
+    gap 16, seeds 0-5    write_repeats 4:           0.008/0.015/0.010/0.019/0.013/0.009   (6 of 6)
+                         once, token gate bias -2:  0.065/0.015/0.027/0.238/2.892/0.075   (4 of 6)
+                         once:                      0.408/0.013/0.016/9.339/0.011/0.023   (4 of 6)
 
-So gap 8 is asserted on every seed, and gap 16 (the issue's other target, met on four seeds of six in every
-T = 4 setting tried, and on seeds 0-2 only by the luck of those seeds with bias -2) is logged, not asserted.
-Trained on T = 8 windows without the gate, gap 16 held on six seeds of six (docs/results.md). Matched
-Base, trained the same way, stays at the floor (so the test can fail). Run with
-``-o log_cli=true --log-cli-level=INFO`` to see the figures.
+So both gaps are asserted on every seed. Matched Base, trained the same way, stays at the floor (so the test can
+fail). Run with ``-o log_cli=true --log-cli-level=INFO`` to see the figures.
 """
+
 
 import logging
 
@@ -42,16 +39,14 @@ from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, _last_frame_ratio
 logger = logging.getLogger(__name__)
 
 GAPS = (8, 16)  # frames between the cue and the decision frame; training's longest is 3
-ASSERTED_GAP = 8
 WRITE_SOURCE = "generated"
-GATE = {"write_gate": "token", "write_gate_init": -2.0}
+WRITE_REPEATS = 4
 
 
 def _policy(memory: str, seed: int) -> RecastPolicy:
     torch.manual_seed(seed)
-    gate = GATE if memory != "none" else {}
     return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=2, memory_flavour=FLAVOUR,
-                                    on_divergence="reset", **gate)
+                                    on_divergence="reset")
 
 
 def _trained(memory: str, seed: int) -> RecastPolicy:
@@ -59,7 +54,8 @@ def _trained(memory: str, seed: int) -> RecastPolicy:
     torch.set_num_threads(1)  # tiny ops: a second thread only adds contention on a shared machine
     try:
         policy = _policy(memory, seed)
-        _train(policy, seed, LEARN_STEPS, windows_fn=varied_query_windows, write_source=WRITE_SOURCE)
+        _train(policy, seed, LEARN_STEPS, windows_fn=varied_query_windows, write_source=WRITE_SOURCE,
+               write_repeats=WRITE_REPEATS)
     finally:
         torch.set_num_threads(threads)
     return policy
@@ -73,14 +69,14 @@ def _decision_ratio(policy: RecastPolicy, gap: int) -> float:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_recall_is_retained_8_frames_after_the_cue(seed, record_property):
+def test_recall_is_retained_8_and_16_frames_after_the_cue(seed, record_property):
     policy = _trained("shared", seed)
-    ratios = {gap: _decision_ratio(policy, gap) for gap in GAPS}  # gap 16 logged only (module docstring)
+    ratios = {gap: _decision_ratio(policy, gap) for gap in GAPS}
     logger.info("seed %d, decision-frame loss / floor by gap: %s, %d guard trips", seed,
                 {g: round(r, 4) for g, r in ratios.items()}, policy.memory.num_guard_resets)
     record_property(f"retention_seed{seed}", ratios)
     assert policy.memory.num_guard_resets == 0
-    assert ratios[ASSERTED_GAP] <= 0.1, ratios
+    assert all(ratio <= 0.1 for ratio in ratios.values()), ratios
 
 
 @pytest.mark.slow
