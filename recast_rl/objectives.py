@@ -28,6 +28,13 @@ trained positions' writes, averaged over the windows) to ``loss_flow``: a price 
 frames whose write no later loss needs write nothing. On the recall task it shrank every write alike and did
 not buy retention past the window (docs/results.md, "A price on writes").
 
+``write_repeats`` N > 1 (off by default, 1; not in the paper; for the training loss only) applies each position's
+write r times, W_{t+1} = U^r(W_t) with U the guarded update from the position's own write features and r drawn per
+position from 1 .. N (for the whole batch, with ``generator``); every repeat keeps its graph. A T-frame window's
+reads then meet states of up to N·(T − 1) writes, as a longer window's would. A memory without a state draws
+nothing. On the query-marked recall task it bought retention 16 frames past T = 4 on every seed, and on the
+button tasks it cost the counting task (docs/results.md, "Repeated writes in training").
+
 Matched Base (``NoMemory``) and the layer-local control use the same objective: only the
 policy's memory differs (NoMemory's update is the identity, so its loss is T independent
 single-frame flow-matching losses).
@@ -89,6 +96,7 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     the guard and the checks staying eager.
     """
     _check_windows(policy, windows, burn_in)
+    _check_write_repeats(write_repeats)
     # trailing positions padded in every window (windows from the episode start, all episodes shorter)
     # add no loss and feed no later loss: the unroll stops after the last valid one (bit-for-bit the same
     # losses; the steps list is that much shorter)
@@ -142,6 +150,11 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     return steps
 
 
+def _check_write_repeats(write_repeats: int) -> None:
+    require(is_positive_int(write_repeats), "write_repeats", write_repeats,
+            "a positive integer (the most times a write is applied; 1: once, as at deployment)")
+
+
 def _draw_repeats(most: int, device: torch.device, generator: torch.Generator | None) -> int:
     """r from 1 .. ``most`` (uniform; no draw when ``most`` is 1): how many times a position's write is applied."""
     if most == 1:
@@ -180,8 +193,7 @@ class SequentialFlowMatchingLoss(LossModule):
                  burn_in: int = 0, generator: torch.Generator | None = None, compile_generation: bool = False,
                  compile_step: bool = False, write_penalty: float = 0.0, write_repeats: int = 1) -> None:
         super().__init__()
-        require(is_positive_int(write_repeats), "write_repeats", write_repeats,
-                "a positive integer (the most times a write is applied; 1: once, as at deployment)")
+        _check_write_repeats(write_repeats)
         self.write_repeats = write_repeats
         require(is_positive_int(replicas), "replicas", replicas, "a positive integer")
         require(write_source in WRITE_SOURCES, "write_source", write_source, f"one of {WRITE_SOURCES}")

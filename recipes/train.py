@@ -77,6 +77,8 @@ recipe_help.register()
 
 #: config entries a resumed run may change (everything else must equal the saved config)
 RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval", "threads", "compile_step")
+#: recipe fields added after runs were saved, with the value those runs trained with (a resume compares them so)
+RECIPE_FIELDS_ADDED: dict[str, Any] = {"write_repeats": 1}
 VAL_SEED_OFFSET = 7_777
 #: config entries that must be ints >= 1, checked before anything is read or written
 POSITIVE_INTS: dict[str, str] = {
@@ -164,6 +166,8 @@ def check_run_dir(cfg: DictConfig, run: RunDir, config: dict) -> None:
     if not run.has_checkpoint():
         raise FileNotFoundError(f"resume=true but {run.last} does not exist: nothing to resume in out_dir={run.root}")
     saved = run.read_config()
+    if isinstance(saved.get("recipe"), dict):  # a run saved before a recipe field existed trained without it
+        saved["recipe"] = {**RECIPE_FIELDS_ADDED, **saved["recipe"]}
     changed = sorted(k for k in set(saved) | set(config)
                      if k not in RESUME_MAY_CHANGE and saved.get(k) != config.get(k))
     if changed:
@@ -204,7 +208,7 @@ class RecipeSpec:
                            strict_length=self.strict_length, episodes=episodes, generator=generator,
                            balance_by=balance_by)
 
-    def loss(self, policy: torch.nn.Module, generator: torch.Generator, *, training: bool = False,
+    def loss(self, policy: torch.nn.Module, generator: torch.Generator, *, training: bool,
              compile_step: bool = False) -> SequentialFlowMatchingLoss:
         """The sequential flow-matching loss of ``policy``, drawing its noise with ``generator``. ``training``:
         the optimised loss, with the recipe's ``write_repeats`` (validation measures one write per call, as
@@ -224,7 +228,7 @@ class Validator:
         self.data_gen = torch.Generator()
         self.noise_gen = torch.Generator(device=device)
         self.data = spec.windows(store, ema_policy, episodes, self.data_gen, balance_by=balance_by)
-        self.loss = spec.loss(ema_policy, self.noise_gen)
+        self.loss = spec.loss(ema_policy, self.noise_gen, training=False)
         self.device = device
 
     @torch.no_grad()
@@ -341,7 +345,7 @@ def freeze_what_the_loss_leaves(spec: RecipeSpec, demos: Demos, policy: RecastPo
                                 device: torch.device) -> None:
     """Freeze the parameters the loss never reaches, found by one probe batch with its own RNGs."""
     probe_data = spec.windows(demos.store, policy, demos.train_episodes, torch.Generator().manual_seed(seed))
-    probe_loss = spec.loss(policy, torch.Generator(device=device).manual_seed(seed))
+    probe_loss = spec.loss(policy, torch.Generator(device=device).manual_seed(seed), training=False)
     frozen = freeze_unused_parameters(policy, probe_loss, probe_data.sample().to(device))
     if frozen:
         logger.info("frozen %d parameters the loss does not use: %s", len(frozen), frozen)

@@ -53,13 +53,14 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import torch
 
-import recast_rl.objectives as objectives
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the recall setting
+import recast_rl.objectives as objectives
 from recast_rl.evaluation.probe import ridge_predict
 from recast_rl.evaluation.rollout import flat_state
 from recast_rl.objectives import SequentialFlowMatchingLoss, squared_writes
@@ -81,9 +82,9 @@ GAPS = (3, 4, 8, 16)
 PROBE_WINDOWS = 512
 PROBE_RIDGE = 1e-2  # progress_probe's default
 BURN_IN = 4
+"""``query_burn``'s frames before the trained T = 4: its training gaps are 1 .. 7, so gaps 8 and 16 stay unseen."""
 WRITE_REPEATS = 4
 """``query_varied_rep``'s most write steps per distractor frame in training."""
-"""``query_burn``'s frames before the trained T = 4: its training gaps are 1 .. 7, so gaps 8 and 16 stay unseen."""
 
 
 def windows_for(variant: str, batch: int, window: int, generator: torch.Generator, scale: float = 1.0):
@@ -119,17 +120,20 @@ def burned_query_windows(batch: int, window: int, generator: torch.Generator, bu
 
 
 @contextlib.contextmanager
-def repeated_distractor_writes(most: int, generator: torch.Generator):
-    """Inside: every unroll (``SequentialFlowMatchingLoss``) writes each frame t >= 1 r times, r drawn per frame
-    from 1 .. ``most`` (the frame's write features each time; the guard after each); frame 0, the cue, once."""
+def repeated_distractor_writes(most: int, generator: torch.Generator) -> Iterator[None]:
+    """Inside: every unroll (``SequentialFlowMatchingLoss``, eager ``compile_step=False`` and ``write_repeats=1``
+    only: it counts the calls of the objective's ``memory_step``) writes each frame t >= 1 r times, r drawn per
+    frame from 1 .. ``most`` (the frame's write features each time; the guard after each); frame 0, the cue, once.
+    The library's ``write_repeats`` repeats every write, the cue's included."""
     unroll, memory_step = objectives.unroll, objectives.memory_step
     frame = [0]
 
-    def counted_unroll(*args, **kwargs):
+    def counted_unroll(*args: Any, **kwargs: Any) -> list:
         frame[0] = 0
         return unroll(*args, **kwargs)
 
-    def repeated_step(memory, fields, write_features, write_tau):
+    def repeated_step(memory: Any, fields: tuple[torch.Tensor, ...], write_features: torch.Tensor,
+                      write_tau: torch.Tensor) -> tuple[torch.Tensor, ...]:
         repeats = 1 if frame[0] == 0 else int(torch.randint(1, most + 1, (), generator=generator))
         frame[0] += 1
         for i in range(repeats):
@@ -150,7 +154,7 @@ def label(variant: str, write_source: str, write_gate: str = "none", write_penal
           gate_bias: float = 0.0, write_repeats: int = 1) -> str:
     """The records' variant name: ``plain`` / ``query``, ``+generated`` when the generation writes W,
     ``+gate`` with the per-token write gate (``_bias<c>`` when its bias starts at c), ``+penalty<λ>`` with
-    the objective's write penalty."""
+    the objective's write penalty, ``+repeats<N>`` with its ``write_repeats``."""
     name = variant if write_source == "noised" else f"{variant}+{write_source}"
     name += "" if write_gate == "none" else f"+gate_{write_gate}" + ("" if gate_bias == 0 else f"_bias{gate_bias:g}")
     name += "" if write_penalty == 0 else f"+penalty{write_penalty:g}"
@@ -325,6 +329,8 @@ def main() -> None:
     if args.table:
         print(table(args.table))
         return
+    if args.variant == "query_varied_rep" and args.write_repeats != 1:
+        parser.error("--variant query_varied_rep repeats the distractor writes itself: leave --write-repeats at 1")
     if args.evaluate_saved and args.save is None:
         parser.error("--evaluate-saved reads the policies of --save DIR: give it")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")

@@ -5,10 +5,12 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
+import recast_rl.objectives as objectives
 from recast_rl import keys
+from recast_rl.model import flow
 from recast_rl.model.action_expert import euler_chunk, sample_chunk
 from recast_rl.model.memory import SharedMemory
-from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.objectives import SequentialFlowMatchingLoss, unroll
 from recast_rl.policy import RecastPolicy
 from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, make_windows, random_windows
 
@@ -346,15 +348,12 @@ def test_write_penalty_is_zero_without_a_memory_and_refused_unless_finite_and_no
 @pytest.mark.parametrize("write_source", ["noised", "generated"])
 def test_write_repeats_apply_each_position_write_r_times(write_source, monkeypatch):
     """W_{t+1} = the update applied r_t times to W_t with the position's own write features, r_t the drawn count."""
-    import recast_rl.objectives as objectives
-
-    drawn = []
+    draw, drawn = objectives._draw_repeats, []
 
     def recorded(most, device, generator):
-        drawn.append(objectives_draw(most, device, generator))
+        drawn.append(draw(most, device, generator))
         return drawn[-1]
 
-    objectives_draw = objectives._draw_repeats
     monkeypatch.setattr(objectives, "_draw_repeats", recorded)
     policy, windows = _policy(), _windows(batch=2, window=4)
     steps = _loss(policy, replicas=2, write_source=write_source, write_repeats=3).unroll(windows)
@@ -376,13 +375,22 @@ def test_write_repeats_apply_each_position_write_r_times(write_source, monkeypat
             state = policy.memory.update(state, z, write_tau)
 
 
-def test_write_repeats_of_one_is_the_plain_unroll_and_bad_values_are_refused():
+def test_write_repeats_of_one_draws_nothing_more_and_bad_values_are_refused():
+    """``write_repeats=1`` leaves the generator where the documented draws leave it (the plain unroll); N > 1
+    draws r at every write; 0, negatives, non-integers and bools are refused by the loss and by ``unroll``."""
     policy, windows = _policy(), _windows(batch=2, window=3)
-    plain, once = _loss(policy), _loss(policy, write_repeats=1)
-    torch.testing.assert_close(once(windows)["loss_flow"], plain(windows)["loss_flow"], rtol=0, atol=0)
-    assert torch.equal(once.generator.get_state(), plain.generator.get_state())  # no extra draw
-    repeated = _loss(policy, write_repeats=4)
-    assert float(repeated(windows)["loss_flow"].detach()) != float(plain(windows)["loss_flow"].detach())
+    replay = torch.Generator().manual_seed(7)
+    for _ in range(3):  # per position: τ [R, B], then ε [R, B, H, d_a]; noised writes draw nothing else
+        flow.sample_flow_time((4, 2), generator=replay)
+        torch.randn(4, 2, H, ACTION_DIM, generator=replay)
+    once = _loss(policy, write_repeats=1)
+    once.unroll(windows)
+    assert torch.equal(once.generator.get_state(), replay.get_state())
+    repeated = _loss(policy, write_repeats=2)
+    repeated.unroll(windows)
+    assert not torch.equal(repeated.generator.get_state(), replay.get_state())  # r drawn at the two writes
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ValueError, match=f"write_repeats={bad!r}"):
             SequentialFlowMatchingLoss(policy, write_repeats=bad)
+        with pytest.raises(ValueError, match=f"write_repeats={bad!r}"):
+            unroll(policy, windows, replicas=1, write_repeats=bad)

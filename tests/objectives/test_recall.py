@@ -33,7 +33,8 @@ writes at the cue; the cue stays linearly decodable from W_t at every gap (98-10
 window meets states it never saw. With a decision-frame marker in the task state, the seeds whose distractor
 writes are small (~0.1 of the cue's) retain to gap 8 (2 of 3) and 16 (1 of 3); the third does not. With the
 marker, decision frames drawn per window and every training write applied 1 .. 4 times
-(``write_repeats``), gaps 8 and 16 hold on every seed of six and are asserted in ``test_retention.py``.
+(``write_repeats``), gaps 8 and 16 hold on every seed of six and are asserted (seeds 0-2) in
+``test_retention.py``.
 
 A bar that passes under one numerics and fails under the other is not a bar: seed 0 after 3,000
 steps (what the retention tests asserted on before) measured 0.054 / 0.081 / 0.345 at gaps 4 / 8 / 16

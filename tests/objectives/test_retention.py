@@ -26,7 +26,6 @@ So both gaps are asserted on every seed. Matched Base, trained the same way, sta
 fail). Run with ``-o log_cli=true --log-cli-level=INFO`` to see the figures.
 """
 
-
 import logging
 
 import pytest

@@ -183,12 +183,12 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
     assert calls == [{"window": 16, **shared, "balance_by": None}, {"window": 6, **shared, "balance_by": {0: "a"}}]
 
     policy = RecastPolicy.from_preset("tiny", "none", action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM)
-    loss = memory.loss(policy, generator)
+    loss = memory.loss(policy, generator, training=False)
     assert (loss.replicas, loss.write_source, loss.burn_in, loss.generator) == (2, "generated", 0, generator)
     repeated = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "recipe.write_repeats=4"]),
                                             chunk_size=8)
     assert repeated.loss(policy, generator, training=True).write_repeats == 4  # the optimised loss only:
-    assert repeated.loss(policy, generator).write_repeats == 1  # validation measures one write per call
+    assert repeated.loss(policy, generator, training=False).write_repeats == 1  # validation: one write a call
 
 
 def test_rng_capture_restores_every_generator():
@@ -393,3 +393,21 @@ def test_ema_ramps_its_decay_and_copies_buffers():
     module.weight.data.fill_(0.0)
     plain.update_parameters(module)
     assert float(plain.module.weight) == pytest.approx(0.9 * 8.0)
+
+
+def test_resume_reads_a_recipe_saved_before_write_repeats_as_writing_once(tmp_path):
+    """A run saved before ``recipe.write_repeats`` existed trained with single writes: resuming it with 1 is the same
+    config, with 4 another one."""
+    from omegaconf import OmegaConf
+
+    from recast_rl.train.run_dir import RunDir
+
+    train = load_recipe("train")
+    run = RunDir(tmp_path)
+    run.last.mkdir(parents=True)
+    recipe = {"name": "paper", "window": 4, "burn_in": 0}
+    run.write_config({"batch_size": 2, "recipe": recipe})
+    cfg = OmegaConf.create({"resume": True})
+    train.check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, "write_repeats": 1}})
+    with pytest.raises(ValueError, match=r"recipe: saved .*'write_repeats': 1.*now .*'write_repeats': 4"):
+        train.check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, "write_repeats": 4}})
