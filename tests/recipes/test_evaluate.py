@@ -193,20 +193,21 @@ def test_demo_budgets_are_per_recipe_and_checked():
         demo.arm_budget(typo, "memory", "paper")
 
 
-def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused():
+def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused(tmp_path):
+    """(``out_dir`` in tmp_path: a finished ``make demo`` in the checkout's runs/demo would skip the arms' jobs.)"""
     from omegaconf import OmegaConf
 
     from tests.support.recipes import compose_recipe
 
     demo = load_recipe("demo")
-    cfg = compose_recipe("demo", [])
+    cfg = compose_recipe("demo", [f"out_dir={tmp_path}"])
     assert demo.recipe_overrides("recast", cfg.arms.recast) == {"write_source": "noised"}  # the main job's memory arms
     assert demo.recipe_overrides("matched_base", cfg.arms.matched_base) == {}
     _, job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "recast", cfg.arms.recast, Path("store"))
     assert "recipe.write_source=noised" in job[2] and "policy=demo" in job[2]
     assert "compile_step=true" in job[2]  # the memory recipe's step through torch.compile; the paper arm eager
     # the budget's lr comes after train_overrides, so it is the one train.py uses
-    lr_cfg = compose_recipe("demo", ["train_overrides=['optim.lr=5e-4']"])
+    lr_cfg = compose_recipe("demo", [f"out_dir={tmp_path}", "train_overrides=['optim.lr=5e-4']"])
     _, lr_job = demo.train_job(demo.Stages("python", Path(".")), lr_cfg, "memory", "recast", lr_cfg.arms.recast,
                                Path("store"))
     memory_lr = lr_cfg.training_sets.memory.budgets.memory.lr
