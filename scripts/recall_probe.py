@@ -175,12 +175,10 @@ def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_sourc
           write_penalty: float = 0.0, write_repeats: int = 1) -> None:
     """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
     def windows_fn(batch, window, _, data):
-        if variant == "query_varied":
+        if variant in ("query_varied", "query_varied_rep"):  # _rep: the same windows, its writes repeated below
             return varied_query_windows(batch, window, H, data)
         if variant == "query_varied_t8":  # a reference past the issue's T = 4: decisions 1 .. 7 frames after the cue
             return varied_query_windows(batch, 2 * window, H, data)
-        if variant == "query_varied_rep":
-            return varied_query_windows(batch, window, H, data)
         if variant == "query_varied_cue":
             return varied_cue_query_windows(batch, window, data)
         if variant == "query_burn":
