@@ -2,11 +2,13 @@
 
 1. State observations, one CPU env: env steps/s of raw ManiSkill (``gym.make(obs_mode="state")``)
    vs recast-rl's ``ManiSkillEnv`` (step + step_mdp, what a collector does) vs the full
-   ``make_env`` stack (StepCounter + ChunkedActions + InitTracker, one H-step chunk per call).
-   Target: the full stack <= 1.05x raw ManiSkill (issue 13; docs/envs.md has the measured ratios).
+   ``make_env`` stack (StepCounter + ChunkedActions + InitTracker, one H-step chunk per call) vs the
+   same stack with the chunk run inside the env (``chunk_execution="env"``: ChunkedManiSkillEnv +
+   InitTracker). Target: the full stack <= 1.05x raw ManiSkill (issue 13; docs/envs.md has the measured
+   ratios).
 2. A 64x64 camera at H=8: time per policy call of the ``make_env`` stack (renders the chunk's last
-   frame only) vs the same stack with torchrl's plain ``MultiAction`` (renders every env step) and
-   raw ManiSkill ``obs_mode="rgb"`` (renders every step). Target: >= 4x faster.
+   frame only; both chunk executions) vs the same stack with torchrl's plain ``MultiAction`` (renders
+   every env step) and raw ManiSkill ``obs_mode="rgb"`` (renders every step). Target: >= 4x faster.
 
 Variants alternate over ``--rounds`` rounds and the best round is kept (the machine is shared).
 
@@ -16,6 +18,7 @@ Variants alternate over ``--rounds`` rounds and the best round is kept (the mach
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -72,10 +75,10 @@ def torchrl_base_state(task: str, steps: int, actions: torch.Tensor) -> Callable
     return run
 
 
-def torchrl_stack_state(task: str, steps: int, actions: torch.Tensor, H: int) -> Callable[[], float]:
-    env = make_env(
-        EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL, chunk_size=H, max_episode_steps=LONG)
-    )
+def torchrl_stack_state(task: str, steps: int, actions: torch.Tensor, H: int,
+                        chunk_execution: str = "transform") -> Callable[[], float]:
+    env = make_env(EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL, chunk_size=H,
+                             max_episode_steps=LONG, chunk_execution=chunk_execution))
     chunks = actions[: steps - steps % H].reshape(-1, H, actions.shape[-1])  # [calls, H, d_a]
 
     def run() -> float:
@@ -110,9 +113,9 @@ def stubbed_sim(env_base, steps: int, step_fn: Callable[[], None], rounds: int) 
 
 def wrapper_cost(task: str, steps: int, H: int, rounds: int) -> dict[str, float]:
     base = make_base_env(EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL))
-    stack = make_env(
-        EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL, chunk_size=H, max_episode_steps=LONG)
-    )
+    stacks = {execution: make_env(EnvConfig(task_id=task, obs_mode="state", control_mode=CONTROL, chunk_size=H,
+                                            max_episode_steps=LONG, chunk_execution=execution))
+              for execution in ("transform", "env")}
     a, chunk = torch.zeros(base.action_spec.shape[-1]), torch.zeros(H, base.action_spec.shape[-1])
 
     def run_base() -> None:
@@ -120,19 +123,23 @@ def wrapper_cost(task: str, steps: int, H: int, rounds: int) -> dict[str, float]
         for _ in range(steps):
             _, td = base.step_and_maybe_reset(td.set(keys.ACTION, a))
 
-    def run_stack() -> None:
+    def run_stack(stack) -> None:
         td = stack.reset()
         for _ in range(steps // H):
             _, td = stack.step_and_maybe_reset(td.set(keys.ACTION, chunk))
 
     return {
         "ManiSkillEnv step_and_maybe_reset": stubbed_sim(base, steps, run_base, rounds),
-        f"make_env stack, H={H} chunks": stubbed_sim(stack.base_env, steps - steps % H, run_stack, rounds),
+        **{f"make_env stack, H={H} chunks, chunk_execution={execution}":
+           stubbed_sim(stack.base_env, steps - steps % H, functools.partial(run_stack, stack), rounds)
+           for execution, stack in stacks.items()},
     }
 
 
-def camera_stack(task: str, calls: int, H: int, every_step: bool) -> Callable[[], float]:
-    cfg = EnvConfig(task_id=task, obs_mode="rgb", control_mode=CONTROL, chunk_size=H, max_episode_steps=LONG)
+def camera_stack(task: str, calls: int, H: int, every_step: bool,
+                 chunk_execution: str = "transform") -> Callable[[], float]:
+    cfg = EnvConfig(task_id=task, obs_mode="rgb", control_mode=CONTROL, chunk_size=H, max_episode_steps=LONG,
+                    chunk_execution=chunk_execution)
     if every_step:  # torchrl's MultiAction: no "_render" hint, the base env renders every step
         env = TransformedEnv(make_base_env(cfg), Compose(StepCounter(max_steps=LONG), MultiAction(), InitTracker()))
     else:
@@ -191,6 +198,8 @@ def main() -> None:
             "raw ManiSkill (obs_mode=state)": raw_state(args.task, args.steps, actions),
             "ManiSkillEnv step_and_maybe_reset": torchrl_base_state(args.task, args.steps, actions),
             f"make_env stack, H={args.chunk} chunks": torchrl_stack_state(args.task, args.steps, actions, args.chunk),
+            f"make_env stack, H={args.chunk} chunks, chunk_execution=env":
+                torchrl_stack_state(args.task, args.steps, actions, args.chunk, "env"),
         },
     )
     raw = state["raw ManiSkill (obs_mode=state)"]
@@ -210,6 +219,8 @@ def main() -> None:
         max(1, args.rounds - 1),
         {
             "make_env stack (renders last frame of chunk)": camera_stack(args.task, args.calls, args.chunk, False),
+            "make_env stack, chunk_execution=env (last frame)":
+                camera_stack(args.task, args.calls, args.chunk, False, "env"),
             "same stack, MultiAction (renders every step)": camera_stack(args.task, args.calls, args.chunk, True),
             "raw ManiSkill obs_mode=rgb (every step)": raw_camera(args.task, args.calls, args.chunk),
         },

@@ -141,9 +141,17 @@ def run_expert_episode(env: TransformedEnv, expert: Any, seed: int, max_steps: i
     return Episode(frames, instruction, success, seed)
 
 
+#: EnvConfig fields that do not change what a collection stores, left out of the task table's record: a
+#: collection env steps one action at a time whatever ``chunk_execution`` says (``make_env(per_step=True)``)
+NOT_RECORDED: tuple[str, ...] = ("chunk_execution",)
+
+
 def _task_info(cfg: EnvConfig) -> dict:
-    """The task table's record of ``cfg``: its fields, ``task_kwargs`` as the task receives them."""
+    """The task table's record of ``cfg``: its fields but :data:`NOT_RECORDED`, ``task_kwargs`` as the task
+    receives them. A store resumes only with the same record."""
     info = dataclasses.asdict(cfg)
+    for name in NOT_RECORDED:
+        del info[name]
     info["camera_size"] = list(cfg.camera_size)
     info["instructions"] = list(cfg.instructions)
     info["task_kwargs"] = task_kwargs(cfg)

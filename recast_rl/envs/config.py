@@ -42,6 +42,9 @@ SO101_SIM_FIXED: dict[str, str] = {"robot": "so101", "control_mode": "pd_joint_p
 LIST_FIELDS: dict[str, str] = {"camera_size": "[height, width]", "instructions": "of str, e.g. ['push the cube']"}
 #: mapping-typed fields
 MAPPING_FIELDS: tuple[str, ...] = ("task_kwargs", "pad_to", "pad_offset")
+#: how a policy call's H actions run: TorchRL's MultiAction over the one-step env, or inside the env
+CHUNKS_IN_TRANSFORM, CHUNKS_IN_ENV = "transform", "env"
+CHUNK_EXECUTIONS: tuple[str, ...] = (CHUNKS_IN_TRANSFORM, CHUNKS_IN_ENV)
 
 
 @dataclass
@@ -67,6 +70,12 @@ class EnvConfig:
     """ManiSkill controller of the robot."""
     chunk_size: int = 8
     """H: env steps per policy call (actions ``[.., H, d_a]``)."""
+    chunk_execution: str = CHUNKS_IN_TRANSFORM
+    """How one policy call's H actions run. ``"transform"``: TorchRL's MultiAction over the one-step env
+    (``ChunkStepCounter`` + ``ChunkedActions``), every backend. ``"env"``: inside the env
+    (:class:`~recast_rl.envs.chunked_maniskill.ChunkedManiSkillEnv`, the same outputs with TorchRL's
+    per-step machinery paid once per call instead of once per env step); ``physx_cpu`` / ``physx_cuda``
+    with ``num_envs: 1`` only."""
     max_episode_steps: int = 100
     """Episode limit in env steps (StepCounter truncates)."""
     camera_size: tuple[int, int] = (64, 64)
@@ -110,6 +119,12 @@ class EnvConfig:
             "1 with backend 'physx_cpu' (use parallel workers instead) or backend 'physx_cuda'",
         )
         _expect(is_positive_int(self.chunk_size), "chunk_size", self.chunk_size, "an int >= 1")
+        _expect(self.chunk_execution in CHUNK_EXECUTIONS, "chunk_execution", self.chunk_execution,
+                f"one of {list(CHUNK_EXECUTIONS)}")
+        if self.chunk_execution == CHUNKS_IN_ENV:
+            _expect(self.backend in ("physx_cpu", "physx_cuda") and self.num_envs == 1, "chunk_execution",
+                    self.chunk_execution, f"{CHUNKS_IN_TRANSFORM!r} with backend {self.backend!r} and num_envs="
+                    f"{self.num_envs} (chunks inside the env need a ManiSkill backend with num_envs 1)")
         _expect(is_positive_int(self.max_episode_steps), "max_episode_steps", self.max_episode_steps, "an int >= 1")
         _expect(
             len(self.camera_size) == 2 and all(is_positive_int(s) for s in self.camera_size),

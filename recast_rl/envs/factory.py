@@ -15,6 +15,13 @@ is the one builder (the training default, evaluation, demo collection and the SO
             policy.make_tensordict_primer(),                # outside: fast state advances once per call
         ))
 
+``cfg.chunk_execution == "env"`` replaces ManiSkillEnv + ChunkStepCounter + ChunkedActions by
+:class:`~recast_rl.envs.chunked_maniskill.ChunkedManiSkillEnv`, which runs the chunk itself (same
+outputs; TorchRL's per-step machinery once per call)::
+
+    TransformedEnv(ChunkedManiSkillEnv(task, chunk_size=H, max_episode_steps, ...),
+                   Compose(PadFeatures, *worker_transforms, InitTracker(), *outer_transforms, primer))
+
 ``cfg.backend == "so101_sim"`` puts :class:`~recast_rl.envs.so101.env.SO101Env` over
 :class:`~recast_rl.envs.so101.sim_backend.SO101SimBackend` in ManiSkillEnv's place (same keys and
 transforms; proprio/action in LeRobot units, as on the real arm). Its ``obs_mode``: ``state`` =
@@ -37,7 +44,8 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, Transform, TransformedEnv
 
-from recast_rl.envs.config import SO101_REAL, SO101_SIM, EnvConfig
+from recast_rl.envs.chunked_maniskill import ChunkedManiSkillEnv
+from recast_rl.envs.config import CHUNKS_IN_ENV, SO101_REAL, SO101_SIM, EnvConfig
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.transforms import CheckActionChunks, ChunkedActions, ChunkStepCounter, PadFeatures
 
@@ -85,8 +93,20 @@ def make_base_env(cfg: EnvConfig) -> EnvBase:
         raise ValueError(f"EnvConfig.backend={SO101_REAL!r} is the real arm, whose connection (port, cameras) no env "
                          "config holds: build its SO101Env and pass make_env(cfg, base_env=...), as "
                          "recipes/so101_rollout.py does")
-    return ManiSkillEnv(
-        cfg.task_id,
+    return ManiSkillEnv(cfg.task_id, **_maniskill_kwargs(cfg))
+
+
+def make_chunked_base_env(cfg: EnvConfig) -> ChunkedManiSkillEnv:
+    """The bare env of a ``chunk_execution: env`` config: one step runs a chunk of ``cfg.chunk_size``
+    actions and truncates at ``cfg.max_episode_steps`` (ManiSkill backends, ``num_envs`` 1)."""
+    register_project_tasks()
+    return ChunkedManiSkillEnv(cfg.task_id, chunk_size=cfg.chunk_size, max_episode_steps=cfg.max_episode_steps,
+                               **_maniskill_kwargs(cfg))
+
+
+def _maniskill_kwargs(cfg: EnvConfig) -> dict[str, Any]:
+    """ManiSkillEnv's keyword arguments from ``cfg`` (everything but the task id)."""
+    return dict(
         obs_mode=cfg.obs_mode,
         control_mode=cfg.control_mode,
         robot=cfg.robot,
@@ -137,8 +157,15 @@ def make_so101_sim_env(
 def make_worker_env(cfg: EnvConfig, *, per_step: bool = False, base_env: BaseEnvFn = make_base_env,
                     extra: Sequence[Transform] = ()) -> TransformedEnv:
     """One process's part of :func:`make_env`: base env [+ PadFeatures(cfg.pad_to)] + ChunkStepCounter
-    (env steps) + ChunkedActions (H per call; not with ``per_step``) + ``extra``."""
+    (env steps) + ChunkedActions (H per call; not with ``per_step``) + ``extra``. With
+    ``cfg.chunk_execution == "env"`` (and not ``per_step``): ChunkedManiSkillEnv [+ PadFeatures] + ``extra``."""
     pad = [PadFeatures(cfg.pad_to, cfg.pad_offset)] if cfg.pad_to else []
+    if cfg.chunk_execution == CHUNKS_IN_ENV and not per_step:
+        if base_env is not make_base_env:
+            raise ValueError(f"EnvConfig.chunk_execution={CHUNKS_IN_ENV!r} runs the chunk inside recast-rl's "
+                             f"ChunkedManiSkillEnv, but make_env got base_env={base_env!r}; a custom base env "
+                             "steps one action at a time: use chunk_execution='transform'")
+        return TransformedEnv(make_chunked_base_env(cfg), Compose(*pad, *extra))
     # one reward per policy call, the sum over its steps: a chunk that ends early (done) then has the
     # same shape as a full one, which ParallelEnv's shared buffers need
     chunk = [] if per_step else [ChunkedActions(max_episode_steps=cfg.max_episode_steps, chunk_size=cfg.chunk_size,

@@ -15,7 +15,8 @@ Why not gymnasium's vector wrappers: they ignore TorchRL's ``"_step"`` mask, so
   every step of a chunk but the last, so a chunk of H steps renders once. On a step that does not
   render, ``images`` hold the last rendered frame (MultiAction keeps only the chunk's last
   observation, so those are never seen by a policy).
-- Episode length is not ManiSkill's: the TorchRL ``StepCounter`` truncates (in env steps).
+- Episode length is not ManiSkill's: the TorchRL ``StepCounter`` truncates (in env steps), or
+  :class:`~recast_rl.envs.chunked_maniskill.ChunkedManiSkillEnv`, which runs a whole chunk per step.
 - Evaluation entries: every bool tensor the task's ``evaluate()`` returns besides ``success`` becomes a
   flag ``("eval", <name>)`` bool ``[*B, 1]``, every integer tensor an entry ``("eval", <name>)`` int64
   ``[*B, 1]`` (e.g. the button tasks' ``progress``), at reset and under ``"next"`` on every step. They

@@ -12,8 +12,9 @@ training_sets:                # one checkpoint per arm and set (steps and window
   memory:                     #   is evaluated with its set's checkpoints. tasks: env config -> group (state studies)
     tasks: {ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, ButtonSequence-T3: sequence}
     privileged_arms: true     # the privileged arm trains here too (the button tasks publish their progress)
-env_overrides:                # every task: state observations
-  obs_mode: state
+env_overrides:                # every task: state observations, each policy call's chunk run inside the env (the
+  obs_mode: state             #   transform stack's episodes to the entry, TorchRL's per-step machinery once per call:
+  chunk_execution: env        #   docs/envs.md, "The chunk inside the env")
 task_overrides: {}            # {env config: EnvConfig fields} for one task only
 policy: demo                  # the CPU main job's preset: tiny's layout at width 64 (tiny, width 32, did not learn the
                               #   motor skill at this budget; small, 128, learned less in the same wall time;

@@ -1,4 +1,5 @@
-"""make_env's transform order (primer outside the chunk), Collector rollouts, video, ParallelEnv."""
+"""make_env's transform order (primer outside the chunk), Collector rollouts, video, ParallelEnv; the
+rollouts with the chunk run by the transforms and inside the env (``chunk_execution``)."""
 
 from __future__ import annotations
 
@@ -22,9 +23,15 @@ def policy():
     return CountingChunkPolicy(chunk_size=H, action_dim=4)
 
 
+@pytest.fixture(scope="module", params=["transform", "env"])
+def chunk_execution(request):
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def env(policy):
-    env = make_env(EnvConfig(task_id="PushCube-v1", obs_mode="rgb", chunk_size=H, max_episode_steps=10), policy)
+def env(policy, chunk_execution):
+    env = make_env(EnvConfig(task_id="PushCube-v1", obs_mode="rgb", chunk_size=H, max_episode_steps=10,
+                             chunk_execution=chunk_execution), policy)
     yield env
     env.close()
 
@@ -40,9 +47,10 @@ def test_fast_state_advances_once_per_policy_call(env, policy):
     assert rollout[keys.IS_INIT].squeeze(-1).tolist() == [True, False, False, True, False, False]
 
 
-def test_collector_rollout(policy):
+def test_collector_rollout(policy, chunk_execution):
     # its own env: a Collector closes its env when it has collected total_frames
-    env = make_env(EnvConfig(task_id="PushCube-v1", obs_mode="rgb", chunk_size=H, max_episode_steps=10), policy)
+    env = make_env(EnvConfig(task_id="PushCube-v1", obs_mode="rgb", chunk_size=H, max_episode_steps=10,
+                             chunk_execution=chunk_execution), policy)
     collector = Collector(env, policy, frames_per_batch=4, total_frames=8)
     try:
         batches = list(collector)

@@ -73,6 +73,16 @@ def test_resume_with_another_config_is_refused(tmp_path):
         collect_demos(tmp_path / "s", [one_press(max_episode_steps=150)], 2, durable=False)
 
 
+def test_resume_with_the_other_chunk_execution_continues_the_store(tmp_path):
+    """How a policy call's actions run (chunk_execution) changes nothing a collection stores: a store
+    collected under one resumes under the other, and its record does not name the field (stores made
+    before the field existed resume too)."""
+    collect_demos(tmp_path / "s", [one_press()], 1, durable=False)
+    (stats,) = collect_demos(tmp_path / "s", [one_press(chunk_execution="env")], 2, durable=False)
+    (task,) = DemoStore.open(tmp_path / "s").tasks
+    assert stats.committed == 1 and task.num_episodes == 2 and "chunk_execution" not in task.info
+
+
 def test_failures_are_dropped_unless_kept(tmp_path):
     too_short = one_press(max_episode_steps=4)  # the expert cannot press in 4 steps
     with pytest.raises(RuntimeError, match="2 attempts gave 0 stored episodes"):
