@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Issue 13: the main job's evaluations with the chunk run by the transforms and inside the env (EnvConfig
-# chunk_execution), on a finished job's demos and trained arms: both out_dirs link its demo stores and copy its
-# runs/ (train.py finds every arm finished and skips it), so only the evaluation stages run. The two jobs run at
+# chunk_execution), on a finished job's demos and trained arms: both out_dirs copy its demo stores and its runs/
+# (train.py finds every arm finished and skips it), so only the evaluation stages run. The two jobs run at
 # the same time, one stage at a time each (parallel_jobs=1), so each holds one of the two cores and both meet the
 # same machine (this machine's speed moves by up to 1.5x between hours). Then every episode record of the two is
 # compared (the checkpoint path aside) and each job's stage table is printed (docs/envs.md, "the chunk inside the
@@ -14,8 +14,8 @@ pids=()
 for execution in transform env; do
     out=${prefix}_${execution}
     rm -rf "$out" && mkdir -p "$out/runs"
-    ln -sfn "$(realpath "$demo/demos")" "$out/demos"
-    ln -sfn "$(realpath "$demo/demos_privileged")" "$out/demos_privileged"
+    # copies, not links: each job's collect stage opens its stores for writing (an exclusive lock)
+    cp -r "$demo/demos" "$demo/demos_privileged" "$out/"
     cp -r "$demo/runs/." "$out/runs/"
     python recipes/demo.py out_dir="$out" "++env_overrides.chunk_execution=$execution" parallel_jobs=1 \
         > "$out.log" 2>&1 &

@@ -2,10 +2,10 @@
 
 The default stack (``chunk_execution="transform"``) runs a chunk through TorchRL's :class:`MultiAction`
 (:class:`~recast_rl.envs.transforms.ChunkedActions` + :class:`~recast_rl.envs.transforms.ChunkStepCounter`):
-one ``EnvBase.step``, ``step_mdp`` and done check per *env* step, about 0.3-0.5 ms of TorchRL
-machinery each on this CPU (docs/envs.md). :class:`ChunkedManiSkillEnv` runs the H ManiSkill steps in
-its own ``_step`` and pays that machinery once per *policy call*. It gives what the transform stack
-gives, entry for entry (``tests/envs/test_chunk_execution.py``):
+one ``EnvBase.step``, ``step_mdp`` and done check per *env* step: the stack costs 0.7-0.8 ms per env
+step on this CPU with the simulator stubbed out (docs/envs.md). :class:`ChunkedManiSkillEnv` runs the H
+ManiSkill steps in its own ``_step`` and pays that machinery once per *policy call* (0.12-0.13 ms per env
+step). It gives what the transform stack gives, entry for entry (``tests/envs/test_chunk_parity.py``):
 
 - the chunk ``[H, d_a]`` is checked whole before its first step (the same
   :func:`~recast_rl.envs.checks.check_action_chunk` errors), then detached;

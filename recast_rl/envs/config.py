@@ -77,7 +77,7 @@ class EnvConfig:
     per-step machinery paid once per call instead of once per env step); ``physx_cpu`` / ``physx_cuda``
     with ``num_envs: 1`` only."""
     max_episode_steps: int = 100
-    """Episode limit in env steps (StepCounter truncates)."""
+    """Episode limit in env steps (ChunkStepCounter truncates, or ChunkedManiSkillEnv with ``chunk_execution: env``)."""
     camera_size: tuple[int, int] = (64, 64)
     """(height, width) of every camera."""
     instructions: tuple[str, ...] = ("",)

@@ -5,6 +5,7 @@ Env stack (``make_eval_env``: :func:`~recast_rl.envs.factory.make_env` with a wo
 
     [ParallelEnv over n workers:]  ManiSkillEnv | SO101Env
                                    + ChunkStepCounter + ChunkedActions (MultiAction, H per call)
+                                   [chunk_execution "env": ChunkedManiSkillEnv in place of the three]
                                    + EpisodeSeeds(base + w, stride n)         # per worker w
     + InitTracker + policy primer                                              # in this process
 

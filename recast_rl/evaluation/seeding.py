@@ -87,7 +87,7 @@ class EpisodeNoise(TensorDictModuleBase):
     """Write ``flow_noise`` [*B, H, d_a] ~ N(0, 1), a function of ``(noise_seed, episode_seed, call)``.
 
     Put it before the policy (``TensorDictSequential(EpisodeNoise(...), policy)``); the env must carry
-    ``episode_seed`` (:class:`EpisodeSeeds`) and ``step_count`` (ChunkStepCounter).
+    ``episode_seed`` (:class:`EpisodeSeeds`) and ``step_count`` (ChunkStepCounter, or ChunkedManiSkillEnv).
     """
 
     def __init__(self, noise_seed: int, chunk_size: int, action_dim: int) -> None:
@@ -102,7 +102,8 @@ class EpisodeNoise(TensorDictModuleBase):
         for key in self.in_keys:
             if key not in tensordict.keys(True):
                 raise KeyError(f"EpisodeNoise needs {key!r} in the tensordict: build the env with "
-                               "recast_rl.evaluation.make_eval_env (EpisodeSeeds + ChunkStepCounter)")
+                               "recast_rl.evaluation.make_eval_env (EpisodeSeeds, and ChunkStepCounter or "
+                               "ChunkedManiSkillEnv for step_count)")
         batch_shape = tensordict.batch_size
         seeds = tensordict.get(keys.EPISODE_SEED).reshape(-1).tolist()  # [B]
         calls = (tensordict.get(keys.STEP_COUNT).reshape(-1) // self.chunk_size).tolist()  # [B]

@@ -89,6 +89,8 @@ def test_chunks_in_env_match_the_transform_stack():
     chunks = torch.rand(CALLS, H, 4, generator=torch.Generator().manual_seed(0)) * 2.4 - 1.2
     try:
         assert [type(t).__name__ for t in native.transform] == ["PadFeatures", "InitTracker"]
+        # the action, observation, done and reward specs; the transform stack's state spec also holds
+        # StepCounter's step_count (an input it reads back), which the env keeps itself
         assert native.action_spec == stack.action_spec
         assert native.observation_spec == stack.observation_spec
         assert native.full_done_spec == stack.full_done_spec and native.reward_spec == stack.reward_spec
@@ -129,6 +131,7 @@ def test_chunks_in_env_stop_at_a_success_and_render_its_frame(monkeypatch):
         stack.close()
 
 
+@pytest.mark.slow  # ~10 s: the worker imports torch + ManiSkill
 def test_chunks_in_env_run_in_parallel_workers():
     """make_env(num_workers=1): the worker runs ChunkedManiSkillEnv and gives what it gives in this process."""
     fields = dict(task_id="PushCube-v1", obs_mode="state", chunk_size=H, max_episode_steps=MAX_STEPS,

@@ -72,8 +72,10 @@ def test_rollout_writes_readable_mp4(env, policy, tmp_path):
 
 
 @pytest.mark.slow  # ~40 s on 2 cores: each worker imports torch + ManiSkill
-def test_parallel_env_two_workers_partial_reset(policy):
-    env = make_env(EnvConfig(task_id="PushCube-v1", chunk_size=H, max_episode_steps=100), policy, num_workers=2)
+@pytest.mark.parametrize("execution", ["transform", "env"])
+def test_parallel_env_two_workers_partial_reset(policy, execution):
+    env = make_env(EnvConfig(task_id="PushCube-v1", chunk_size=H, max_episode_steps=100, chunk_execution=execution),
+                   policy, num_workers=2)
     try:
         assert env.batch_size == (2,)
         td = env.reset()
@@ -140,6 +142,39 @@ def test_the_four_env_stacks_come_from_one_builder(tmp_path):
             td = env.rand_step(env.reset())  # one policy call of H random actions
             assert td.get(("next", keys.REWARD)).shape == (1,), name  # one reward per call, not [H, 1]
         assert envs["evaluation"].transform[3].first == 3  # the seeding hook of the evaluation
+    finally:
+        for env in envs.values():
+            env.close()
+
+
+def test_the_chunk_inside_the_env_keeps_the_stacks_layers_around_it():
+    """chunk_execution="env": ChunkedManiSkillEnv takes the place of ManiSkillEnv + ChunkStepCounter +
+    ChunkedActions in the default and evaluation stacks, the layers around it in the same order; collection
+    still steps one action at a time."""
+    from recast_rl.collect import make_collection_env
+    from recast_rl.envs.chunked_maniskill import ChunkedManiSkillEnv
+    from recast_rl.envs.maniskill import ManiSkillEnv
+    from recast_rl.evaluation.rollout import make_eval_env
+    from recast_rl.policy import RecastPolicy
+
+    cfg = EnvConfig(task_id="PushCube-v1", chunk_size=H, max_episode_steps=10, pad_to={"task_state": 32},
+                    chunk_execution="env")
+    policy = RecastPolicy.from_preset("tiny", action_dim=4, proprio_dim=12, task_state_dim=32)  # H=4
+    envs = {"default": make_env(cfg), "evaluation": make_eval_env(cfg, policy, seed=3),
+            "collection": make_collection_env(cfg)}
+    try:
+        assert {name: [type(t).__name__ for t in env.transform] for name, env in envs.items()} == {
+            "default": ["PadFeatures", "InitTracker"],
+            "evaluation": ["PadFeatures", "EpisodeSeeds", "InitTracker", "TensorDictPrimer"],
+            "collection": ["PadFeatures", "ChunkStepCounter", "InitTracker"],
+        }
+        assert isinstance(envs["default"].base_env, ChunkedManiSkillEnv)
+        assert isinstance(envs["evaluation"].base_env, ChunkedManiSkillEnv)
+        assert type(envs["collection"].base_env) is ManiSkillEnv and envs["collection"].action_spec.shape == (4,)
+        td = envs["evaluation"].rand_step(envs["evaluation"].reset())  # one policy call of H random actions
+        assert envs["evaluation"].action_spec.shape == (H, 4)
+        assert int(td.get(("next", keys.STEP_COUNT))) == H and td.get(("next", keys.REWARD)).shape == (1,)
+        assert envs["evaluation"].transform[1].first == 3  # the seeding hook of the evaluation
     finally:
         for env in envs.values():
             env.close()

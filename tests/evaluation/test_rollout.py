@@ -174,6 +174,21 @@ def test_the_same_evaluation_twice_is_identical(runs):
         assert torch.equal(s["noise"], t["noise"]) and torch.equal(s["task_state"], t["task_state"])
 
 
+def test_the_chunk_inside_the_env_gives_the_same_evaluation(runs):
+    """chunk_execution="env" (the main job's setting): the same records, and the policy sees the same inputs
+    (seed, is_init, task state, noise) call for call, as with the transform stack."""
+    policy = runs["a"]
+    policy.seen = []
+    with pytest.MonkeyPatch.context() as mp:
+        _even_seeds_succeed(mp)  # the successes end episodes inside a chunk (env step 12 of a 16-step call pair)
+        records = _evaluate(policy, cfg=dataclasses.replace(STATE_CFG, chunk_execution="env"))
+    assert [r.to_dict() for r in records] == [r.to_dict() for r in runs["records"]]
+    assert len(policy.seen) == len(runs["seen_a"])
+    for s, t in zip(runs["seen_a"], policy.seen, strict=True):
+        assert (s["seed"], s["is_init"]) == (t["seed"], t["is_init"])
+        assert torch.equal(s["noise"], t["noise"]) and torch.equal(s["task_state"], t["task_state"])
+
+
 def test_policies_meet_the_same_scenes_and_noise(runs):
     seen_a, seen_b = runs["seen_a"], runs["seen_b"]
     # (the collector may start an episode past the quota, seed 7 here: it is discarded, not counted)
