@@ -53,7 +53,6 @@ class ChunkedManiSkillEnv(ManiSkillEnv):
         self.max_episode_steps = max_episode_steps
         super().__init__(task_id, **kwargs)
         self._action_dim = self._action_shape[-1]
-        self._where = f"ChunkedManiSkillEnv({task_id})"
 
     def _make_specs(self, obs: Any, info: Any) -> None:
         """ManiSkillEnv's specs with an ``[H, d_a]`` action and ChunkStepCounter's ``step_count``."""

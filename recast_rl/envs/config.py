@@ -122,7 +122,7 @@ class EnvConfig:
         _expect(self.chunk_execution in CHUNK_EXECUTIONS, "chunk_execution", self.chunk_execution,
                 f"one of {list(CHUNK_EXECUTIONS)}")
         if self.chunk_execution == CHUNKS_IN_ENV:
-            _expect(self.backend in ("physx_cpu", "physx_cuda") and self.num_envs == 1, "chunk_execution",
+            _expect(self.backend not in SO101_BACKENDS and self.num_envs == 1, "chunk_execution",
                     self.chunk_execution, f"{CHUNKS_IN_TRANSFORM!r} with backend {self.backend!r} and num_envs="
                     f"{self.num_envs} (chunks inside the env need a ManiSkill backend with num_envs 1)")
         _expect(is_positive_int(self.max_episode_steps), "max_episode_steps", self.max_episode_steps, "an int >= 1")
