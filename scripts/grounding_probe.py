@@ -5,8 +5,9 @@ The button tasks' instruction names a program ("press orange once, then blue twi
 can represent that map at all for held-out programs, given *direct* supervision (far more than the action
 loss gives it):
 
-- the text path of ``SmallVisionLanguageEncoder`` (hashed words, learned positions, ``text_layers``
-  transformer layers at width ``token_dim``) reads the instruction;
+- the text path of ``SmallVisionLanguageEncoder`` reads the instruction: hashed words, then ``text_layers``
+  layers of its ``text_encoder`` at width ``token_dim`` (``--encoder transformer``: learned positions and
+  pre-norm transformer layers; ``gru``: a bidirectional GRU);
 - a readout with one learned query per press index k (``--readout attend``: cross-attention to the
   instruction tokens, as the action expert reads its context; ``pooled``: an MLP on the mean token and a
   one-hot of k) predicts the colour of press k, or "done" for k >= the program's length;
@@ -18,7 +19,7 @@ It reports, per variant and seed, the held-out programs' accuracy per press and 
 training recipe change can fix the policy above it; a high one puts the failure in what the policy's
 training makes the encoder learn (docs/experiments/held_out_instructions.md).
 
-    python scripts/grounding_probe.py --seeds 0,1,2 --text-layers 0,1,2 --readout attend,pooled
+    python scripts/grounding_probe.py --encoder transformer,gru --seeds 0,1,2,3,4 --text-layers 1,2 --readout attend
 """
 
 from __future__ import annotations
@@ -52,10 +53,10 @@ def labels(program: tuple[str, ...]) -> list[int]:
 class PressReader(nn.Module):
     """Instruction -> logits of the colour of press k, for every k: [B, K, n_colours + 1]."""
 
-    def __init__(self, width: int, text_layers: int, readout: str) -> None:
+    def __init__(self, width: int, text_layers: int, readout: str, encoder: str = "transformer") -> None:
         super().__init__()
-        self.encoder = SmallVisionLanguageEncoder(
-            SmallEncoderConfig(token_dim=width, cameras=(), text_layers=text_layers, text_heads=4))
+        self.encoder = SmallVisionLanguageEncoder(SmallEncoderConfig(
+            token_dim=width, cameras=(), text_encoder=encoder, text_layers=text_layers, text_heads=4))
         self.readout = readout
         n_queries = MAX_PROGRAM_LENGTH + 1
         self.queries = nn.Parameter(torch.randn(n_queries, width) * 0.02)  # [K, D]
@@ -77,14 +78,15 @@ class PressReader(nn.Module):
         return self.head(read + queries)  # [B, K, C]
 
 
-def run(seed: int, text_layers: int, readout: str, width: int, steps: int, lr: float) -> dict[str, float]:
+def run(seed: int, text_layers: int, readout: str, width: int, steps: int, lr: float,
+        encoder: str = "transformer") -> dict[str, float]:
     torch.manual_seed(seed)
     held = {NAMED_PROGRAMS[name] for name in HELD_OUT}
     train = [p for p in all_programs() if p not in held]
     test = [NAMED_PROGRAMS[name] for name in HELD_OUT]
     train_text = [instruction_text(p) for p in train]
     train_y = torch.tensor([labels(p) for p in train])  # [N, K]
-    model = PressReader(width, text_layers, readout)
+    model = PressReader(width, text_layers, readout, encoder)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     for _ in range(steps):
         logits = model(train_text)
@@ -99,7 +101,7 @@ def run(seed: int, text_layers: int, readout: str, width: int, steps: int, lr: f
     right = pred == truth
     out = {"train_programs": train_right, "held_out_presses": right.float().mean().item(),
            "held_out_programs": right.all(-1).float().mean().item()}
-    for name, row in zip(HELD_OUT, right):
+    for name, row in zip(HELD_OUT, right, strict=True):
         out[name] = bool(row.all())
     return out
 
@@ -109,21 +111,23 @@ def main() -> None:
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--text-layers", default="0,1,2")
     parser.add_argument("--readout", default="attend,pooled")
+    parser.add_argument("--encoder", default="transformer", help="comma-separated: transformer, gru")
     parser.add_argument("--width", type=int, default=64)
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--lr", type=float, default=3e-3)
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.set_num_threads(1)
-    log.info("| readout | text layers | seed | train programs right | held-out presses | held-out programs | T1 | T2 | T3 |")
-    log.info("|---|---|---|---|---|---|---|---|---|")
-    for readout in args.readout.split(","):
-        for layers in (int(n) for n in args.text_layers.split(",")):
-            for seed in (int(s) for s in args.seeds.split(",")):
-                r = run(seed, layers, readout, args.width, args.steps, args.lr)
-                log.info(f"| {readout} | {layers} | {seed} | {r['train_programs']:.2f} | {r['held_out_presses']:.2f} "
-                         f"| {r['held_out_programs']:.2f} | {'ok' if r['T1'] else 'wrong'} | "
-                         f"{'ok' if r['T2'] else 'wrong'} | {'ok' if r['T3'] else 'wrong'} |")
+    log.info("| encoder | readout | text layers | seed | train programs right | held-out presses "
+             "| held-out programs | T1 | T2 | T3 |")
+    log.info("|---|---|---|---|---|---|---|---|---|---|")
+    grid = itertools.product(args.encoder.split(","), args.readout.split(","),
+                             (int(n) for n in args.text_layers.split(",")), (int(s) for s in args.seeds.split(",")))
+    for encoder, readout, layers, seed in grid:
+        r = run(seed, layers, readout, args.width, args.steps, args.lr, encoder)
+        named = " | ".join("ok" if r[name] else "wrong" for name in HELD_OUT)
+        log.info(f"| {encoder} | {readout} | {layers} | {seed} | {r['train_programs']:.2f} "
+                 f"| {r['held_out_presses']:.2f} | {r['held_out_programs']:.2f} | {named} |")
 
 
 if __name__ == "__main__":

@@ -8,8 +8,9 @@ Token layout (T = n_cameras·grid² + [proprio] + [task_state] + L)::
   GELU), adaptive average pooling to a fixed ``grid_size x grid_size`` grid, a linear map to D,
   plus a learned position embedding per grid cell and a learned embedding per camera.
 - Instruction: ``WordHashTokenizer`` ids -> embedding + learned position embedding -> a few
-  pre-norm transformer layers whose attention ignores padding (so a valid token's output does not
-  depend on how far its batch is padded).
+  pre-norm transformer layers whose attention ignores padding (``text_encoder="transformer"``), or
+  embedding -> a bidirectional GRU without positions (``"gru"``); either way a valid token's output
+  does not depend on how far its batch is padded.
 - Proprio / task state: one token each from a 2-layer MLP (``state_token="separate"``), or one token
   from a 2-layer MLP over their concatenation (``"joint"``: the MLP can form differences such as
   button position minus TCP position directly, instead of through cross-attention over two tokens).
@@ -53,10 +54,14 @@ class SmallEncoderConfig:
     """Hashed word vocabulary, 2 special ids (pad, start) included."""
     max_instruction_len: int = 32
     """Most instruction tokens (start token included); longer instructions raise in tokenize()."""
+    text_encoder: str = "transformer"
+    """What reads the instruction's word embeddings: "transformer" (learned positions, pre-norm layers whose
+    attention ignores padding) or "gru" (a bidirectional GRU, no position embedding; each output token is
+    the concatenation of the forward and backward states at that word)."""
     text_layers: int = 1
-    """Transformer layers over the instruction tokens (0 = embeddings only)."""
+    """Layers of that encoder over the instruction tokens (0 = embeddings only)."""
     text_heads: int = 4
-    """Attention heads of those layers; must divide token_dim."""
+    """Attention heads of the transformer layers; must divide token_dim."""
     state_token: str = "separate"
     """"separate": one token for proprio and one for the task state; "joint": one token from both."""
 
@@ -86,6 +91,11 @@ class SmallEncoderConfig:
             )
         if self.vocab_size <= 2:
             raise ValueError(f"vocab_size: expected > 2 (pad and start ids are reserved), got {self.vocab_size}")
+        if self.text_encoder not in TEXT_ENCODERS:
+            raise ValueError(f"text_encoder={self.text_encoder!r} is invalid: expected one of {TEXT_ENCODERS}")
+        if self.text_encoder == "gru" and self.token_dim % 2:
+            raise ValueError(f"token_dim: expected an even width with text_encoder='gru' (two directions of "
+                             f"token_dim / 2), got {self.token_dim}")
         if self.state_token not in STATE_TOKENS:
             raise ValueError(f"state_token={self.state_token!r} is invalid: expected one of {STATE_TOKENS}")
         if self.token_dim % self.text_heads:
@@ -97,6 +107,7 @@ class SmallEncoderConfig:
 
 
 STATE_TOKENS: tuple[str, ...] = ("separate", "joint")
+TEXT_ENCODERS: tuple[str, ...] = ("transformer", "gru")
 
 
 def _positive(name: str, value: object) -> None:
@@ -124,6 +135,31 @@ class ImageStem(nn.Module):
         return self.proj(x.flatten(2).transpose(1, 2))  # [N, g², D]
 
 
+class BidirectionalGRU(nn.Module):
+    """[B, L, D] tokens with a right-padding mask -> [B, L, D]: layers of a forward and a backward GRU of
+    width D / 2 each, concatenated. The backward pass reads each sequence reversed within its own length
+    (an index gather, no packing: the same shapes for every batch, so it traces under torch.compile), so
+    a valid token's output does not depend on how far its batch is padded."""
+
+    def __init__(self, width: int, layers: int) -> None:
+        super().__init__()
+        self.forward_layers = nn.ModuleList(nn.GRU(width, width // 2, batch_first=True) for _ in range(layers))
+        self.backward_layers = nn.ModuleList(nn.GRU(width, width // 2, batch_first=True) for _ in range(layers))
+
+    def forward(self, tokens: Tensor, mask: Tensor) -> Tensor:
+        length = tokens.shape[1]
+        lengths = mask.sum(1, keepdim=True)  # [B, 1]
+        positions = torch.arange(length, device=tokens.device).expand_as(mask)  # [B, L]
+        # position i of the reversed sequence holds token (n - 1 - i) for i < n; padding stays in place
+        reverse = torch.where(mask, lengths - 1 - positions, positions)[..., None].expand_as(tokens)  # [B, L, D]
+        for fwd, bwd in zip(self.forward_layers, self.backward_layers, strict=True):
+            ahead, _ = fwd(tokens)  # [B, L, D/2]; right padding: valid positions never see a pad
+            behind, _ = bwd(tokens.gather(1, reverse))
+            behind = behind.gather(1, reverse[..., : behind.shape[-1]])  # back to reading order
+            tokens = torch.cat([ahead, behind], dim=-1) * mask[..., None]  # [B, L, D]
+        return tokens
+
+
 class SmallVisionLanguageEncoder(VisionLanguageEncoder):
     """Small trainable context encoder; see the module docstring for the token layout."""
 
@@ -148,7 +184,10 @@ class SmallVisionLanguageEncoder(VisionLanguageEncoder):
         self.proprio_token = VectorToken(config.proprio_dim, d) if config.proprio_dim and not joint else None
         self.task_state_token = VectorToken(config.task_state_dim, d) if config.task_state_dim and not joint else None
         self.word_embed = nn.Embedding(config.vocab_size, d, padding_idx=PAD_ID)
-        self.word_pos = nn.Parameter(torch.zeros(config.max_instruction_len, d))  # [L_max, D]
+        gru = config.text_encoder == "gru"
+        # the GRU reads order from its recurrence: no position embedding
+        self.word_pos = None if gru else nn.Parameter(torch.zeros(config.max_instruction_len, d))  # [L_max, D]
+        self.text_gru = BidirectionalGRU(d, config.text_layers) if gru and config.text_layers else None
         self.text = (
             nn.TransformerEncoder(
                 nn.TransformerEncoderLayer(
@@ -163,12 +202,13 @@ class SmallVisionLanguageEncoder(VisionLanguageEncoder):
                 config.text_layers,
                 enable_nested_tensor=False,
             )
-            if config.text_layers
+            if config.text_layers and not gru
             else None
         )
         self.out_norm = nn.LayerNorm(d)
         for p in (self.image_pos, self.camera_embed, self.word_pos):
-            nn.init.trunc_normal_(p, std=0.02)
+            if p is not None:
+                nn.init.trunc_normal_(p, std=0.02)
         nn.init.trunc_normal_(self.word_embed.weight, std=0.02)
 
     def tokenize(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
@@ -206,9 +246,13 @@ class SmallVisionLanguageEncoder(VisionLanguageEncoder):
             parts.append(self.proprio_token(proprio))  # [B, 1, D]
         if self.task_state_token is not None:
             parts.append(self.task_state_token(task_state))  # [B, 1, D]
-        words = self.word_embed(instruction_tokens) + self.word_pos[:length]  # [B, L, D]
+        words = self.word_embed(instruction_tokens)  # [B, L, D]
+        if self.word_pos is not None:
+            words = words + self.word_pos[:length]
         if self.text is not None:
             words = self.text(words, src_key_padding_mask=~instruction_mask)
+        if self.text_gru is not None:
+            words = self.text_gru(words, instruction_mask)
         parts.append(words)
 
         tokens = self.out_norm(torch.cat(parts, dim=1))  # [B, T, D]
