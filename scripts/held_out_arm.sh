@@ -5,6 +5,7 @@
 #   bash scripts/held_out_arm.sh ARM DEMOS OUT [train.py overrides...]
 #   ARM: recast | matched_base | oracle (oracle: DEMOS must be the privileged store, evaluated in the privileged env)
 #   bash scripts/held_out_arm.sh recast runs/held_out/demos runs/held_out/recast_gru '++encoder_overrides.text_encoder=gru'
+#   PROGRAM_IN_STATE=false bash scripts/held_out_arm.sh ...   # a store collected without the program one-hot
 set -euo pipefail
 arm=${1:?recast, matched_base or oracle}; demos=${2:?demo store}; out=${3:?out dir}; shift 3
 case $arm in
@@ -16,6 +17,12 @@ env=(++envs.ButtonSequence.obs_mode=state ++envs.ButtonSequence.chunk_execution=
      ++held_out_envs.ButtonSequence-T1.obs_mode=state ++held_out_envs.ButtonSequence-T2.obs_mode=state
      ++held_out_envs.ButtonSequence-T3.obs_mode=state ++held_out_envs.ButtonSequence-T1.chunk_execution=env
      ++held_out_envs.ButtonSequence-T2.chunk_execution=env ++held_out_envs.ButtonSequence-T3.chunk_execution=env)
+if [[ ${PROGRAM_IN_STATE:-true} == false ]]; then  # DEMOS collected with task_kwargs.program_in_state=false
+    env+=(++envs.ButtonSequence.task_kwargs.program_in_state=false
+          ++held_out_envs.ButtonSequence-T1.task_kwargs.program_in_state=false
+          ++held_out_envs.ButtonSequence-T2.task_kwargs.program_in_state=false
+          ++held_out_envs.ButtonSequence-T3.task_kwargs.program_in_state=false)
+fi
 if [[ $arm == oracle ]]; then
     env+=(++envs.ButtonSequence.privileged_progress=true ++held_out_envs.ButtonSequence-T1.privileged_progress=true
           ++held_out_envs.ButtonSequence-T2.privileged_progress=true ++held_out_envs.ButtonSequence-T3.privileged_progress=true)

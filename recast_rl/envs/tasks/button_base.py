@@ -111,6 +111,8 @@ class ButtonTaskEnv(BaseEnv):
         privileged_progress: append the one-hot of the correct presses so far and whether the arm is on its
             way back from the last of them (:attr:`returning`) to the task state (the oracle arm's upper bound,
             ``EnvConfig.privileged_progress``); a leak, so off everywhere else.
+        program_in_state: observe the program one-hot in the task state (``"program"``, the default); false
+            leaves it out, so the instruction text is the policy's only description of the program.
         chunk_size: the policy's action-chunk length H; the success hold is ``HOLD_CALLS * H`` steps.
         robot_init_qpos_noise: std of the rest-pose joint noise (ManiSkill's table scene).
     """
@@ -138,11 +140,16 @@ class ButtonTaskEnv(BaseEnv):
         robot_uids: str = "panda",
         robot_init_qpos_noise: float = 0.02,
         privileged_progress: bool = False,
+        program_in_state: bool = True,
         **kwargs: Any,
     ) -> None:
         if not isinstance(privileged_progress, bool):
             raise ValueError(f"privileged_progress={privileged_progress!r} is invalid: expected true or false")
+        if not isinstance(program_in_state, bool):
+            raise ValueError(f"program_in_state={program_in_state!r} is invalid: expected true or false")
         self.privileged_progress = privileged_progress
+        if not program_in_state:  # the instruction text is then the only description of the program
+            self.TASK_STATE_FIELDS = tuple(f for f in self.TASK_STATE_FIELDS if f != "program")
         if privileged_progress:  # the oracle arm's env: progress is a leak the whitelist forbids everywhere else
             self.TASK_STATE_FIELDS = (*self.TASK_STATE_FIELDS, PRIVILEGED_PROGRESS_FIELD)
         self.colors = validate_colors(colors)
