@@ -6,9 +6,13 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import tempfile
 import uuid
 from pathlib import Path
 from typing import Any
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)  # read once at import: os.umask can only be read by setting it
 
 
 def fsync_path(path: str | os.PathLike) -> None:
@@ -21,14 +25,30 @@ def fsync_path(path: str | os.PathLike) -> None:
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary sibling, fsync it, rename it into place."""
+    """Write ``text`` to ``path`` through a uniquely named temporary sibling, fsync it, rename it into place.
+
+    Concurrent writers of the same ``path`` each rename a complete file over it: a reader sees one
+    whole version, the last rename wins, and a failed write removes its temporary file.
+    """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    # a unique name per write: two processes writing the same file never share a temporary one
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, prefix=f".{path.name}.", suffix=".tmp",
+                                     delete=False) as f:
+        tmp = Path(f.name)
+        try:
+            os.fchmod(f.fileno(), 0o666 & ~_UMASK)  # as open() would create it, not the temporary file's 0o600
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        except BaseException:
+            f.close()
+            tmp.unlink(missing_ok=True)
+            raise
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     fsync_path(path.parent)
     return path
 
