@@ -26,7 +26,8 @@ Why not gymnasium's vector wrappers: they ignore TorchRL's ``"_step"`` mask, so
   detached (a policy called outside ``torch.no_grad()`` is fine). Entries outside the action
   bounds are clipped to them (what ManiSkill's normalised controllers do anyway) and counted:
   ``("safety", "clipped")`` int64 ``[*B, 1]`` holds the clipped entries since the episode began
-  (at reset and under ``"next"``), and the first clip of an episode is logged once.
+  (at reset and under ``"next"``); the first clip of an episode is logged at DEBUG level, and an
+  evaluation warns once with the episodes' total (``EpisodeRecord.clipped_actions``).
 - Reset keywords: ``reset(options={...})`` passes the task's reset options on (e.g. a button
   program, ``{"sequence": "T1"}``); ``reset(seed=...)`` is refused: seed with ``set_seed``
   (:data:`~recast_rl.envs.checks.SEED_IN_RESET` says why).
@@ -338,7 +339,9 @@ class ManiSkillEnv(EnvBase):
 
     def _clip(self, action: torch.Tensor, active: torch.Tensor | None) -> torch.Tensor:
         """``action`` [N, d_a] clipped to the action bounds; entries clipped in envs that step (``active``
-        [N] bool, ``None``: all) are added to the episode's count, the first clip of an episode logged."""
+        [N] bool, ``None``: all) are added to the episode's count, the first clip of an episode logged at
+        DEBUG level (an evaluation warns once, with the count:
+        :func:`~recast_rl.evaluation.metrics.warn_clipped_actions`)."""
         low, high = self._action_low.to(action), self._action_high.to(action)  # [d_a]
         outside = (action < low) | (action > high)  # [N, d_a]
         if active is not None:
@@ -349,9 +352,9 @@ class ManiSkillEnv(EnvBase):
         first = (self._clipped == 0) & (count > 0)  # [N]
         self._clipped += count
         for i in first.nonzero().reshape(-1).tolist():
-            logger.warning(
+            logger.debug(
                 "%s env %d: action %s is outside the action bounds low=%s high=%s: %d entries clipped (counted in "
-                "%s for the episode; logged once per episode)", self.task_id, i, action[i].tolist(),
+                "%s for the episode)", self.task_id, i, action[i].tolist(),
                 low.tolist(), high.tolist(), int(count[i]), CLIPPED_KEY,
             )
         return torch.maximum(torch.minimum(action, high), low)

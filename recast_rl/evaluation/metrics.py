@@ -7,6 +7,7 @@ better; a policy that succeeds at once scores near 0.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
@@ -16,6 +17,8 @@ from typing import Any
 #: failure kinds of an episode that did not succeed (``"none"`` for a success)
 FAILURE_KINDS: tuple[str, ...] = ("wrong_press", "extra_press", "fail", "timeout", "terminated")
 Z_95 = 1.959963984540054
+
+logger = logging.getLogger(__name__)
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
@@ -57,6 +60,8 @@ class EpisodeRecord:
     """‖W_{t+1} - W_0‖ after each call (empty for Matched Base)."""
     train_seed: int | None = None
     checkpoint: str | None = None
+    clipped_actions: int = 0
+    """Action entries the env clipped to its action bounds in the episode (ManiSkill envs; 0 elsewhere)."""
 
     @property
     def ncs(self) -> float:
@@ -70,6 +75,19 @@ class EpisodeRecord:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EpisodeRecord:
         return cls(**{k: v for k, v in data.items() if k != "ncs"})
+
+
+def warn_clipped_actions(records: Sequence[EpisodeRecord], what: str) -> int:
+    """One warning for an evaluation's episodes whose actions left the action bounds (the entries were
+    clipped, as ManiSkill's normalised controllers would); returns the number of such episodes."""
+    clipped = [r for r in records if r.clipped_actions]
+    if clipped:
+        logger.warning(
+            "%s: %d of %d episodes had actions outside the action bounds, %d entries clipped in all "
+            "(each episode's count is its record's clipped_actions)", what, len(clipped), len(records),
+            sum(r.clipped_actions for r in clipped),
+        )
+    return len(clipped)
 
 
 @dataclass

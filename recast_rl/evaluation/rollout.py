@@ -31,6 +31,7 @@ from torchrl.envs import TransformedEnv
 from recast_rl import keys
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.factory import make_env
+from recast_rl.envs.maniskill import CLIPPED_KEY
 from recast_rl.evaluation.conditions import FULL, StateConditionPolicy
 from recast_rl.evaluation.metrics import EpisodeRecord, failure_kind
 from recast_rl.evaluation.seeding import EpisodeNoise, EpisodeSeeds, worker_quotas
@@ -192,6 +193,7 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
     flags = {}
     if ("next", keys.EVAL_INFO) in last.keys(True):
         flags = {k: bool(v) for k, v in last.get(("next", keys.EVAL_INFO)).items() if v.dtype == torch.bool}
+    clipped = last.get(("next", *CLIPPED_KEY), None)  # the episode's running count (ManiSkillEnv)
     drift: list[float] = []
     if policy.state_keys:
         init = _flat_init_state(policy)  # [S]
@@ -211,6 +213,7 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
         drift=drift,
         train_seed=train_seed,
         checkpoint=checkpoint,
+        clipped_actions=0 if clipped is None or clipped.dtype != torch.int64 else int(clipped.sum()),
     )
 
 

@@ -29,7 +29,7 @@ from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.tasks.config_ceiling import memoryless_ceiling_for
 from recast_rl.envs.video import write_mp4
 from recast_rl.evaluation.conditions import FULL, RESET_EACH_CALL
-from recast_rl.evaluation.metrics import EpisodeRecord, Summary, summarize_all
+from recast_rl.evaluation.metrics import EpisodeRecord, Summary, summarize_all, warn_clipped_actions
 from recast_rl.evaluation.probe import ProbeResult
 from recast_rl.evaluation.report import (
     details_table,
@@ -160,6 +160,7 @@ def run_suite(
             traces.setdefault(result.shard.checkpoint, CallTrace()).extend(result.trace)
         if result.frames is not None:
             frames.update({video_key(r): result.frames[r.episode_seed] for r in result.records})
+    warn_clipped_actions(records, "evaluation")
     return records
 
 

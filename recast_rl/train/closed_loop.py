@@ -8,6 +8,7 @@ import copy
 import torch
 
 from recast_rl.envs.config import EnvConfig
+from recast_rl.evaluation.metrics import warn_clipped_actions
 from recast_rl.evaluation.rollout import evaluate_episodes
 from recast_rl.policy import RecastPolicy
 
@@ -25,5 +26,6 @@ def closed_loop_success(env_cfg: EnvConfig, policy: RecastPolicy, *, episodes: i
     actor = copy.deepcopy(policy).cpu().eval()
     records = evaluate_episodes(actor, env_cfg, task=env_cfg.name or env_cfg.task_id, policy_label="train",
                                 episodes=episodes, seed=seed, noise_seed=seed)
+    warn_clipped_actions(records, f"closed-loop evaluation on {env_cfg.name or env_cfg.task_id}")
     return {"success_rate": sum(r.success for r in records) / episodes, "episodes": float(episodes),
             "calls": float(sum(r.calls for r in records))}

@@ -96,7 +96,7 @@ def test_out_of_range_actions_are_clipped_counted_and_logged_once_per_episode(en
     env.set_seed(3)
     td = env.reset()
     assert td.get(CLIPPED_KEY).tolist() == [0]
-    with caplog.at_level(logging.WARNING, logger="recast_rl.envs.maniskill"):
+    with caplog.at_level(logging.DEBUG, logger="recast_rl.envs.maniskill"):
         td = env.step(td.set(keys.ACTION, _with(1e3)))["next"]
         assert td.get(CLIPPED_KEY).tolist() == [1]  # one entry of one step
         big = _with(1e3)
@@ -105,6 +105,7 @@ def test_out_of_range_actions_are_clipped_counted_and_logged_once_per_episode(en
         assert td.get(CLIPPED_KEY).tolist() == [3]  # the episode's total
     logged = [r for r in caplog.records if "clipped" in r.getMessage()]
     assert len(logged) == 1  # once per episode, naming the action, the bounds and the entry
+    assert logged[0].levelno == logging.DEBUG  # an evaluation warns once for all its episodes (tests/evaluation)
     assert "1000.0" in logged[0].getMessage() and "low=[-1.0, -1.0, -1.0, -1.0]" in logged[0].getMessage()
     clipped_proprio = td.get(keys.PROPRIO).clone()
 

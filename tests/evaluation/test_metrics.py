@@ -1,8 +1,10 @@
-"""Episode records and their numbers: Wilson intervals against the closed form and a table, NCS,
+"""Episode records and their numbers: Wilson intervals against the closed form, a table and scipy, NCS,
 pooling per (policy, condition, task) and over tasks, failure kinds."""
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 
 import numpy as np
@@ -14,6 +16,7 @@ from recast_rl.evaluation.metrics import (
     failure_kind,
     summarize,
     summarize_all,
+    warn_clipped_actions,
     wilson_interval,
 )
 
@@ -172,3 +175,30 @@ def test_summarize_all_without_ceilings_leaves_them_none():
 def test_failure_kind(success, truncated, flags, expected):
     assert failure_kind(success=success, truncated=truncated, flags=flags) == expected
     assert expected == "none" or expected in FAILURE_KINDS
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 10, 17, 30, 50, 100, 400, 1000])
+def test_wilson_interval_matches_scipy(n):
+    stats = pytest.importorskip("scipy.stats")
+    for successes in sorted({0, 1, n // 3, n // 2, n - 1, n}):
+        ci = stats.binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+        low, high = wilson_interval(successes, n)
+        assert low == pytest.approx(ci.low, abs=1e-12), (successes, n)
+        assert high == pytest.approx(ci.high, abs=1e-12), (successes, n)
+
+
+def test_clipped_actions_give_one_warning_per_evaluation_with_the_count(caplog):
+    records = [dataclasses.replace(_record(seed=s), clipped_actions=c) for s, c in enumerate([0, 7, 0, 5, 1])]
+    with caplog.at_level(logging.WARNING, logger="recast_rl.evaluation.metrics"):
+        assert warn_clipped_actions(records, "evaluation") == 3
+        assert warn_clipped_actions(records[:1], "evaluation") == 0  # no clip, no warning
+    assert [r.getMessage() for r in caplog.records] == [
+        "evaluation: 3 of 5 episodes had actions outside the action bounds, 13 entries clipped in all "
+        "(each episode's count is its record's clipped_actions)"
+    ]
+
+
+def test_a_record_without_a_clip_count_reads_as_none_clipped():
+    data = _record().to_dict()
+    del data["clipped_actions"]  # a record written before the field
+    assert EpisodeRecord.from_dict(data).clipped_actions == 0

@@ -5,6 +5,7 @@ across policies, final states, frames, call traces, worker-count independence (s
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 
 import numpy as np
@@ -324,3 +325,38 @@ def test_two_workers_give_the_records_of_one():
     for a, b in zip(one, two, strict=True):
         assert {**a.to_dict(), "drift": None} == {**b.to_dict(), "drift": None}
         assert b.drift == pytest.approx(a.drift, rel=1e-5)
+
+
+class ConstantActionPolicy(RecastPolicy):
+    """Every action entry at ``value`` (5.0: outside the delta controller's [-1, 1]; an untrained policy's
+    actions leave it too, from the flow noise)."""
+
+    value = 5.0
+
+    def forward(self, tensordict):
+        tensordict = super().forward(tensordict)
+        return tensordict.set(keys.ACTION, torch.full_like(tensordict.get(keys.ACTION), self.value))
+
+
+class InBoundsPolicy(ConstantActionPolicy):
+    value = 0.5
+
+
+def test_an_evaluation_with_out_of_bounds_actions_warns_once_with_the_count(caplog):
+    from recast_rl.train.closed_loop import closed_loop_success
+
+    with caplog.at_level(logging.DEBUG):
+        closed_loop_success(STATE_CFG, _policy(cls=ConstantActionPolicy), episodes=3, seed=SEEDS[0])
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING and "bounds" in r.getMessage()]
+    per_episode = STATE_CFG.max_episode_steps * PUSHCUBE_SIZES["action_dim"]  # every entry of every step
+    assert warnings == [
+        "closed-loop evaluation on PushCube: 3 of 3 episodes had actions outside the action bounds, "
+        f"{3 * per_episode} entries clipped in all (each episode's count is its record's clipped_actions)"
+    ]
+
+
+def test_records_count_the_clipped_action_entries_of_their_episode():
+    out_of_bounds = _evaluate(_policy(cls=ConstantActionPolicy))
+    assert [r.clipped_actions for r in out_of_bounds] == [r.length * PUSHCUBE_SIZES["action_dim"]
+                                                          for r in out_of_bounds]
+    assert [r.clipped_actions for r in _evaluate(_policy(cls=InBoundsPolicy))] == [0] * len(SEEDS)
