@@ -40,6 +40,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import NamedTuple
 
@@ -139,38 +140,41 @@ class Stages:
         """Run the jobs, at most ``max_jobs`` at once, each as soon as the jobs it comes ``after`` have
         finished (in list order among the ready ones); each job's wall time.
 
-        ``after`` names that are not in ``jobs`` (stages finished by an earlier run) are already done. A
-        failed job stops the others and raises ``CalledProcessError`` naming it."""
+        Each running stage has a thread blocked in :func:`reap` on its process, so the queue wakes when a
+        stage ends (``concurrent.futures.wait``), not on a timer. ``after`` names that are not in ``jobs``
+        (stages finished by an earlier run) are already done. A failed job stops the others and raises
+        ``CalledProcessError`` naming it."""
         names = {job.name for job in jobs}
-        pending, running, seconds, done = list(enumerate(jobs)), {}, [0.0] * len(jobs), set()
+        pending, seconds, done = list(enumerate(jobs)), [0.0] * len(jobs), set()
+        running: dict[Future, tuple[int, subprocess.Popen, float, list[str]]] = {}
         started = time.perf_counter()
-        try:
-            while pending or running:
-                ready = [(i, job) for i, job in pending if names.isdisjoint(set(job.after) - done)]
-                if not ready and not running:
-                    raise ValueError(f"stages {[job.name for _, job in pending]} wait for each other")
-                for index, job in ready[:max(0, max_jobs - len(running))]:
-                    pending.remove((index, job))
-                    argv = [self.python, str(RECIPES / job.recipe), *job.overrides]
-                    logger.info("stage %s: %s", job.name, " ".join(shlex.quote(a) for a in argv))
-                    # its own process group, so a stop also reaches the stage's own workers (evaluation pools)
-                    running[index] = (subprocess.Popen(argv, start_new_session=True), time.perf_counter(), argv)
-                for index, (process, start, argv) in list(running.items()):
-                    finished = reap(process)
-                    if finished is None:
-                        continue
-                    del running[index]
-                    returncode, cpu_seconds = finished
-                    if returncode != 0:
-                        raise subprocess.CalledProcessError(returncode, argv)
-                    seconds[index] = self.record(jobs[index].name, time.perf_counter() - start, "ran", cpu_seconds)
-                    done.add(jobs[index].name)
-                time.sleep(0.2)
-        finally:  # a failed stage (or an interrupt) stops every running one, with its workers
-            for process, _, _ in running.values():
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(process.pid, signal.SIGKILL)
-                process.wait()
+        with ThreadPoolExecutor(max_workers=max(1, max_jobs), thread_name_prefix="stage-wait") as waiters:
+            try:
+                while pending or running:
+                    ready = [(i, job) for i, job in pending if names.isdisjoint(set(job.after) - done)]
+                    if not ready and not running:
+                        raise ValueError(f"stages {[job.name for _, job in pending]} wait for each other")
+                    for index, job in ready[:max(0, max_jobs - len(running))]:
+                        pending.remove((index, job))
+                        argv = [self.python, str(RECIPES / job.recipe), *job.overrides]
+                        logger.info("stage %s: %s", job.name, " ".join(shlex.quote(a) for a in argv))
+                        # its own process group, so a stop also reaches the stage's own workers (evaluation pools)
+                        process = subprocess.Popen(argv, start_new_session=True)
+                        running[waiters.submit(reap, process)] = (index, process, time.perf_counter(), argv)
+                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        index, _, start, argv = running.pop(future)
+                        returncode, cpu_seconds = future.result()
+                        if returncode != 0:
+                            raise subprocess.CalledProcessError(returncode, argv)
+                        seconds[index] = self.record(jobs[index].name, time.perf_counter() - start, "ran",
+                                                     cpu_seconds)
+                        done.add(jobs[index].name)
+            finally:  # a failed stage (or an interrupt) stops every running one, with its workers
+                for _, process, _, _ in running.values():
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(process.pid, signal.SIGKILL)
+                wait(running)  # their waiting threads reap them
         if len(jobs) > 1:
             logger.info("%d stages in %.1f s wall time (%d at once)", len(jobs), time.perf_counter() - started,
                         max_jobs)
@@ -200,12 +204,10 @@ class Stages:
         return "\n".join(lines)
 
 
-def reap(process: subprocess.Popen) -> tuple[int, float] | None:
-    """``(return code, CPU seconds)`` of a finished stage process, reaped here; ``None`` while it runs. The CPU
-    time (user + system) covers the process and every descendant it waited for, e.g. an evaluation's pool."""
-    pid, status, usage = os.wait4(process.pid, os.WNOHANG)
-    if pid == 0:
-        return None
+def reap(process: subprocess.Popen) -> tuple[int, float]:
+    """Wait for a stage process to end and reap it: ``(return code, CPU seconds)``. The CPU time (user +
+    system) covers the process and every descendant it waited for, e.g. an evaluation's pool."""
+    _, status, usage = os.wait4(process.pid, 0)
     process.returncode = os.waitstatus_to_exitcode(status)  # reaped: Popen must not wait for it again
     return process.returncode, usage.ru_utime + usage.ru_stime
 

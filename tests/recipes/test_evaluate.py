@@ -4,7 +4,9 @@ runs and real ManiSkill rollouts (tiny preset, a few steps: the numbers are not 
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -275,12 +277,13 @@ with open(sys.argv[3], "a") as log:
 """
 
 
-def test_demo_stages_start_when_their_inputs_are_done_and_fill_free_slots(tmp_path):
+def test_demo_stages_start_when_their_inputs_are_done_and_fill_free_slots(tmp_path, monkeypatch):
     """``Stages.run_parallel``: a stage waits for the stages it comes ``after``; a ready stage takes a
     free slot at once, even while an earlier stage still runs (an evaluation overlapping the last
     arm's training); ``after`` names absent from the queue (finished by an earlier run) count as done;
-    stages waiting on each other are refused."""
+    stages waiting on each other are refused. The queue blocks until a stage ends: it never sleeps."""
     demo = load_recipe("demo")
+    monkeypatch.setattr(demo.time, "sleep", lambda seconds: pytest.fail(f"the stage queue polled (sleep {seconds})"))
     fake = tmp_path / "fake_python.py"
     fake.write_text(FAKE_STAGE)
     log = tmp_path / "log.jsonl"
@@ -297,6 +300,23 @@ def test_demo_stages_start_when_their_inputs_are_done_and_fill_free_slots(tmp_pa
     assert [t["stage"] for t in stages.times][-1] == "evaluate long"
     with pytest.raises(ValueError, match="wait for each other"):
         stages.run_parallel([job("a", 0, after=("b",)), job("b", 0, after=("a",))], max_jobs=2)
+
+
+def test_a_failed_demo_stage_stops_the_running_ones_and_names_itself(tmp_path):
+    demo = load_recipe("demo")
+    fake = tmp_path / "fake_python.py"
+    fake.write_text(FAKE_STAGE)
+    failing = tmp_path / "failing.py"
+    failing.write_text("import sys\nsys.exit(3)\n")
+    stages = demo.Stages(sys.executable, tmp_path)
+    start = time.perf_counter()
+    with pytest.raises(subprocess.CalledProcessError) as err:
+        stages.run_parallel([demo.Job("long", str(fake), ["long", "30", str(tmp_path / "log.jsonl")]),
+                             demo.Job("broken", str(failing), [])], max_jobs=2)
+    assert err.value.returncode == 3 and str(failing) in err.value.cmd
+    assert time.perf_counter() - start < 20  # the 30 s stage was killed, not waited for
+    assert not (tmp_path / "log.jsonl").exists()  # it never finished
+    assert [t["stage"] for t in stages.times] == []
 
 
 BUSY_STAGE = """import subprocess, sys, time
