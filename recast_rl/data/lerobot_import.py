@@ -9,7 +9,7 @@ It is opened with LeRobot's own ``LeRobotDataset(repo_id, root=...)``, which rea
 offline. A v2.1 directory (earlier LeRobot releases: ``meta/episodes.jsonl``, ``meta/tasks.jsonl``,
 one ``data/chunk-*/episode_*.parquet`` and one ``videos/chunk-*/<feature>/episode_*.mp4`` per
 episode) is read with pyarrow: LeRobot 0.4.4 only converts v2.1, with a script that needs the
-``jsonlines`` package (not installed here).
+``jsonlines`` package (not installed here) and rewrites the dataset in place (docs/data.md).
 
 LeRobot's frame access (``dataset[i]``) cannot decode videos here (its ``pyav`` backend calls
 ``torchvision.io.VideoReader``, gone from torchvision 0.29, and torchcodec is not installed), so
