@@ -1,4 +1,4 @@
-"""What a trained policy does on a button task, one line per policy call (BUTTON_TASKS_DIAGNOSIS.md).
+"""What a trained policy does on a button task, one line per policy call (docs/experiments/learning_to_press.md).
 
     python scripts/press_diagnostic.py CHECKPOINT ENV [--seeds 100000,100001] [--privileged-progress]
 
