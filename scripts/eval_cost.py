@@ -1,8 +1,8 @@
 """Where an evaluation episode's time goes: policy call vs one H-step chunk of env steps, one in-process env,
-and the policy call's cost at batch 1 / 2 / 8 / 16 (docs/results.md, "Evaluation speed"); with
+and the policy call's cost at batch 1 / 2 / 8 / 16 (docs/experiments/env_throughput.md, "Evaluation speed"); with
 ``--collector-episodes N``, first the CPU time per call of ``evaluate_episodes`` (the evaluation's own path: a
 TorchRL Collector) over N episodes, twice, against which the main job's per-call CPU time is read
-(docs/results.md, "The main job").
+(docs/experiments/main_job_history.md, "The same job at f75f83b").
 
     python scripts/eval_cost.py CHECKPOINT [--task ButtonSequence-T1] [--calls 60] [--collector-episodes 10]
 """

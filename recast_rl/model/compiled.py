@@ -4,7 +4,7 @@ Off by default everywhere: the training loss's ``compile_generation`` / ``compil
 policy's ``compile_call`` select them. Each compiles once per batch shape and module
 (``dynamic=False``: the shapes of a training run or a deployment are fixed) and pays that compilation
 at its first call: for the training step at the ``demo`` preset about 70-110 s on a CPU core, with a
-warm or cold inductor cache (docs/results.md, "Compiling the training step"). Only tensor arithmetic
+warm or cold inductor cache (docs/experiments/policy_cost.md, "Compiling the training step"). Only tensor arithmetic
 goes through them: the memory's guard and the input checks stay eager at their callers.
 """
 
