@@ -325,7 +325,7 @@ def train_jobs(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> tu
     have not finished, longest first, so the parallel slots finish close together: the arms with a memory
     before those without (a write and reads at every position), each by its recipe's window (a recipe's cost
     grows with it: T=16 unrolls are the slowest). The main job: recast and layer_local, then recast_paper,
-    then Matched Base and the oracle (docs/results.md, "The main job")."""
+    then Matched Base and the oracle (docs/experiments/main_job_history.md)."""
     runs: dict[str, dict[str, Path]] = {}
     jobs = []
     for name in cfg.training_sets:
@@ -371,7 +371,7 @@ def evaluations(cfg: DictConfig, training_set: str, runs: dict[str, Path], folde
     written to ``folder/<group>/<label>``. One stage per policy (each with ``processes`` processes of its own;
     0: in the stage's process) lets an evaluation start as soon as its arm is trained, and keeps the queue's
     ``parallel_jobs`` processes on the cores instead of a stage's workers beside other stages
-    (docs/results.md, "The main job")."""
+    (docs/experiments/main_job_history.md, "The same job at 02ef90b")."""
     tasks = list(cfg.training_sets[training_set].tasks)
     planned = []
     for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
