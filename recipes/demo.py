@@ -223,18 +223,53 @@ def finished_step(run_dir: Path) -> int | None:
         raise CheckpointError(f"{last} cannot be read ({err}); remove {run_dir} to train this arm again") from err
 
 
-def all_tasks(cfg: DictConfig, privileged: bool = False) -> dict[str, str]:
-    """Every task of every training set (``privileged``: of the sets with ``privileged_arms: true``),
-    ``{env config: group}``, in config order."""
-    tasks: dict[str, str] = {}
-    for name, spec in cfg.training_sets.items():
-        if privileged and not spec.get("privileged_arms", False):
-            continue
-        for task, group in spec.tasks.items():
-            if task in tasks:
-                raise ValueError(f"task {task!r} is in two training sets (the second: {name!r})")
-            tasks[str(task)] = str(group)
-    return tasks
+def set_tasks(cfg: DictConfig, training_set: str) -> dict[str, str]:
+    """The env configs ``training_set`` trains on, ``{env config: group}`` (its store holds these)."""
+    return {str(task): str(group) for task, group in cfg.training_sets[training_set].tasks.items()}
+
+
+def evaluated_tasks(cfg: DictConfig, training_set: str) -> dict[str, str]:
+    """The env configs the set's arms are evaluated on, ``{env config: group}``: ``evaluate`` when the set
+    names it (e.g. held-out programs beside the training distribution), else its training tasks."""
+    evaluate = cfg.training_sets[training_set].get("evaluate")
+    if evaluate is None:
+        return set_tasks(cfg, training_set)
+    require(isinstance(evaluate, DictConfig) and len(evaluate) > 0, f"training_sets.{training_set}.evaluate",
+            evaluate, "a non-empty mapping {env config: group}, or null for the set's own tasks")
+    return {str(task): str(group) for task, group in evaluate.items()}
+
+
+def held_out_tasks(cfg: DictConfig, training_set: str) -> list[str]:
+    """The evaluated env configs the set does not train on: evaluate.py runs them with ``held_out=true``,
+    which refuses one whose programs are in the set's store."""
+    return [t for t in evaluated_tasks(cfg, training_set) if t not in set_tasks(cfg, training_set)]
+
+
+def result_task(task: str, held_out: bool) -> str:
+    """A task's name in the evaluation records and tables (evaluate.py marks held-out tasks)."""
+    return f"{task} (held out)" if held_out else task
+
+
+def result_tasks(cfg: DictConfig) -> dict[str, str]:
+    """``{name in the results: env config}`` over every training set; a task evaluated the same way by two
+    sets is refused (their arms' rows would share a name)."""
+    names: dict[str, str] = {}
+    for training_set in cfg.training_sets:
+        held = held_out_tasks(cfg, training_set)
+        for task in evaluated_tasks(cfg, training_set):
+            name = result_task(task, task in held)
+            if name in names:
+                raise ValueError(f"task {name!r} is evaluated by two training sets (the second: {training_set!r}): "
+                                 "evaluate it in one of them")
+            names[name] = task
+    return names
+
+
+def demos_per_task(cfg: DictConfig, training_set: str) -> int:
+    """The set's ``demos_per_task`` when it names one, else the budget's."""
+    count = cfg.training_sets[training_set].get("demos_per_task", cfg.demos_per_task)
+    require(is_positive_int(count), f"training_sets.{training_set}.demos_per_task", count, "an int >= 1")
+    return count
 
 
 def is_privileged(spec: DictConfig) -> bool:
@@ -246,13 +281,28 @@ def env_overrides(cfg: DictConfig, privileged: bool) -> dict:
     return {**overrides, "privileged_progress": True} if privileged else overrides
 
 
-def overrides_for_envs(cfg: DictConfig, tasks: list[str], privileged: bool = False) -> list[str]:
+def overrides_for_envs(cfg: DictConfig, tasks: list[str], privileged: bool = False, group: str = "envs") -> list[str]:
     """The stage's env configs, the Hydra way: ``envs=[A,B]`` and ``++envs.A.FIELD=VALUE`` for every field of
-    ``env_overrides`` (and ``privileged_progress``) and of ``task_overrides[A]``."""
+    ``env_overrides`` (and ``privileged_progress``) and of ``task_overrides[A]``; a mapping sets its entries
+    one by one (``++envs.A.task_kwargs.KEY=VALUE``), so it adds to the env config's own instead of replacing
+    it. ``group="held_out_envs"``: ``envs@held_out_envs=[A,B]`` and ``++held_out_envs.A.FIELD=VALUE``
+    (evaluate.py's held-out tasks)."""
     task_overrides = OmegaConf.to_container(cfg.task_overrides)
-    fields = [f"++envs.{t}.{name}={yaml_flow(value)}"
-              for t in tasks for name, value in {**env_overrides(cfg, privileged), **task_overrides.get(t, {})}.items()]
-    return [f"envs=[{','.join(tasks)}]", *fields]
+    fields = [f"++{group}.{t}.{name}={yaml_flow(value)}" for t in tasks for name, value in
+              dotted({**env_overrides(cfg, privileged), **task_overrides.get(t, {})}).items()]
+    selection = "envs" if group == "envs" else f"envs@{group}"
+    return [f"{selection}=[{','.join(tasks)}]", *fields]
+
+
+def dotted(fields: dict, prefix: str = "") -> dict[str, object]:
+    """``{"a": {"b": 1}, "c": 2}`` -> ``{"a.b": 1, "c": 2}`` (an empty mapping stays one value)."""
+    out: dict[str, object] = {}
+    for name, value in fields.items():
+        if isinstance(value, dict) and value:
+            out.update(dotted(value, f"{prefix}{name}."))
+        else:
+            out[f"{prefix}{name}"] = value
+    return out
 
 
 def arms_for(cfg: DictConfig, training_set: str) -> dict[str, DictConfig]:
@@ -262,22 +312,30 @@ def arms_for(cfg: DictConfig, training_set: str) -> dict[str, DictConfig]:
     return {arm: spec for arm, spec in cfg.arms.items() if with_privileged or not is_privileged(spec)}
 
 
-def stores(cfg: DictConfig) -> dict[bool, Path]:
-    """``{privileged: store}``: the plain store, and the privileged one when an arm needs it."""
-    out = {False: Path(cfg.out_dir) / "demos"}
-    if any(is_privileged(spec) for spec in cfg.arms.values()) and all_tasks(cfg, privileged=True):
-        out[True] = Path(cfg.out_dir) / "demos_privileged"
+Store = tuple[str, bool]  # (training set, privileged)
+
+
+def stores(cfg: DictConfig) -> dict[Store, Path]:
+    """``{(training set, privileged): store}``: each set's plain store ``demos/<set>``, and its privileged one
+    ``demos_privileged/<set>`` when the set trains a privileged arm. A store per set keeps a set's held-out
+    programs out of another set's store, which evaluate.py's ``held_out=true`` check reads."""
+    out: dict[Store, Path] = {}
+    for name in cfg.training_sets:
+        out[(name, False)] = Path(cfg.out_dir) / "demos" / name
+        if any(is_privileged(spec) for spec in arms_for(cfg, name).values()):
+            out[(name, True)] = Path(cfg.out_dir) / "demos_privileged" / name
     return out
 
 
-def collect(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> None:
-    """Both stores from the same seeds (the same expert episodes), side by side."""
+def collect(stages: Stages, cfg: DictConfig, targets: dict[Store, Path]) -> None:
+    """Every store, side by side; a set's plain and privileged stores from the same seeds (the same expert
+    episodes)."""
     jobs = []
-    for privileged, store in targets.items():
-        tasks = list(all_tasks(cfg, privileged))
-        jobs.append(Job(f"collect demos{' (privileged)' if privileged else ''}", "collect_demos.py", [
-            *overrides_for_envs(cfg, tasks, privileged), f"episodes={cfg.demos_per_task}", f"out_dir={store}",
-            f"threads={cfg.threads}"]))
+    for (training_set, privileged), store in targets.items():
+        tasks = list(set_tasks(cfg, training_set))
+        jobs.append(Job(f"collect demos {training_set}{' (privileged)' if privileged else ''}", "collect_demos.py", [
+            *overrides_for_envs(cfg, tasks, privileged), f"episodes={demos_per_task(cfg, training_set)}",
+            f"out_dir={store}", f"threads={cfg.threads}"]))
     stages.run_parallel(jobs, cfg.parallel_jobs)
 
 
@@ -319,7 +377,7 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
     ])
 
 
-def train_jobs(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> tuple[dict[str, dict[str, Path]],
+def train_jobs(stages: Stages, cfg: DictConfig, targets: dict[Store, Path]) -> tuple[dict[str, dict[str, Path]],
                                                                                  list[Job]]:
     """Every arm of every training set: ``{set: {arm: run dir}}`` and the train.py jobs of the arms that
     have not finished, longest first, so the parallel slots finish close together: the arms with a memory
@@ -331,7 +389,7 @@ def train_jobs(stages: Stages, cfg: DictConfig, targets: dict[bool, Path]) -> tu
     for name in cfg.training_sets:
         runs[name] = {}
         for arm, spec in arms_for(cfg, name).items():
-            runs[name][arm], job = train_job(stages, cfg, name, arm, spec, targets[is_privileged(spec)])
+            runs[name][arm], job = train_job(stages, cfg, name, arm, spec, targets[(name, is_privileged(spec))])
             jobs += [((spec.memory != "none", recipe_window(spec.recipe)), job)] if job is not None else []
     jobs.sort(key=lambda item: item[0], reverse=True)  # stable: config order among equals
     return runs, [job for _, job in jobs]
@@ -372,13 +430,17 @@ def evaluations(cfg: DictConfig, training_set: str, runs: dict[str, Path], folde
     0: in the stage's process) lets an evaluation start as soon as its arm is trained, and keeps the queue's
     ``parallel_jobs`` processes on the cores instead of a stage's workers beside other stages
     (docs/experiments/main_job_history.md, "The same job at 02ef90b")."""
-    tasks = list(cfg.training_sets[training_set].tasks)
+    held = held_out_tasks(cfg, training_set)
+    seen = [t for t in evaluated_tasks(cfg, training_set) if t not in held]
     planned = []
     for group, (policies, privileged, conditions) in evaluation_groups(cfg, runs).items():
+        envs = [*overrides_for_envs(cfg, seen, privileged)] if seen else ["envs=[]"]
+        if held:
+            envs += ["held_out=true", *overrides_for_envs(cfg, held, privileged, group="held_out_envs")]
         for label, (arm, checkpoints) in policies.items():
             out = folder / group / label
             planned.append(Evaluation(Job(f"evaluate {training_set}/{label} ({group})", "evaluate.py", [
-                f"++policies={yaml_flow({label: checkpoints})}", *overrides_for_envs(cfg, tasks, privileged),
+                f"++policies={yaml_flow({label: checkpoints})}", *envs,
                 f"episodes={cfg.episodes}", f"seed={cfg.eval_seed}",
                 f"processes={cfg.processes}", f"num_workers={cfg.num_workers}",
                 f"conditions=[{','.join(conditions)}]",
@@ -408,9 +470,11 @@ def merge_results(cfg: DictConfig, out_dir: Path, command: str, folders: dict[st
             probes.update({f"{k} [{training_set}]": ProbeResult(**v)
                            for k, v in json.loads((folder / "summary.json").read_text())["probes"].items()})
             videos += sorted(folder.glob("videos/*.mp4"))
-    tasks = all_tasks(cfg)
-    configs = load_env_configs(tasks, OmegaConf.to_container(cfg.env_overrides),
-                               {t: v for t, v in OmegaConf.to_container(cfg.task_overrides).items() if t in tasks})
+    names = result_tasks(cfg)
+    tasks = sorted(set(names.values()))
+    loaded = load_env_configs(tasks, OmegaConf.to_container(cfg.env_overrides),
+                              {t: v for t, v in OmegaConf.to_container(cfg.task_overrides).items() if t in tasks})
+    configs = {name: loaded[task] for name, task in names.items()}
     memoryless = [arm for arm, spec in cfg.arms.items() if spec.memory == "none" and not is_privileged(spec)]
     title = (f"Main job (budget {cfg.budget_name}, policy {cfg.policy}): one checkpoint per arm and training set "
              f"({budget_line(cfg)})")

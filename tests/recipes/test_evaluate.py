@@ -262,10 +262,98 @@ def test_demo_passes_its_env_fields_the_hydra_way():
     assert overrides == ["envs=[ButtonSequence-T1,ButtonSequence-T2]",
                          "++envs.ButtonSequence-T1.obs_mode=state", "++envs.ButtonSequence-T1.privileged_progress=true",
                          "++envs.ButtonSequence-T2.obs_mode=state", "++envs.ButtonSequence-T2.privileged_progress=true",
-                         "++envs.ButtonSequence-T2.pad_to={task_state: 32}"]
+                         "++envs.ButtonSequence-T2.pad_to.task_state=32"]
     configs = composed_env_configs(compose_recipe("evaluate", overrides))
     assert {n: (c.obs_mode, c.privileged_progress, c.pad_to) for n, c in configs.items()} == {
         "ButtonSequence-T1": ("state", True, {}), "ButtonSequence-T2": ("state", True, {"task_state": 32})}
+
+
+HELD_OUT_SET = {"tasks": {"ButtonSequence": "sequence"}, "demos_per_task": 7, "privileged_arms": True,
+                "evaluate": {"ButtonSequence-T1": "sequence", "ButtonSequence": "sequence"},
+                "budgets": {"memory": {"steps": 2, "windows": 1}, "paper": {"steps": 2, "windows": 1}}}
+
+
+def held_out_demo_cfg(tmp_path, **spec):
+    from omegaconf import OmegaConf
+
+    from tests.support.recipes import compose_recipe
+
+    cfg = compose_recipe("demo", [f"out_dir={tmp_path}"])
+    OmegaConf.set_struct(cfg, False)
+    cfg.training_sets = OmegaConf.create({"held_out": {**HELD_OUT_SET, **spec}})
+    cfg.env_overrides = OmegaConf.create({"obs_mode": "state", "task_kwargs": {"program_in_state": False}})
+    return cfg
+
+
+def test_demo_evaluates_a_set_on_held_out_tasks_behind_the_held_out_check(tmp_path):
+    """A set whose ``evaluate`` names tasks it does not train on: its stages evaluate those as evaluate.py's
+    held-out envs (``held_out=true``: refused if their programs are in the set's store), its own tasks as
+    ``envs``; the env fields compose into both, a mapping field added to the env config's own (T1 keeps its
+    program); the results name them as evaluate.py does."""
+    from recast_rl.envs.config_groups import composed_env_configs
+    from tests.support.recipes import compose_recipe
+
+    demo = load_recipe("demo")
+    cfg = held_out_demo_cfg(tmp_path)
+    assert demo.held_out_tasks(cfg, "held_out") == ["ButtonSequence-T1"]
+    runs = {arm: Path("runs") / arm for arm in cfg.arms}
+    planned = {e.job.name: e.job for e in demo.evaluations(cfg, "held_out", runs, Path("evaluations"))}
+    oracle = planned["evaluate held_out/oracle_privileged (privileged)"].overrides
+    assert "envs=[ButtonSequence]" in oracle and "held_out=true" in oracle
+    assert "envs@held_out_envs=[ButtonSequence-T1]" in oracle
+    assert "++held_out_envs.ButtonSequence-T1.privileged_progress=true" in oracle
+    composed = compose_recipe("evaluate", [o for o in oracle if o.startswith(("envs", "++envs", "++held_out", "held"))])
+    held = composed_env_configs(composed, "held_out_envs")["ButtonSequence-T1"]
+    seen = composed_env_configs(composed)["ButtonSequence"]
+    assert held.task_kwargs == {"sequence": "T1", "program_in_state": False} and held.privileged_progress
+    assert held.obs_mode == seen.obs_mode == "state" and seen.task_kwargs["program_in_state"] is False
+    assert demo.result_tasks(cfg) == {"ButtonSequence-T1 (held out)": "ButtonSequence-T1",
+                                      "ButtonSequence": "ButtonSequence"}
+
+
+def test_demo_gives_each_set_its_own_stores_and_demo_count(tmp_path):
+    """A store per set (a set's held-out programs stay out of the other sets' stores, which the held-out check
+    reads), collected with the set's ``demos_per_task``; the privileged store only where the set trains a
+    privileged arm; the arms train from their set's store."""
+    from omegaconf import OmegaConf
+
+    demo = load_recipe("demo")
+    cfg = held_out_demo_cfg(tmp_path)
+    cfg.training_sets.seen = OmegaConf.create({"tasks": {"ButtonSequence-T1": "sequence"},
+                                               "budgets": HELD_OUT_SET["budgets"]})
+    targets = demo.stores(cfg)
+    assert targets == {("held_out", False): tmp_path / "demos" / "held_out",
+                       ("held_out", True): tmp_path / "demos_privileged" / "held_out",
+                       ("seen", False): tmp_path / "demos" / "seen"}
+    jobs = []
+    stages = demo.Stages("python", tmp_path)
+    stages.run_parallel = lambda batch, max_jobs: jobs.extend(batch)  # record the collect jobs, run nothing
+    demo.collect(stages, cfg, targets)
+    episodes = {job.name: [o for o in job.overrides if o.startswith(("episodes=", "envs="))] for job in jobs}
+    assert episodes == {"collect demos held_out": ["envs=[ButtonSequence]", "episodes=7"],
+                        "collect demos held_out (privileged)": ["envs=[ButtonSequence]", "episodes=7"],
+                        "collect demos seen": ["envs=[ButtonSequence-T1]", f"episodes={cfg.demos_per_task}"]}
+    _, train = demo.train_jobs(stages, cfg, targets)
+    data = {job.name: next(o for o in job.overrides if o.startswith("data=")) for job in train}
+    assert data["train held_out/oracle"] == f"data={tmp_path / 'demos_privileged' / 'held_out'}"
+    assert data["train seen/recast"] == f"data={tmp_path / 'demos' / 'seen'}"
+    assert "train seen/oracle" not in data
+
+
+def test_demo_refuses_a_bad_evaluate_entry_or_a_task_evaluated_twice(tmp_path):
+    from omegaconf import OmegaConf
+
+    demo = load_recipe("demo")
+    cfg = held_out_demo_cfg(tmp_path, evaluate={})
+    with pytest.raises(ValueError, match=r"training_sets\.held_out\.evaluate=\{\} is invalid"):
+        demo.evaluated_tasks(cfg, "held_out")
+    cfg = held_out_demo_cfg(tmp_path, demos_per_task=0)
+    with pytest.raises(ValueError, match=r"training_sets\.held_out\.demos_per_task=0 is invalid"):
+        demo.demos_per_task(cfg, "held_out")
+    cfg = held_out_demo_cfg(tmp_path)
+    cfg.training_sets.other = OmegaConf.create({**HELD_OUT_SET, "evaluate": {"ButtonSequence-T1": "sequence"}})
+    with pytest.raises(ValueError, match=r"'ButtonSequence-T1 \(held out\)' is evaluated by two training sets"):
+        demo.result_tasks(cfg)
 
 
 FAKE_STAGE = """import json, sys, time
@@ -400,7 +488,6 @@ def test_demo_trains_the_arms_with_a_memory_first_longest_recipe_first(tmp_path)
 
     demo = load_recipe("demo")
     cfg = compose_recipe("demo", [f"out_dir={tmp_path}"])
-    targets = {False: tmp_path / "demos", True: tmp_path / "demos_privileged"}
-    _, jobs = demo.train_jobs(demo.Stages("python", tmp_path), cfg, targets)
+    _, jobs = demo.train_jobs(demo.Stages("python", tmp_path), cfg, demo.stores(cfg))
     assert [job.name for job in jobs] == [f"train memory/{arm}" for arm in
                                           ("recast", "layer_local", "recast_paper", "matched_base", "oracle")]
