@@ -14,6 +14,7 @@ from omegaconf import OmegaConf
 
 from recast_rl.envs.config import available_env_configs, load_env_config
 from recast_rl.envs.config_groups import composed_env_configs, selected_env_config
+from recast_rl.train.checks import eval_env_config, eval_env_configs
 from tests.support.recipes import compose_recipe, load_recipe, run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -79,7 +80,7 @@ def test_the_old_spellings_still_work_with_a_future_warning():
             "++task_overrides={PushCube: {max_episode_steps: 30, pad_to: {task_state: 36}}}"]))
     assert old == new
     with pytest.warns(FutureWarning, match=r"eval\.env_overrides=\{'obs_mode': 'state'\} is deprecated.*env\.FIELD"):
-        env = load_recipe("train").eval_env_config(compose_recipe("train", [
+        env = eval_env_config(compose_recipe("train", [
             "data=x", "out_dir=y", "env=PushCube", "+eval.env_overrides.obs_mode=state"]))
     assert env == load_env_config("PushCube", {"obs_mode": "state"})
     with pytest.warns(FutureWarning, match=r"env=\[PushCube,PickCube\] is deprecated.*use envs=\[PushCube,PickCube\]"):
@@ -117,34 +118,34 @@ def test_collect_demos_takes_one_env_and_several():
 
 def test_train_eval_tasks_are_env_configs_by_name_with_the_task_fields():
     """``eval.tasks=[A,B]``: each env config by name with ``eval.task_fields``; null: the ``env`` node."""
-    train, base = load_recipe("train"), ["data=x", "out_dir=y", "env=PushCube", "env.max_episode_steps=80"]
+    base = ["data=x", "out_dir=y", "env=PushCube", "env.max_episode_steps=80"]
     cfg = compose_recipe("train", [*base, "eval.tasks=[ButtonSequence,ButtonCount]",
                                    "+eval.task_fields.obs_mode=state"])
-    assert train.eval_env_configs(cfg) == {name: load_env_config(name, {"obs_mode": "state"})
+    assert eval_env_configs(cfg) == {name: load_env_config(name, {"obs_mode": "state"})
                                            for name in ("ButtonSequence", "ButtonCount")}
-    assert train.eval_env_configs(compose_recipe("train", base)) == {
+    assert eval_env_configs(compose_recipe("train", base)) == {
         "PushCube": load_env_config("PushCube", {"max_episode_steps": 80})}
     with pytest.warns(FutureWarning, match=r"eval\.env_overrides=\{'max_episode_steps': 40\} is deprecated.*"
                                            r"use eval\.task_fields, the same fields: \+eval\.task_fields\.FIELD=VALUE"):
-        legacy = train.eval_env_configs(compose_recipe("train", [
+        legacy = eval_env_configs(compose_recipe("train", [
             *base, "eval.tasks=[ButtonCount]", "+eval.task_fields.obs_mode=state",
             "+eval.env_overrides.max_episode_steps=40"]))
     assert legacy == {"ButtonCount": load_env_config("ButtonCount", {"obs_mode": "state", "max_episode_steps": 40})}
 
 
 def test_train_refuses_a_bad_eval_task_before_anything_is_written(tmp_path):
-    train, base = load_recipe("train"), ["data=x", "out_dir=y"]
+    base = ["data=x", "out_dir=y"]
     with pytest.raises(FileNotFoundError, match=r"env config 'Nope' not found at .*Nope\.yaml; available: "
                                                 r"\['ButtonCount'"):
-        train.eval_env_configs(compose_recipe("train", [*base, "eval.tasks=[ButtonCount,Nope]"]))
+        eval_env_configs(compose_recipe("train", [*base, "eval.tasks=[ButtonCount,Nope]"]))
     with pytest.raises(ValueError, match=r"eval\.tasks='ButtonCount' is invalid: expected a non-empty list of env "
                                          r"config names, e\.g\. eval\.tasks=\[ButtonSequence,ButtonCount\]"):
-        train.eval_env_configs(compose_recipe("train", [*base, "eval.tasks=ButtonCount"]))  # not letter by letter
+        eval_env_configs(compose_recipe("train", [*base, "eval.tasks=ButtonCount"]))  # not letter by letter
     with pytest.raises(ValueError, match=r"eval\.tasks=None is invalid: expected env config names.*or env=NAME"):
-        train.eval_env_configs(compose_recipe("train", base))  # neither eval.tasks nor env
+        eval_env_configs(compose_recipe("train", base))  # neither eval.tasks nor env
     with pytest.raises(ValueError, match=r"eval\.task_fields=\{'obs_mode': 'state'\} is invalid: expected \{\} with "
                                          r"eval\.tasks=null .*env\.FIELD=VALUE"):
-        train.eval_env_configs(compose_recipe("train", [*base, "env=PushCube", "+eval.task_fields.obs_mode=state"]))
+        eval_env_configs(compose_recipe("train", [*base, "env=PushCube", "+eval.task_fields.obs_mode=state"]))
     with pytest.raises(FileNotFoundError, match=r"env config 'Nope' not found"):  # at launch: no store read yet
         run_recipe("train", [f"data={tmp_path / 'store'}", f"out_dir={tmp_path / 'run'}", "eval.every=2",
                              "eval.tasks=[Nope]"])

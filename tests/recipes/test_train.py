@@ -158,15 +158,15 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
     from dataclasses import FrozenInstanceError
 
     from recast_rl.policy import RecastPolicy
+    from recast_rl.train import spec as train_spec
     from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM
     from tests.support.recipes import compose_recipe
 
-    train = load_recipe("train")
-    paper = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "batch_size=3"]),
+    paper = train_spec.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "batch_size=3"]),
                                          chunk_size=8)
-    assert paper == train.RecipeSpec(window=4, batch_size=3, stride=1, anchor="random", strict_length=True,
+    assert paper == train_spec.RecipeSpec(window=4, batch_size=3, stride=1, anchor="random", strict_length=True,
                                      replicas=4, write_source="noised", burn_in=0, write_repeats=1)
-    memory = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "recipe=memory"]),
+    memory = train_spec.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "recipe=memory"]),
                                           chunk_size=8)
     assert (memory.window, memory.batch_size, memory.stride, memory.anchor, memory.strict_length) == (
         16, 8, 8, "start", False)  # stride: null -> the policy's H
@@ -174,7 +174,7 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
         memory.window = 2
 
     calls = []
-    monkeypatch.setattr(train, "window_data", lambda store, policy, **kwargs: calls.append(kwargs))
+    monkeypatch.setattr(train_spec, "window_data", lambda store, policy, **kwargs: calls.append(kwargs))
     episodes, generator = torch.tensor([0, 2]), torch.Generator()
     memory.windows("store", "policy", episodes, generator)
     memory.windows("store", "policy", episodes, generator, window=6, balance_by={0: "a"})
@@ -185,8 +185,8 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
     policy = RecastPolicy.from_preset("tiny", "none", action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM)
     loss = memory.loss(policy, generator, training=False)
     assert (loss.replicas, loss.write_source, loss.burn_in, loss.generator) == (2, "generated", 0, generator)
-    repeated = train.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "recipe.write_repeats=4"]),
-                                            chunk_size=8)
+    repeated = train_spec.RecipeSpec.from_config(
+        compose_recipe("train", ["data=x", "out_dir=y", "recipe.write_repeats=4"]), chunk_size=8)
     assert repeated.loss(policy, generator, training=True).write_repeats == 4  # the optimised loss only:
     assert repeated.loss(policy, generator, training=False).write_repeats == 1  # validation: one write a call
 
@@ -400,14 +400,14 @@ def test_resume_reads_a_recipe_saved_before_write_repeats_as_writing_once(tmp_pa
     config, with 4 another one."""
     from omegaconf import OmegaConf
 
+    from recast_rl.train.resume import check_run_dir
     from recast_rl.train.run_dir import RunDir
 
-    train = load_recipe("train")
     run = RunDir(tmp_path)
     run.last.mkdir(parents=True)
     recipe = {"name": "paper", "window": 4, "burn_in": 0}
     run.write_config({"batch_size": 2, "recipe": recipe})
     cfg = OmegaConf.create({"resume": True})
-    train.check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, "write_repeats": 1}})
+    check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, "write_repeats": 1}})
     with pytest.raises(ValueError, match=r"recipe: saved .*'write_repeats': 1.*now .*'write_repeats': 4"):
-        train.check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, "write_repeats": 4}})
+        check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, "write_repeats": 4}})

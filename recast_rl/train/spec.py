@@ -1,0 +1,60 @@
+"""The recipe's window and loss settings, resolved once: every window buffer and loss of a run is made from it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+from omegaconf import DictConfig
+
+from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.train.setup import window_data
+
+if TYPE_CHECKING:
+    from torchrl.data import TensorDictReplayBuffer
+
+    from recast_rl.data import DemoStore
+    from recast_rl.policy import RecastPolicy
+
+
+@dataclass(frozen=True)
+class RecipeSpec:
+    """The recipe's window and loss settings, resolved once (``recipe.stride=null`` -> H): every window
+    buffer (train, validation, the freezing probe) and every loss of the run is made from it."""
+
+    window: int  # T: windows of T calls (a window_schedule's T are <= it)
+    batch_size: int  # B: windows per optimiser step, per rank
+    stride: int  # frames between a window's consecutive calls
+    anchor: str  # where windows start: "random", "start" (episode starts) or "call" (decision frames)
+    strict_length: bool  # True: episodes shorter than a window are skipped; False: one padded, masked window
+    replicas: int  # noise draws per window in the flow-matching loss
+    write_source: str  # what the memory writes: "noised" or "generated" actions
+    burn_in: int  # leading calls of a window written to memory but not in the loss
+    write_repeats: int  # the training loss applies each write 1 .. this many times (1: once, as deployed)
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig, *, chunk_size: int) -> RecipeSpec:
+        """``cfg.recipe`` and ``cfg.batch_size``; ``chunk_size`` (the policy's H) is the default stride."""
+        recipe = cfg.recipe
+        return cls(window=recipe.window, batch_size=cfg.batch_size,
+                   stride=recipe.stride if recipe.stride is not None else chunk_size, anchor=recipe.anchor,
+                   strict_length=recipe.strict_length, replicas=recipe.replicas, write_source=recipe.write_source,
+                   burn_in=recipe.burn_in, write_repeats=recipe.write_repeats)
+
+    def windows(self, store: DemoStore, policy: RecastPolicy, episodes: torch.Tensor, generator: torch.Generator,
+                *, window: int | None = None, balance_by: dict[int, str] | None = None) -> TensorDictReplayBuffer:
+        """The [B, T] window buffer over ``episodes`` (T = ``window``, default :attr:`window`)."""
+        return window_data(store, policy, window=self.window if window is None else window,
+                           batch_size=self.batch_size, stride=self.stride, anchor=self.anchor,
+                           strict_length=self.strict_length, episodes=episodes, generator=generator,
+                           balance_by=balance_by)
+
+    def loss(self, policy: torch.nn.Module, generator: torch.Generator, *, training: bool,
+             compile_step: bool = False) -> SequentialFlowMatchingLoss:
+        """The sequential flow-matching loss of ``policy``, drawing its noise with ``generator``. ``training``:
+        the optimised loss, with the recipe's ``write_repeats`` (validation measures one write per call, as
+        deployed); ``compile_step``: through ``torch.compile``, for the training loss only."""
+        return SequentialFlowMatchingLoss(policy, replicas=self.replicas, write_source=self.write_source,
+                                          burn_in=self.burn_in, generator=generator, compile_step=compile_step,
+                                          write_repeats=self.write_repeats if training else 1)
