@@ -1,10 +1,10 @@
-"""Memory options on the synthetic recall task: one table of option sets x seeds (issue 11).
+"""Memory options on the synthetic recall task: one table of option sets x seeds (docs/results.md).
 
     python scripts/memory_sweep.py --sets paper,inner_norm --seeds 0,1,2 --window 4 --steps 1500 \
         --preset small --out runs/sweep/small_T4.jsonl       # appends one JSON line per run (resumable)
     python scripts/memory_sweep.py --table runs/sweep/small_T4.jsonl   # the Markdown table of a results file
 
-The task (``tests/objectives/synthetic.py``, ``cue_windows(every_frame=False)``): frame 0's task state
+The task (``recast_rl.benchmarks.recall``, ``cue_windows(every_frame=False)``): frame 0's task state
 shows a ±1 cue, later frames show 0, and only the last frame's action chunk (the cue everywhere)
 depends on it; earlier chunks are 0. A cue-blind predictor cannot beat the Bayes floor
 (``cue_blind_floor``); Matched Base is trained as the control (set ``none``).
@@ -22,18 +22,18 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the synthetic data
+from recast_rl.benchmarks.recall import EVAL_DATA_SEED, EVAL_NOISE_SEED, EVAL_REPLICAS, EVAL_WINDOWS, floor
+from recast_rl.benchmarks.recall_data import ACTION_DIM, TASK_STATE_DIM, cue_windows
 from recast_rl.config import MEMORY_FLAVOURS
 from recast_rl.objectives import SequentialFlowMatchingLoss, reduce_frame_losses
 from recast_rl.policy import RecastPolicy
 from recast_rl.train.optim import make_scheduler
-from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_floor, cue_windows
+from recast_rl.train.schedules import InnerLrWarmup, WindowSchedule
 
 logger = logging.getLogger("memory_sweep")
 
@@ -48,9 +48,6 @@ OPTION_SETS: dict[str, tuple[str, dict, dict]] = {
     "inner_norm_bounded": ("shared", {"inner_norm": True, "step_size": "bounded", "max_lr": 1.0}, {}),
     "inner_norm_rms_bounded": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded",
                                           "max_lr": 1.0}, {}),
-    "inner_norm_gate": ("shared", {"inner_norm": True, "read_gate_init": 0.5, "out_proj_init": "zero"}, {}),
-    "rms_bounded_wn": ("shared", {"key_norm": "rms", "step_size": "bounded", "max_lr": 1.0, "weight_norm": True,
-                                  "out_proj_init": "zero", "read_gate_init": 0.5}, {}),
     "inner_norm_curriculum": ("shared", {"inner_norm": True}, {"window": True, "warmup": True}),
     # a strong read path at init: tanh(γ) = 0.76 and η = 1.5 (measured cue -> last velocity 6e-2 of ‖v‖ at
     # init at the small widths, vs 2e-5 for the paper's equations)
@@ -66,23 +63,26 @@ OPTION_SETS: dict[str, tuple[str, dict, dict]] = {
     "strong_lr1_wn": ("shared", {"inner_norm": True, "key_norm": "rms", "step_size": "bounded", "max_lr": 1.0,
                                  "read_gate_init": 1.0, "weight_norm": True}, {}),
     **{f"flavour_{name}": ("shared", dict(options), {}) for name, options in MEMORY_FLAVOURS.items()},
-    # the fast flavour with a learned per-token write gate (can it learn to pass over the distractors?)
-    "fast_write_gate": ("shared", {**MEMORY_FLAVOURS["fast"], "write_gate": "token"}, {}),
 }
 
 
-def window_at(step: int, final: int, curriculum: bool) -> int:
-    """T of the windows at ``step``: the final T, or 2 -> 4 -> final over the first 600 steps."""
+def window_schedule(final: int, curriculum: bool) -> WindowSchedule:
+    """T of the windows per step: the final T, or 2 -> 4 -> final over the first 600 steps."""
     if not curriculum:
-        return final
-    return min(final, 2 if step <= 300 else 4 if step <= 600 else final)
+        return WindowSchedule.parse(None, final)
+    return WindowSchedule.parse([[0, min(2, final)], [300, min(4, final)], [600, final]], final)
+
+
+#: the "warmup" schedule: the memory's step size from 0.1 x eta to eta over the first 300 steps
+INNER_LR_WARMUP = InnerLrWarmup(steps=300, start=0.1)
 
 
 @torch.no_grad()
 def evaluate(policy: RecastPolicy, window: int, horizon: int) -> tuple[float, float]:
     """Held-out last-frame loss and the largest drift ratio over the windows' states."""
-    windows, _ = cue_windows(128, window, horizon, torch.Generator().manual_seed(12345))
-    loss = SequentialFlowMatchingLoss(policy, replicas=4, generator=torch.Generator().manual_seed(99))
+    windows, _ = cue_windows(EVAL_WINDOWS, window, horizon, torch.Generator().manual_seed(EVAL_DATA_SEED))
+    loss = SequentialFlowMatchingLoss(policy, replicas=EVAL_REPLICAS,
+                                      generator=torch.Generator().manual_seed(EVAL_NOISE_SEED))
     steps = loss.unroll(windows)
     drift_ratio = 0.0
     if policy.memory.has_state:
@@ -97,7 +97,7 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
     policy = RecastPolicy.from_preset(args.preset, kind, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
                                       on_divergence="reset", **overrides)
     horizon = policy.config.expert.chunk_size
-    floor = cue_blind_floor(horizon * ACTION_DIM)
+    floor_loss = floor(horizon)
     data = torch.Generator().manual_seed(seed)
     loss = SequentialFlowMatchingLoss(policy, replicas=2, generator=torch.Generator().manual_seed(seed))
     optimizer = torch.optim.Adam(policy.parameters(), lr=args.lr)
@@ -105,12 +105,12 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
     scheduler = None
     if args.schedule == "cosine":
         scheduler = make_scheduler(optimizer, warmup_steps=50, total_steps=args.steps)
+    windows_at = window_schedule(args.window, schedule.get("window", False))
     start, first_below, max_drift, curve = time.time(), None, 0.0, []
     for step in range(1, args.steps + 1):
         if schedule.get("warmup") and policy.memory.has_state:
-            policy.memory.step_scale = min(1.0, 0.1 + 0.9 * step / 300)
-        windows, _ = cue_windows(args.batch, window_at(step, args.window, schedule.get("window", False)), horizon,
-                                 data)
+            policy.memory.step_scale = INNER_LR_WARMUP.scale_at(step)
+        windows, _ = cue_windows(args.batch, windows_at.window_at(step), horizon, data)
         optimizer.zero_grad()
         loss(windows)["loss_flow"].backward()
         if args.grad_clip:
@@ -121,19 +121,19 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
         if step % args.eval_every == 0 or step == args.steps:
             value, drift = evaluate(policy, args.window, horizon)
             max_drift = max(max_drift, drift)
-            curve.append((step, value / floor))
-            if first_below is None and value < 0.1 * floor:
+            curve.append((step, value / floor_loss))
+            if first_below is None and value < 0.1 * floor_loss:
                 first_below = step
             logger.info("%s seed %d T=%d step %d: last-frame %.4f (%.3f of floor), drift %.2f, trips %d, %.0fs",
-                        name, seed, args.window, step, value, value / floor, drift,
+                        name, seed, args.window, step, value, value / floor_loss, drift,
                         getattr(policy.memory, "num_guard_resets", 0), time.time() - start)
     record = {"set": name, "seed": seed, "preset": args.preset, "window": args.window, "steps": args.steps,
               "lr": args.lr, "batch": args.batch, "grad_clip": args.grad_clip, "schedule": args.schedule,
-              "floor": floor, "final_ratio": curve[-1][1], "first_below_10pct": first_below,
+              "floor": floor_loss, "final_ratio": curve[-1][1], "first_below_10pct": first_below,
               "max_drift_ratio": max_drift, "guard_trips": getattr(policy.memory, "num_guard_resets", 0),
               "seconds": round(time.time() - start, 1), "curve": curve}
     if args.retention:
-        record["retention"] = {gap: evaluate(policy, gap + 1, horizon)[0] / floor for gap in (4, 8, 16)}
+        record["retention"] = {gap: evaluate(policy, gap + 1, horizon)[0] / floor_loss for gap in (4, 8, 16)}
     return record
 
 

@@ -11,8 +11,8 @@ and the cue at the last one, and no input marks which frame is last: a model tra
 mean two things: W_t no longer holds the cue (the memory forgot), or it holds it and the model answers
 the frame-1-2 answer (0) because nothing tells it this frame is the one that counts (the task's
 extrapolation is undefined). This script separates them, per seed, after the recall test's training
-(``tests/objectives/test_recall.py``: ``fast`` flavour, ``tiny``, T = 4, Adam 1e-3, warmup + cosine,
-clip 1, 1,500 steps, its seeding):
+(``recast_rl.benchmarks.recall``, as ``tests/objectives/test_recall.py`` runs it: ``fast`` flavour, ``tiny``,
+T = 4, Adam 1e-3, warmup + cosine, clip 1, 1,500 steps, its seeding):
 
 - ``loss / floor`` against the cue target (the test's figure) and against a 0 target at the decision
   frame (low: the model answers "not now");
@@ -28,7 +28,7 @@ due), so "when to answer" is in the input and retention past the window measures
 it is evaluated as ``query`` (the decision frame last, 3-15 distractors). ``--variant query_varied_cue`` also
 draws the cue's frame per window (0 .. 2, the decision after it), evaluated as ``query`` too.
 ``--variant query_varied_t8`` is ``query_varied`` on T = 8 windows (decision frames 1 .. 7): a reference
-outside the issue's "trained on T = 4", to see whether a longer horizon in training buys gap 16.
+outside the task's "trained on T = 4", to see whether a longer horizon in training buys gap 16.
 ``--variant query_varied_rep`` is ``query_varied`` whose training repeats each distractor frame's write (frames
 t >= 1) r times, r drawn per frame from 1 .. ``WRITE_REPEATS`` (the same write features, each repeat a full
 write step from the state the last one left): T = 4 windows whose reads meet up to 2 x 4 = 8 distractor writes,
@@ -39,9 +39,8 @@ and the decision 4-7 frames later, half are ``query_varied`` windows after 4 bla
 never seen in training. Evaluated as ``query``.
 ``--write-source generated`` writes W from the policy's own K-step generation (as at deployment) instead of
 the replicas' noised-action features, in training and evaluation (records: ``query+generated``).
-``--write-gate token`` adds the per-token write gate, ``--write-gate-init C`` starts its bias at C (records:
-``+gate_token_biasC``; ``tests/objectives/test_retention.py`` is ``query_varied``, generated, token, -2), and
-``--write-penalty L`` prices every write in training.
+``--write-repeats N`` applies each training write 1 .. N times (``tests/objectives/test_retention.py`` is
+``query_varied``, generated, 4).
 One thread, about 2-4 minutes of one core per seed (noised writes; generated: 2.5-3).
 """
 
@@ -51,7 +50,6 @@ import argparse
 import contextlib
 import json
 import logging
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -59,24 +57,24 @@ from typing import Any
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the recall setting
 import recast_rl.objectives as objectives
-from recast_rl.evaluation.probe import ridge_predict
-from recast_rl.evaluation.rollout import flat_state
-from recast_rl.objectives import SequentialFlowMatchingLoss, squared_writes
-from recast_rl.policy import RecastPolicy
-from tests.objectives.synthetic import (
-    ACTION_DIM,
+from recast_rl.benchmarks.recall import LEARN_STEPS, last_frame_ratio, recall_policy, train_recall
+from recast_rl.benchmarks.recall_data import (
     cue_windows,
     draw_cue,
     placed_query_windows,
     query_windows,
     varied_query_windows,
 )
-from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, H, _last_frame_ratio, _train
+from recast_rl.evaluation.probe import ridge_predict
+from recast_rl.evaluation.rollout import flat_state
+from recast_rl.objectives import SequentialFlowMatchingLoss, squared_writes
+from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger("recall_probe")
 
+H = 4
+"""The chunk size of the recall task's policies (the ``tiny`` preset's)."""
 GAPS = (3, 4, 8, 16)
 """Frames between the cue and the decision frame; 3 is the training window's last frame."""
 PROBE_WINDOWS = 512
@@ -150,34 +148,26 @@ def repeated_distractor_writes(most: int, generator: torch.Generator) -> Iterato
         objectives.unroll, objectives.memory_step = unroll, memory_step
 
 
-def label(variant: str, write_source: str, write_gate: str = "none", write_penalty: float = 0.0,
-          gate_bias: float = 0.0, write_repeats: int = 1) -> str:
+def label(variant: str, write_source: str, write_repeats: int = 1) -> str:
     """The records' variant name: ``plain`` / ``query``, ``+generated`` when the generation writes W,
-    ``+gate`` with the per-token write gate (``_bias<c>`` when its bias starts at c), ``+penalty<λ>`` with
-    the objective's write penalty, ``+repeats<N>`` with its ``write_repeats``."""
+    ``+repeats<N>`` with the objective's ``write_repeats``."""
     name = variant if write_source == "noised" else f"{variant}+{write_source}"
-    name += "" if write_gate == "none" else f"+gate_{write_gate}" + ("" if gate_bias == 0 else f"_bias{gate_bias:g}")
-    name += "" if write_penalty == 0 else f"+penalty{write_penalty:g}"
     return name + ("" if write_repeats == 1 else f"+repeats{write_repeats}")
 
 
-def build(variant: str, memory: str, seed: int, write_gate: str = "none", gate_bias: float = 0.0) -> RecastPolicy:
-    """The recall test's policy; ``gate_bias`` is ``memory.write_gate_init``, the token gate's bias c_j at init
-    (0: every token's weight starts at 1/2; below 0, writes start sparse)."""
-    torch.manual_seed(seed)
-    task_state_dim = 1 if variant == "plain" else 2  # the query variants' marker channel
-    return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=task_state_dim,
-                                    memory_flavour=FLAVOUR, on_divergence="reset", write_gate=write_gate,
-                                    write_gate_init=gate_bias)
+def build(variant: str, memory: str, seed: int) -> RecastPolicy:
+    """The recall test's policy (the query variants have one more task-state channel, the marker)."""
+    return recall_policy(memory, seed, task_state_dim=1 if variant == "plain" else 2)
 
 
 def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_source: str,
-          write_penalty: float = 0.0, write_repeats: int = 1) -> None:
-    """The recall test's ``_train`` (same seeding, optimiser and schedule) on ``variant``'s windows."""
+          write_repeats: int = 1) -> None:
+    """The recall test's training (``train_recall``: same seeding, optimiser and schedule) on ``variant``'s
+    windows."""
     def windows_fn(batch, window, _, data):
         if variant in ("query_varied", "query_varied_rep"):  # _rep: the same windows, its writes repeated below
             return varied_query_windows(batch, window, H, data)
-        if variant == "query_varied_t8":  # a reference past the issue's T = 4: decisions 1 .. 7 frames after the cue
+        if variant == "query_varied_t8":  # a reference past the task's T = 4: decisions 1 .. 7 frames after the cue
             return varied_query_windows(batch, 2 * window, H, data)
         if variant == "query_varied_cue":
             return varied_cue_query_windows(batch, window, data)
@@ -187,15 +177,15 @@ def train(policy: RecastPolicy, variant: str, seed: int, steps: int, write_sourc
     repeats = (repeated_distractor_writes(WRITE_REPEATS, torch.Generator().manual_seed(seed + 31))
                if variant == "query_varied_rep" else contextlib.nullcontext())
     with repeats:
-        _train(policy, seed, steps, windows_fn=windows_fn, write_source=write_source, write_penalty=write_penalty,
-               burn_in=BURN_IN if variant == "query_burn" else 0, write_repeats=write_repeats)
+        train_recall(policy, seed, steps, windows_fn=windows_fn, write_source=write_source,
+                     burn_in=BURN_IN if variant == "query_burn" else 0, write_repeats=write_repeats)
 
 
 @torch.no_grad()
 def loss_ratio(policy: RecastPolicy, variant: str, gap: int, scale: float, write_source: str) -> float:
     """Decision-frame loss / floor on the test's 128 held-out windows, the decision chunk ``scale`` x cue."""
     windows_fn = cue_windows if variant == "plain" else query_windows  # every query variant: evaluated as query
-    return _last_frame_ratio(policy, gap, windows_fn=windows_fn, write_source=write_source, scale=scale)
+    return last_frame_ratio(policy, gap, windows_fn=windows_fn, write_source=write_source, scale=scale)
 
 
 @torch.no_grad()
@@ -220,40 +210,18 @@ def write_sizes(policy: RecastPolicy, variant: str, write_source: str, frames: i
     return (sizes / sizes[0]).tolist()
 
 
-@torch.no_grad()
-def gate_by_frame(policy: RecastPolicy, variant: str, write_source: str, frames: int = max(GAPS) + 1) -> list:
-    """The token gate's mean weight per write frame t = 0 .. frames − 2 and site, [[site 0, site 1, ...], ...],
-    over 128 windows (t = 0 writes the cue): does the gate tell the cue's write from the distractors'?"""
-    windows, _ = windows_for(variant, 128, frames, torch.Generator().manual_seed(12345))
-    gates: list[torch.Tensor] = []
-    token_gate = policy.memory._token_gate
-
-    def recorded(z: torch.Tensor) -> torch.Tensor:
-        gate = token_gate(z)  # [C, J, B, N]
-        gates.append(gate.mean(dim=(0, 2, 3)))  # [J]
-        return gate
-
-    policy.memory._token_gate = recorded  # an instance attribute: this policy only
-    try:
-        SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
-                                   generator=torch.Generator().manual_seed(99)).unroll(windows)
-    finally:
-        del policy.memory._token_gate
-    return [g.tolist() for g in gates]
-
-
 def run(variant: str, seed: int, steps: int, save: Path | None, write_source: str, saved: bool = False,
-        write_gate: str = "none", write_penalty: float = 0.0, gate_bias: float = 0.0, write_repeats: int = 1) -> dict:
+        write_repeats: int = 1) -> dict:
     """Train (or, ``saved``, load the policy ``save`` holds for this run) and measure it."""
     start = time.time()
-    policy = build(variant, "shared", seed, write_gate, gate_bias)
-    name = label(variant, write_source, write_gate, write_penalty, gate_bias, write_repeats)
+    policy = build(variant, "shared", seed)
+    name = label(variant, write_source, write_repeats)
     path = None if save is None else save / f"{name}_seed{seed}_{steps}.pt"
     if saved:
         policy.load_state_dict(torch.load(path))
         seconds = None
     else:
-        train(policy, variant, seed, steps, write_source, write_penalty, write_repeats)
+        train(policy, variant, seed, steps, write_source, write_repeats)
         seconds = round(time.time() - start, 1)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -264,8 +232,6 @@ def run(variant: str, seed: int, steps: int, save: Path | None, write_source: st
               "zero": {g: loss_ratio(policy, variant, g, 0.0, write_source) for g in GAPS},
               "probe": {g: probe_accuracy(policy, variant, g, write_source) for g in GAPS},
               "write_sizes": write_sizes(policy, variant, write_source)}
-    if write_gate == "token":
-        result["gates"] = gate_by_frame(policy, variant, write_source)
     logger.info("%s", result)
     return result
 
@@ -291,11 +257,6 @@ def table(paths: list[Path]) -> str:
         out.append(f"| {r['variant']} | {r['seed']} | {r['steps']} | {cells} | {r['guard_trips']} | {seconds} |")
     out += per_frame_table("‖W_{t+1} − W_t‖ / ‖W_1 − W_0‖ (the write at frame t over the cue's, mean of 128 "
                            "windows):", records, (1, 2, 3, 4, 8, 15), lambda r, t: f"{r['write_sizes'][t]:.2f}")
-    gated = [r for r in records if "gates" in r]
-    if gated:
-        out += per_frame_table("The token gate's mean weight at write frame t, site 0 / site 1 (t = 0 writes the "
-                               "cue):", gated, (0, 1, 2, 3, 8, 15),
-                               lambda r, t: " / ".join(f"{g:.3f}" for g in r["gates"][t]))
     return "\n".join(out)
 
 
@@ -308,13 +269,6 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     parser.add_argument("--write-source", choices=("noised", "generated"), default="noised",
                         help="what writes W, in training and evaluation (the recall test: noised)")
-    parser.add_argument("--write-gate", choices=("none", "token"), default="none",
-                        help="memory.write_gate of the trained policy (token: a learned per-token write weight)")
-    parser.add_argument("--write-gate-init", type=float, default=0.0,
-                        help="memory.write_gate_init: the token gate's bias c_j at init (with --write-gate token; "
-                             "0: weights start at 1/2; records: gate_token_bias<c>)")
-    parser.add_argument("--write-penalty", type=float, default=0.0,
-                        help="SequentialFlowMatchingLoss(write_penalty=): λ of the price on every write in training")
     parser.add_argument("--write-repeats", type=int, default=1,
                         help="SequentialFlowMatchingLoss(write_repeats=): each training write applied 1 .. N times "
                              "(records: +repeats<N>)")
@@ -337,12 +291,11 @@ def main() -> None:
     if args.out and args.out.exists():
         done = {(r["variant"], r["seed"], r["steps"]) for r in map(json.loads, args.out.read_text().splitlines()) if r}
     for seed in map(int, args.seeds.split(",")):
-        name = label(args.variant, args.write_source, args.write_gate, args.write_penalty, args.write_gate_init,
-                     args.write_repeats)
+        name = label(args.variant, args.write_source, args.write_repeats)
         if (name, seed, args.steps) in done:
             continue
         result = run(args.variant, seed, args.steps, args.save, args.write_source, args.evaluate_saved,
-                     args.write_gate, args.write_penalty, args.write_gate_init, args.write_repeats)
+                     args.write_repeats)
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with args.out.open("a") as f:

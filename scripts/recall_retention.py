@@ -1,15 +1,16 @@
-"""Retention of the hard recall task per seed, in the slow test's exact setting (issue 13).
+"""Retention of the hard recall task per seed, in the slow test's exact setting (docs/results.md).
 
     python scripts/recall_retention.py --out runs/retention/fast_path.jsonl     # one JSON line per run (resumable)
     python scripts/recall_retention.py --table runs/retention/fast_path.jsonl   # the Markdown table of a file
 
-Trains what ``tests/objectives/test_recall.py`` trains, with that module's own helpers (``_policy``,
-``_train``, ``_last_frame_ratio``), so the figures are the test's: the ``fast`` flavour at ``tiny``,
+Trains what ``tests/objectives/test_recall.py`` trains, with the same library calls
+(``recast_rl.benchmarks.recall``: ``recall_policy``, ``train_recall``, ``last_frame_ratio``), so the figures are
+the test's: the ``fast`` flavour at ``tiny``,
 T = 4, Adam 1e-3 with train.py's warmup + cosine schedule, grad-norm clip 1, the test's seeding of
 data and noise, 1,500 steps per seed. Then it reports the held-out last-frame loss / cue-blind
 floor with the decision frame 3 (the training window's last frame), 4, 8 and 16 frames after the
 cue. ``--stable`` also continues seed 0 to the test's 3,000 steps (at the schedule's final lr) and
-reports the same gaps there, the model the test's retention assertions used before issue 13.
+reports the same gaps there, the model the test's retention assertions used before (docs/results.md).
 
 The figures depend on float-level numerics: run the script in each checkout to compare, with
 ``PYTHONPATH`` at that checkout (each record names the ``recast_rl`` it imported and its commit).
@@ -22,22 +23,14 @@ import argparse
 import json
 import logging
 import subprocess
-import sys
 import time
 from functools import cache
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo root: tests/ holds the recall setting
 import recast_rl
-from tests.objectives.test_recall import (
-    LEARN_STEPS,
-    STABLE_STEPS,
-    _last_frame_ratio,
-    _policy,
-    _train,
-)
+from recast_rl.benchmarks.recall import LEARN_STEPS, STABLE_STEPS, last_frame_ratio, recall_policy, train_recall
 
 logger = logging.getLogger("recall_retention")
 
@@ -58,7 +51,7 @@ def checkout() -> dict[str, str]:
 
 def retention(policy: torch.nn.Module) -> dict[int, float]:
     """Last-frame loss / floor at each of ``GAPS``."""
-    return {gap: _last_frame_ratio(policy, gap) for gap in GAPS}
+    return {gap: last_frame_ratio(policy, gap) for gap in GAPS}
 
 
 def record(seed: int, steps: int, policy: torch.nn.Module, seconds: float, label: str) -> dict:
@@ -72,11 +65,11 @@ def record(seed: int, steps: int, policy: torch.nn.Module, seconds: float, label
 def runs(seed: int, stable: bool, label: str) -> list[dict]:
     """The seed's record after LEARN_STEPS, and (``stable``) after STABLE_STEPS of the same run."""
     start = time.time()
-    policy = _policy("shared", seed)
-    optimizer = _train(policy, seed, LEARN_STEPS)
+    policy = recall_policy("shared", seed)
+    optimizer = train_recall(policy, seed, LEARN_STEPS)
     out = [record(seed, LEARN_STEPS, policy, time.time() - start, label)]
     if stable:
-        _train(policy, seed, STABLE_STEPS - LEARN_STEPS, start=LEARN_STEPS, optimizer=optimizer)
+        train_recall(policy, seed, STABLE_STEPS - LEARN_STEPS, start=LEARN_STEPS, optimizer=optimizer)
         out.append(record(seed, STABLE_STEPS, policy, time.time() - start, label))
     return out
 

@@ -7,12 +7,12 @@ from torch import nn
 
 import recast_rl.objectives as objectives
 from recast_rl import keys
+from recast_rl.benchmarks.recall_data import ACTION_DIM, TASK_STATE_DIM, make_windows, random_windows
 from recast_rl.model import flow
 from recast_rl.model.action_expert import euler_chunk, sample_chunk
 from recast_rl.model.memory import SharedMemory
 from recast_rl.objectives import SequentialFlowMatchingLoss, unroll
 from recast_rl.policy import RecastPolicy
-from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, make_windows, random_windows
 
 H = 4  # the tiny preset's chunk size
 

@@ -1,6 +1,6 @@
 """Learning to remember through the objective (slow): the hard recall task, its stability and retention.
 
-Synthetic windows (``tests/objectives/synthetic.py``, ``cue_windows(every_frame=False)``): frame 0's
+The task of ``recast_rl.benchmarks.recall`` (``recall_data.cue_windows(every_frame=False)``): frame 0's
 task state shows a ±1 cue, later frames show 0 and the same instruction, and only the **last**
 frame's chunk depends on the cue (it is the cue everywhere; earlier chunks are 0). A policy without
 memory sees the same input at every later frame, so it cannot beat the cue-blind floor
@@ -50,23 +50,24 @@ from collections.abc import Iterator
 from typing import NamedTuple
 
 import pytest
-import torch
 
-from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.benchmarks.recall import (
+    LEARN_STEPS,
+    STABLE_STEPS,
+    Optimiser,
+    last_frame_ratio,
+    one_thread,
+    recall_policy,
+    retention,
+    train_recall,
+)
 from recast_rl.policy import RecastPolicy
-from recast_rl.train.optim import make_scheduler
-from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM, cue_blind_floor, cue_windows
 
 logger = logging.getLogger(__name__)
 # one pytest-xdist worker runs the whole module, so the three seeds' trainings (the module fixture) run once
 pytestmark = pytest.mark.xdist_group("recall_trainings")
 
-FLAVOUR = "fast"
-H, WINDOW, BATCH, REPLICAS, LR, GRAD_CLIP = 4, 4, 16, 2, 1e-3, 1.0  # as scripts/memory_sweep.py --schedule cosine
-LEARN_STEPS, STABLE_STEPS = 1_500, 3_000
 SEEDS = (0, 1, 2)
-FLOOR = cue_blind_floor(H * ACTION_DIM)
-RETENTION_GAPS = (4, 8, 16)  # frames between the cue and the decision frame; the window's last frame is 3
 
 
 class Run(NamedTuple):
@@ -75,75 +76,24 @@ class Run(NamedTuple):
     policy: RecastPolicy
     ratio: float
     retention: dict[int, float]
-    optimizer: tuple
-
-
-def _policy(memory: str, seed: int) -> RecastPolicy:
-    torch.manual_seed(seed)
-    return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
-                                    memory_flavour=FLAVOUR, on_divergence="reset")
-
-
-def _train(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimizer=None, windows_fn=cue_windows,
-           write_source: str = "noised", write_penalty: float = 0.0, burn_in: int = 0, write_repeats: int = 1):
-    """Adam with train.py's schedule: 50 warmup steps, cosine to 0.1 x LR at LEARN_STEPS, then 0.1 x LR.
-
-    ``windows_fn(batch, window, horizon, generator) -> (windows, cue)`` draws each step's data (the hard recall
-    task; ``scripts/recall_probe.py`` passes a variant of it, and may write from the generation, price the
-    writes, advance the state through ``burn_in`` leading frames without a graph or repeat the writes)."""
-    data = torch.Generator().manual_seed(seed * 7919 + start)
-    loss = SequentialFlowMatchingLoss(policy, replicas=REPLICAS, write_source=write_source,
-                                      generator=torch.Generator().manual_seed(seed + start),
-                                      write_penalty=write_penalty, burn_in=burn_in, write_repeats=write_repeats)
-    if optimizer is None:
-        adam = torch.optim.Adam(policy.parameters(), lr=LR)
-        optimizer = (adam, make_scheduler(adam, warmup_steps=50, total_steps=LEARN_STEPS))
-    adam, scheduler = optimizer
-    for _ in range(steps):
-        windows, _ = windows_fn(BATCH, WINDOW, H, data)
-        adam.zero_grad()
-        loss(windows)["loss_flow"].backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), GRAD_CLIP)
-        adam.step()
-        scheduler.step()
-    return optimizer
-
-
-@torch.no_grad()
-def _last_frame_ratio(policy: RecastPolicy, gap: int = WINDOW - 1, *, windows_fn=cue_windows,
-                      write_source: str = "noised", scale: float = 1.0) -> float:
-    """Last-frame loss / floor on 128 held-out windows whose decision frame lies ``gap`` frames after the cue
-    (``windows_fn``'s data, the decision chunk ``scale`` x the cue; ``test_retention.py`` and
-    ``scripts/recall_probe.py`` pass the query-marked task and generated writes)."""
-    windows, _ = windows_fn(128, gap + 1, H, torch.Generator().manual_seed(12345), scale=scale)
-    loss = SequentialFlowMatchingLoss(policy, replicas=4, write_source=write_source,
-                                      generator=torch.Generator().manual_seed(99))
-    return float(loss(windows)["loss_last_frame"]) / FLOOR
+    optimizer: Optimiser
 
 
 @pytest.fixture(scope="module")
 def trained() -> Iterator[dict[int, Run]]:
     """{seed: Run} after LEARN_STEPS; seed 0's policy then continues to STABLE_STEPS."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny ops: a second thread only adds contention on a shared machine
-    try:
+    with one_thread():  # tiny ops: a second thread only adds contention on a shared machine
         runs = {}
         for seed in SEEDS:
-            policy = _policy("shared", seed)
-            optimizer = _train(policy, seed, LEARN_STEPS)
-            runs[seed] = Run(policy, _last_frame_ratio(policy), _retention(policy), optimizer)
+            policy = recall_policy("shared", seed)
+            optimizer = train_recall(policy, seed, LEARN_STEPS)
+            runs[seed] = Run(policy, last_frame_ratio(policy), retention(policy), optimizer)
         logger.info("last-frame loss / floor after %d steps: %s", LEARN_STEPS,
                     {s: round(r.ratio, 4) for s, r in runs.items()})
         logger.info("retention (last-frame loss / floor by gap) after %d steps: %s", LEARN_STEPS,
                     {s: {g: round(v, 4) for g, v in r.retention.items()} for s, r in runs.items()})
-        _train(runs[0].policy, 0, STABLE_STEPS - LEARN_STEPS, start=LEARN_STEPS, optimizer=runs[0].optimizer)
+        train_recall(runs[0].policy, 0, STABLE_STEPS - LEARN_STEPS, start=LEARN_STEPS, optimizer=runs[0].optimizer)
         yield runs
-    finally:
-        torch.set_num_threads(threads)
-
-
-def _retention(policy: RecastPolicy) -> dict[int, float]:
-    return {gap: _last_frame_ratio(policy, gap) for gap in RETENTION_GAPS}
 
 
 @pytest.mark.slow
@@ -157,11 +107,11 @@ def test_memory_learns_the_last_frame_only_recall_on_every_seed(trained, record_
 def test_memory_stays_learned_without_a_guard_trip(trained, record_property):
     """Seed 0 after STABLE_STEPS; its retention is logged, not asserted (one seed's rounding: module docstring)."""
     policy = trained[0].policy
-    ratio = _last_frame_ratio(policy)
-    retention = _retention(policy)
+    ratio = last_frame_ratio(policy)
+    retained = retention(policy)
     logger.info("seed 0 after %d steps: %.4f of the floor, %d guard trips, retention %s", STABLE_STEPS, ratio,
-                policy.memory.num_guard_resets, {g: round(v, 4) for g, v in retention.items()})
-    record_property("retention_seed0_stable", retention)
+                policy.memory.num_guard_resets, {g: round(v, 4) for g, v in retained.items()})
+    record_property("retention_seed0_stable", retained)
     assert policy.memory.num_guard_resets == 0
     assert ratio <= 0.1
 
@@ -193,13 +143,9 @@ def test_recall_is_retained_beyond_the_training_window(trained, gap, record_prop
 @pytest.mark.slow
 def test_matched_base_stays_at_the_cue_blind_floor():
     """The control: the same training without memory cannot recall the cue (so the tests above can fail)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        policy = _policy("none", 0)
-        _train(policy, 0, LEARN_STEPS)
-        ratio = _last_frame_ratio(policy)
-    finally:
-        torch.set_num_threads(threads)
+    with one_thread():
+        policy = recall_policy("none", 0)
+        train_recall(policy, 0, LEARN_STEPS)
+        ratio = last_frame_ratio(policy)
     logger.info("Matched Base after %d steps: %.4f of the floor", LEARN_STEPS, ratio)
     assert ratio >= 1.0

@@ -1,7 +1,7 @@
 """Retention past the training window (slow): trained on T = 4, the memory still recalls the cue 8 and 16 frames
 after it.
 
-The task is the hard recall task with a query marker (``tests/objectives/synthetic.py``): frame 0 shows a ±1 cue,
+The task is the hard recall task with a query marker (``recast_rl/benchmarks/recall_data.py``): frame 0 shows a ±1 cue,
 later frames hide it, one more task-state channel marks the decision frame (as the button tasks' observation
 marks when a press is due), and only the decision frame's chunk depends on the cue. Training draws the decision
 frame per T = 4 window from 1 .. 3 (``varied_query_windows``); evaluation puts it 8 and 16 frames after the cue
@@ -29,11 +29,10 @@ fail). Run with ``-o log_cli=true --log-cli-level=INFO`` to see the figures.
 import logging
 
 import pytest
-import torch
 
+from recast_rl.benchmarks.recall import LEARN_STEPS, last_frame_ratio, one_thread, recall_policy, train_recall
+from recast_rl.benchmarks.recall_data import query_windows, varied_query_windows
 from recast_rl.policy import RecastPolicy
-from tests.objectives.synthetic import ACTION_DIM, query_windows, varied_query_windows
-from tests.objectives.test_recall import FLAVOUR, LEARN_STEPS, _last_frame_ratio, _train
 
 logger = logging.getLogger(__name__)
 
@@ -42,28 +41,18 @@ WRITE_SOURCE = "generated"
 WRITE_REPEATS = 4
 
 
-def _policy(memory: str, seed: int) -> RecastPolicy:
-    torch.manual_seed(seed)
-    return RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=2, memory_flavour=FLAVOUR,
-                                    on_divergence="reset")
-
-
 def _trained(memory: str, seed: int) -> RecastPolicy:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny ops: a second thread only adds contention on a shared machine
-    try:
-        policy = _policy(memory, seed)
-        _train(policy, seed, LEARN_STEPS, windows_fn=varied_query_windows, write_source=WRITE_SOURCE,
-               write_repeats=WRITE_REPEATS)
-    finally:
-        torch.set_num_threads(threads)
+    with one_thread():  # tiny ops: a second thread only adds contention on a shared machine
+        policy = recall_policy(memory, seed, task_state_dim=2)  # the query marker's channel
+        train_recall(policy, seed, LEARN_STEPS, windows_fn=varied_query_windows, write_source=WRITE_SOURCE,
+                     write_repeats=WRITE_REPEATS)
     return policy
 
 
 def _decision_ratio(policy: RecastPolicy, gap: int) -> float:
     """Decision-frame loss / floor on ``test_recall.py``'s 128 held-out windows, query-marked, decision ``gap``
     frames after the cue."""
-    return _last_frame_ratio(policy, gap, windows_fn=query_windows, write_source=WRITE_SOURCE)
+    return last_frame_ratio(policy, gap, windows_fn=query_windows, write_source=WRITE_SOURCE)
 
 
 @pytest.mark.slow

@@ -157,9 +157,9 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
     loss of the run made from it (no store: ``window_data`` is recorded, not run)."""
     from dataclasses import FrozenInstanceError
 
+    from recast_rl.benchmarks.recall_data import ACTION_DIM, TASK_STATE_DIM
     from recast_rl.policy import RecastPolicy
     from recast_rl.train import spec as train_spec
-    from tests.objectives.synthetic import ACTION_DIM, TASK_STATE_DIM
     from tests.support.recipes import compose_recipe
 
     paper = train_spec.RecipeSpec.from_config(compose_recipe("train", ["data=x", "out_dir=y", "batch_size=3"]),

@@ -1,4 +1,5 @@
-"""Synthetic [B, T] windows shaped like ``DemoStore.window_sampler`` output (no env, no store).
+"""The recall task's data: synthetic [B, T] windows shaped like ``DemoStore.window_sampler`` output (no env,
+no store), and the cue-blind floor its losses are measured against.
 
 Frames carry ``task_state`` [S] (a ±1 cue at frame 0 in the recall data), one instruction per
 window, ``action_chunk`` [H, d_a] with its mask, the window mask and ``task_id``; no cameras and
