@@ -63,7 +63,7 @@ def main() -> None:
         steps = {}
         for compiled in (False, True):
             bench = argparse.Namespace(cameras=0, image_size=64, replicas=replicas, write_source="noised",
-                                       compile_generation=False, compile_step=compiled, memory_flavour=flavour)
+                                       compile_step=compiled, memory_flavour=flavour)
             steps[compiled], policy = build(args.preset, memory, bench, device)
         windows = make_windows(batch, window, policy.config.expert.chunk_size, 64, 0, device)
         first = {compiled: timed(step, windows) for compiled, step in steps.items()}

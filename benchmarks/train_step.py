@@ -71,7 +71,6 @@ def build(preset_name: str, memory_kind: str, args: argparse.Namespace, device: 
                                       image_size=(args.image_size, args.image_size), proprio_dim=PROPRIO_DIM,
                                       task_state_dim=TASK_STATE_DIM, memory_flavour=args.memory_flavour).to(device)
     loss = SequentialFlowMatchingLoss(policy, replicas=args.replicas, write_source=args.write_source,
-                                      compile_generation=args.compile_generation,
                                       compile_step=getattr(args, "compile_step", False),
                                       generator=torch.Generator(device=device).manual_seed(0))
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-4)
@@ -121,8 +120,6 @@ def main() -> None:
     parser.add_argument("--write-source", default="noised", choices=("noised", "generated"))
     parser.add_argument("--memory-flavour", default="paper", choices=tuple(MEMORY_FLAVOURS),
                         help="bundle of memory options (recast_rl.config.MEMORY_FLAVOURS)")
-    parser.add_argument("--compile-generation", action="store_true",
-                        help="run the generated-writes generation through torch.compile")
     parser.add_argument("--compile-step", action="store_true",
                         help="run each position's expert forward and memory step through torch.compile")
     parser.add_argument("--cameras", type=int, default=1, choices=(0, 1), help="one 64x64 camera or none")
@@ -137,8 +134,7 @@ def main() -> None:
     where = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {args.threads} threads"
     peak_kind = "cuda max_memory_allocated" if device.type == "cuda" else "saved-for-backward"
     print(f"torch {torch.__version__}, {where}; T={args.window}, R={args.replicas}, "
-          f"write_source={args.write_source}, memory_flavour={args.memory_flavour}, cameras={args.cameras}, "
-          f"compile_generation={args.compile_generation}; "
+          f"write_source={args.write_source}, memory_flavour={args.memory_flavour}, cameras={args.cameras}; "
           f"peak = {peak_kind} MiB")
     header = (f"{'preset':<7}{'B':>4}" + "".join(f"{m + ' ms':>16}" for m in MEMORIES)
               + f"{'shared/base':>13}{'local/base':>12}" + "".join(f"{m + ' MiB':>16}" for m in MEMORIES)

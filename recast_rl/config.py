@@ -18,8 +18,12 @@ MEMORY_KINDS: tuple[str, ...] = ("shared", "layer_local", "none")
 DIVERGENCE_POLICIES: tuple[str, ...] = ("raise", "reset")
 KEY_NORMS: tuple[str, ...] = ("none", "l2", "rms")
 STEP_SIZE_FORMS: tuple[str, ...] = ("exp", "bounded")
-OUT_PROJ_INITS: tuple[str, ...] = ("default", "zero")
-WRITE_GATES: tuple[str, ...] = ("none", "token")
+#: MemoryConfig fields removed in 0.1.0 (measured, or used by no preset or recipe; docs/training.md "Removed
+#: options"), with the value they held by default: a checkpoint that recorded the default still loads
+REMOVED_MEMORY_FIELDS: dict[str, Any] = {"w0_init": 1.0, "out_proj_init": "default", "write_gate": "none",
+                                         "write_gate_init": 0.0}
+#: the last commit that had them
+REMOVED_IN = "c0274f9"
 
 
 def _positive_int(name: str, value: Any) -> None:
@@ -64,21 +68,9 @@ class MemoryConfig:
     """η = η_0·exp(ρ) ("exp", the paper; η_0 = ``base_lr``) or η = η_max·sigmoid(ρ) ("bounded")."""
     max_lr: float = 1.0
     """η_max of ``step_size="bounded"`` (η = η_max / 2 at init); unused by "exp"."""
-    w0_init: float = 1.0
-    """Scale of W_0's initial weights, in units of 1/√fan_in (1.0: unit gain, the default)."""
-    out_proj_init: str = "default"
-    """P^O's initial weights: "default" (nn.Linear's) or "zero" (the read adds nothing at init)."""
     weight_norm: bool = False
     """After each step, rescale every column of w1 and w2 (one hidden/output unit's incoming weights)
     to the norm of the same column of W_0 (LaCT's weight norm)."""
-    write_gate: str = "none"
-    """Each write token's weight: "none", g_ψ(τ)·α_j (the paper); "token", also times a learned gate
-    sigmoid(u_j·LN(sg(z)) + c_j) per token and site (DeltaNet's β_t, Titans' data-dependent step), so the
-    memory can learn which calls to write and which to pass over."""
-    write_gate_init: float = 0.0
-    """Initial c_j of ``write_gate="token"`` (u_j starts at 0): every token's weight starts at sigmoid(c_j),
-    1/2 for 0; below 0 every write starts down-weighted and training may open the gate (on the recall task it
-    learned one scale per site, not which frames to write: docs/results.md). Only with ``write_gate="token"``."""
 
     def __post_init__(self) -> None:
         for name in ("width", "num_sites"):  # None: derived from the expert by PolicyConfig
@@ -93,15 +85,7 @@ class MemoryConfig:
             require(isinstance(getattr(self, name), bool), f"memory.{name}", getattr(self, name), "true or false")
         require(self.key_norm in KEY_NORMS, "memory.key_norm", self.key_norm, f"one of {KEY_NORMS}")
         require(self.step_size in STEP_SIZE_FORMS, "memory.step_size", self.step_size, f"one of {STEP_SIZE_FORMS}")
-        require(self.out_proj_init in OUT_PROJ_INITS, "memory.out_proj_init", self.out_proj_init,
-                 f"one of {OUT_PROJ_INITS}")
-        require(self.write_gate in WRITE_GATES, "memory.write_gate", self.write_gate, f"one of {WRITE_GATES}")
-        value = self.write_gate_init
-        require(isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value),
-                "memory.write_gate_init", value, "a finite float")
-        require(value == 0 or self.write_gate == "token", "memory.write_gate_init", value,
-                f"0 unless memory.write_gate='token' (got write_gate={self.write_gate!r}: there is no gate)")
-        for name in ("base_lr", "max_lr", "w0_init"):
+        for name in ("base_lr", "max_lr"):
             value = getattr(self, name)
             require(isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
                     and value > 0, f"memory.{name}", value, "a finite positive float")
@@ -173,7 +157,23 @@ class PolicyConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:
+        """The config of :meth:`to_dict`'s dict. A removed memory field (``REMOVED_MEMORY_FIELDS``) that holds
+        its default is dropped; one that holds another value is refused, naming it."""
+        memory = data.get("memory")
+        if isinstance(memory, dict):
+            data = {**data, "memory": without_removed_fields(memory)}
         return cls(**data)
+
+
+def without_removed_fields(memory: dict[str, Any]) -> dict[str, Any]:
+    """``memory`` without the removed fields that hold their default; ``ValueError`` for one that does not
+    (the behaviour it selected is gone, so the config cannot be rebuilt)."""
+    for name, default in REMOVED_MEMORY_FIELDS.items():
+        if name in memory and memory[name] != default:
+            raise ValueError(f"memory.{name}={memory[name]!r}: this option was removed (the last commit that had it is "
+                             f"{REMOVED_IN}; docs/training.md \"Removed options\"); only its default {default!r} "
+                             "can still be read")
+    return {k: v for k, v in memory.items() if k not in REMOVED_MEMORY_FIELDS}
 
 
 _PRESETS: dict[str, dict[str, dict[str, Any]]] = {

@@ -23,11 +23,6 @@ Normalisation: ℓ_{t,r} divides the squared error summed over the chunk's valid
 Eq. 7's 1/(TR) Σ_t Σ_r averaged over the batch when nothing is padded. The first ``burn_in``
 positions advance the state without a graph and add no loss.
 
-``write_penalty`` λ > 0 (off by default, not in the paper) adds λ·mean_t ‖W_{t+1} − W_t‖² / ‖W_0‖² (the
-trained positions' writes, averaged over the windows) to ``loss_flow``: a price on every write, meant to make
-frames whose write no later loss needs write nothing. On the recall task it shrank every write alike and did
-not buy retention past the window (docs/results.md, "A price on writes").
-
 ``write_repeats`` N > 1 (off by default, 1; not in the paper; for the training loss only) applies each position's
 write r times, W_{t+1} = U^r(W_t) with U the guarded update from the position's own write features and r drawn per
 position from 1 .. N (for the whole batch, with ``generator``); every repeat keeps its graph. A T-frame window's
@@ -42,7 +37,6 @@ single-frame flow-matching losses).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -53,7 +47,7 @@ from torchrl.objectives import LossModule
 from recast_rl import keys
 from recast_rl.model import flow
 from recast_rl.model.action_expert import ContextCache, euler_chunk
-from recast_rl.model.compiled import compiled_euler_chunk, compiled_position, dense_fields, expert_forward, memory_step
+from recast_rl.model.compiled import compiled_position, dense_fields, expert_forward, memory_step
 from recast_rl.model.memory import state_fields
 from recast_rl.policy import RecastPolicy
 from recast_rl.validation import is_positive_int, require
@@ -83,7 +77,7 @@ class FrameStep:
 
 def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, write_source: str = "noised",
            burn_in: int = 0, generator: torch.Generator | None = None,
-           compile_generation: bool = False, compile_step: bool = False, write_repeats: int = 1) -> list[FrameStep]:
+           compile_step: bool = False, write_repeats: int = 1) -> list[FrameStep]:
     """Run Algorithm 1's forward pass over ``windows`` [B, T]; one ``FrameStep`` per position.
 
     Draw order per position (so a seeded ``generator`` reproduces a call): τ [R, B], ε [R, B, H, d_a],
@@ -91,7 +85,6 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     ``write_repeats`` > 1, the position's repeat count r (all positions but the last). Each write is then
     applied r times, r drawn per position from 1 .. ``write_repeats`` for the whole batch (the module
     docstring); ``write_repeats=1`` draws nothing and writes once, as at deployment.
-    ``compile_generation`` runs that generation through ``torch.compile`` (``compiled_euler_chunk``);
     ``compile_step`` runs each position's expert forward and memory step through it (``compiled_position``),
     the guard and the checks staying eager.
     """
@@ -132,8 +125,7 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                     generation_noise = torch.randn(batch, cfg.chunk_size, cfg.action_dim, device=device,
                                                    generator=generator)  # [B, H, d_a], τ = 0
                     with torch.no_grad():  # the write's stop-gradient cuts the DiT graph anyway
-                        generate = compiled_euler_chunk() if compile_generation else euler_chunk
-                        _, write_features, write_tau = generate(
+                        _, write_features, write_tau = euler_chunk(
                             policy.expert, memory, contexts[t], generation_noise, state, policy.config.num_flow_steps)
                 else:
                     write_tau = tau
@@ -176,22 +168,17 @@ class SequentialFlowMatchingLoss(LossModule):
             own K-step Euler generation, C = K).
         burn_in: leading window positions that only advance the state (no graph, no loss).
         generator: draws ε, τ and the generation noise; None uses the global RNG.
-        compile_generation: run the ``write_source="generated"`` generation (no graph) through
-            ``torch.compile`` (off by default; the first step per batch shape pays the compilation,
-            docs/results.md "Memory overhead (issue 13)" has the measurement).
         compile_step: run each position's expert forward and memory step through ``torch.compile``
             (``compiled_position``; off by default: the first step pays 1-2 minutes of compilation
             on a CPU core, then a step is faster, docs/results.md "Compiling the training step").
-        write_penalty: λ of the write penalty (module docstring); 0 (the default) adds nothing. When
-            positive, the output also holds ``loss_write_penalty`` (detached, before the λ).
         write_repeats: the most times a position's write is applied in training (module docstring); 1 (the
             default) writes once, as at deployment. For the training loss only: a validation loss that
             should measure the deployed policy keeps 1.
     """
 
     def __init__(self, policy: RecastPolicy, *, replicas: int = 4, write_source: str = "noised",
-                 burn_in: int = 0, generator: torch.Generator | None = None, compile_generation: bool = False,
-                 compile_step: bool = False, write_penalty: float = 0.0, write_repeats: int = 1) -> None:
+                 burn_in: int = 0, generator: torch.Generator | None = None, compile_step: bool = False,
+                 write_repeats: int = 1) -> None:
         super().__init__()
         _check_write_repeats(write_repeats)
         self.write_repeats = write_repeats
@@ -204,19 +191,11 @@ class SequentialFlowMatchingLoss(LossModule):
         self.write_source = write_source
         self.burn_in = burn_in
         self.generator = generator
-        require(isinstance(compile_generation, bool), "compile_generation", compile_generation, "true or false")
-        self.compile_generation = compile_generation
         require(isinstance(compile_step, bool), "compile_step", compile_step, "true or false")
         self.compile_step = compile_step
         observation_keys = [k for k in policy.in_keys if k not in policy.state_keys and k != keys.IS_INIT]
         self.in_keys = [*observation_keys, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK, keys.WINDOW_MASK]
-        require(isinstance(write_penalty, int | float) and not isinstance(write_penalty, bool)
-                and math.isfinite(write_penalty) and write_penalty >= 0, "write_penalty", write_penalty,
-                "a finite float >= 0")
-        self.write_penalty = float(write_penalty)
         self.out_keys = ["loss_flow", "loss_per_frame", "loss_last_frame"]
-        if self.write_penalty > 0:
-            self.out_keys.append("loss_write_penalty")
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:  # no value estimator
         pass
@@ -224,26 +203,11 @@ class SequentialFlowMatchingLoss(LossModule):
     def unroll(self, windows: TensorDictBase) -> list[FrameStep]:
         """The per-frame predictions ``forward`` reduces (for inspection and tests)."""
         return unroll(self.policy, windows, replicas=self.replicas, write_source=self.write_source,
-                      burn_in=self.burn_in, generator=self.generator, compile_generation=self.compile_generation,
-                      compile_step=self.compile_step, write_repeats=self.write_repeats)
+                      burn_in=self.burn_in, generator=self.generator, compile_step=self.compile_step,
+                      write_repeats=self.write_repeats)
 
     def forward(self, windows: TensorDictBase) -> TensorDict:
-        steps = self.unroll(windows)
-        out = reduce_frame_losses(steps, windows, burn_in=self.burn_in)
-        if self.write_penalty > 0:
-            penalty = write_penalty(self.policy, steps, burn_in=self.burn_in)
-            out.set("loss_flow", out.get("loss_flow") + self.write_penalty * penalty)
-            out.set("loss_write_penalty", penalty.detach())
-        return out
-
-
-def write_penalty(policy: RecastPolicy, steps: list[FrameStep], *, burn_in: int = 0) -> Tensor:
-    """mean over the writes of the trained positions t >= burn_in and the windows of ‖W_{t+1} − W_t‖² / ‖W_0‖²
-    (all state fields; ‖W_0‖ without gradient). A scalar; 0 for a memoryless policy or a window of one frame."""
-    if not policy.memory.has_state or len(steps) - 1 <= burn_in:
-        return torch.zeros((), device=steps[0].velocity.device)
-    init = torch.stack([w.detach().pow(2).sum() for w in policy.memory.init_state.values()]).sum()
-    return squared_writes(steps, start=burn_in).mean() / init.to(steps[0].velocity.device)
+        return reduce_frame_losses(self.unroll(windows), windows, burn_in=self.burn_in)
 
 
 def squared_writes(steps: list[FrameStep], *, start: int = 0) -> Tensor:

@@ -39,7 +39,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     device = torch.device("cpu")
     bench = argparse.Namespace(cameras=0, image_size=64, replicas=args.replicas, write_source="noised",
-                               compile_generation=False, compile_step=args.compile_step, memory_flavour="fast")
+                               compile_step=args.compile_step, memory_flavour="fast")
     steps, windows = {}, {}
     for batch in args.batches:
         steps[batch], policy = build(args.preset, args.memory, bench, device)

@@ -32,7 +32,7 @@ def main() -> None:
     torch.set_num_threads(1)
     if args.compile_threads is not None:
         torch._inductor.config.compile_threads = args.compile_threads
-    bench = argparse.Namespace(cameras=0, image_size=64, replicas=2, write_source="noised", compile_generation=False,
+    bench = argparse.Namespace(cameras=0, image_size=64, replicas=2, write_source="noised",
                                compile_step=True, memory_flavour="fast")
     step, policy = build("demo", args.memory, bench, torch.device("cpu"))
     windows = make_windows(8, 16, policy.config.expert.chunk_size, 64, 0, torch.device("cpu"))

@@ -39,7 +39,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     bench_args = argparse.Namespace(cameras=0, image_size=64, replicas=args.replicas, write_source=args.write_source,
-                                    compile_generation=False, memory_flavour=args.memory_flavour,
+                                    memory_flavour=args.memory_flavour,
                                     compile_step=args.compile_step)
     device = torch.device("cpu")
     step, policy = build(args.preset, args.memory, bench_args, device)

@@ -193,21 +193,50 @@ def test_loading_never_unpickles(tmp_path, monkeypatch):
 
 
 def test_a_checkpoint_from_before_a_new_config_field_resumes_with_its_default(tmp_path):
-    """A record written before a field existed (here: memory.write_gate, encoder.state_token) reads the
+    """A record written before a field existed (here: memory.weight_norm, encoder.state_token) reads the
     missing field as its default; a recorded value that differs is still refused."""
     policy = _policy("shared")
     save_checkpoint(tmp_path / "c", policy=policy, step=4)
     record = json.loads((tmp_path / "c" / ckpt.METADATA).read_text())
-    del record["policy_config"]["memory"]["write_gate"]
+    del record["policy_config"]["memory"]["weight_norm"]
     del record["encoder"]["config"]["state_token"]
     record["record_sha256"] = ckpt.record_sha256(record)
     (tmp_path / "c" / ckpt.METADATA).write_text(json.dumps(record))
     state = load_training_state(tmp_path / "c", policy=_policy("shared"), ema_policy=None, optimizer=None,
                                 scheduler=None)
     assert state["step"] == 4
-    record["policy_config"]["memory"]["write_gate"] = "token"
+    record["policy_config"]["memory"]["weight_norm"] = True
     record["record_sha256"] = ckpt.record_sha256(record)
     (tmp_path / "c" / ckpt.METADATA).write_text(json.dumps(record))
-    with pytest.raises(CheckpointError, match="write_gate: checkpoint 'token', policy 'none'"):
+    with pytest.raises(CheckpointError, match="weight_norm: checkpoint True, policy False"):
         load_training_state(tmp_path / "c", policy=_policy("shared"), ema_policy=None, optimizer=None,
                             scheduler=None)
+
+
+def _with_memory_field(path, name: str, value) -> None:
+    """Rewrite the checkpoint record at ``path`` as if it had been saved with ``memory.<name>=value``."""
+    record = json.loads((path / ckpt.METADATA).read_text())
+    record["policy_config"]["memory"][name] = value
+    record["record_sha256"] = ckpt.record_sha256(record)
+    (path / ckpt.METADATA).write_text(json.dumps(record))
+
+
+@pytest.mark.parametrize(("name", "default", "other"), [
+    ("write_gate", "none", "token"), ("write_gate_init", 0.0, -2.0), ("w0_init", 1.0, 0.3),
+    ("out_proj_init", "default", "zero")])
+def test_a_checkpoint_with_a_removed_memory_field_loads_at_its_default_and_is_refused_otherwise(
+        tmp_path, name, default, other):
+    """A checkpoint saved while a removed option existed recorded it: at its default it loads (the behaviour
+    is today's), at another value it is refused with the field, its value and that it was removed."""
+    save_checkpoint(tmp_path / "c", policy=_policy("shared"), step=4)
+    _with_memory_field(tmp_path / "c", name, default)
+    assert load_training_state(tmp_path / "c", policy=_policy("shared"), ema_policy=None, optimizer=None,
+                               scheduler=None)["step"] == 4
+    assert load_policy(tmp_path / "c", use_ema=False).config == _policy("shared").config
+    _with_memory_field(tmp_path / "c", name, other)
+    message = rf"memory\.{name}={other!r}: this option was removed \(the last commit that had it is c0274f9"
+    with pytest.raises(CheckpointError, match=message):
+        load_training_state(tmp_path / "c", policy=_policy("shared"), ema_policy=None, optimizer=None,
+                            scheduler=None)
+    with pytest.raises(CheckpointError, match=message):
+        load_policy(tmp_path / "c", use_ema=False)

@@ -260,27 +260,6 @@ def test_gradcheck_of_two_unrolled_updates_in_float64():
     assert torch.autograd.gradcheck(unrolled, inputs, eps=1e-6, atol=1e-5)
 
 
-def test_compile_generation_is_refused_unless_a_bool():
-    with pytest.raises(ValueError, match="compile_generation"):
-        SequentialFlowMatchingLoss(_policy("shared"), compile_generation="yes")
-
-
-@pytest.mark.slow  # inductor compiles the generation: about a minute on the shared CPUs
-def test_compiled_generation_gives_the_eager_loss_and_gradients():
-    policy = _policy("shared")
-    windows = _windows(batch=2, window=3)
-    results = []
-    for compiled in (False, True):
-        policy.zero_grad(set_to_none=True)
-        out = _loss(policy, write_source="generated", compile_generation=compiled)(windows)
-        out["loss_flow"].backward()
-        results.append((out["loss_flow"].detach(), [p.grad.clone() for p in policy.memory.parameters()]))
-    (eager_loss, eager_grads), (compiled_loss, compiled_grads) = results
-    torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-5, atol=1e-6)
-    for got, want in zip(compiled_grads, eager_grads, strict=True):
-        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
-
-
 def test_compile_step_is_refused_unless_a_bool():
     with pytest.raises(ValueError, match="compile_step"):
         SequentialFlowMatchingLoss(_policy("shared"), compile_step=1)
@@ -313,36 +292,6 @@ def test_compiled_step_gives_the_eager_loss_and_gradients(memory, flavour):
     assert len(compiled_grads) == len(eager_grads) > 0
     for got, want in zip(compiled_grads, eager_grads, strict=True):
         torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
-
-
-@pytest.mark.parametrize("memory", ["shared", "layer_local"])
-def test_write_penalty_adds_lambda_times_the_mean_squared_write_over_w0(memory):
-    policy, windows = _policy(memory), _windows(batch=2, window=3)
-    plain = _loss(policy)(windows)
-    assert "loss_write_penalty" not in plain  # off by default: the output is as before
-    priced = _loss(policy, write_penalty=0.5)(windows)
-    steps = _loss(policy).unroll(windows)  # the same draws: the same states
-    init = sum(w.detach().pow(2).sum() for w in policy.memory.init_state.values())
-    writes = [sum((steps[t + 1].state.get(k) - steps[t].state.get(k)).pow(2).flatten(1).sum(1)
-                  for k in keys.FAST_STATE_FIELDS) for t in range(2)]  # two writes in a 3-frame window, each [B]
-    expected = torch.stack(writes).mean() / init
-    assert float(expected) > 0
-    torch.testing.assert_close(priced["loss_write_penalty"], expected.detach())
-    torch.testing.assert_close(priced["loss_flow"], plain["loss_flow"] + 0.5 * expected)
-    torch.testing.assert_close(priced["loss_per_frame"], plain["loss_per_frame"])  # the flow terms are unchanged
-    policy.zero_grad()
-    (priced["loss_flow"] - plain["loss_flow"]).backward()  # the penalty alone reaches the step size
-    assert float(policy.memory.log_lr.grad.abs().sum()) > 0
-
-
-def test_write_penalty_is_zero_without_a_memory_and_refused_unless_finite_and_non_negative():
-    policy, windows = _policy("none"), _windows(batch=2, window=3)
-    out = _loss(policy, write_penalty=1.0)(windows)
-    assert float(out["loss_write_penalty"]) == 0.0
-    torch.testing.assert_close(out["loss_flow"], _loss(policy)(windows)["loss_flow"])
-    for bad in (-0.1, float("nan"), float("inf"), True, "1"):
-        with pytest.raises(ValueError, match=f"write_penalty={bad!r}"):
-            SequentialFlowMatchingLoss(policy, write_penalty=bad)
 
 
 @pytest.mark.parametrize("write_source", ["noised", "generated"])

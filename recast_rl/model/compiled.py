@@ -1,6 +1,6 @@
 """The model's pieces through ``torch.compile`` (inductor), each built once per process.
 
-Off by default everywhere: the training loss's ``compile_generation`` / ``compile_step`` and the
+Off by default everywhere: the training loss's ``compile_step`` and the
 policy's ``compile_call`` select them. Each compiles once per batch shape and module
 (``dynamic=False``: the shapes of a training run or a deployment are fixed) and pays that compilation
 at its first call: for the training step at the ``demo`` preset about 70-110 s on a CPU core, with a

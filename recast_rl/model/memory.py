@@ -112,7 +112,7 @@ class _FastWeightMemory(nn.Module):
         self.config = config
         d, j, m, hd = config.width, config.num_sites, config.memory_dim, config.memory_hidden
         self.state_prefix = state_prefix
-        scale = config.w0_init
+        scale = 1.0  # W_0's initial weights in units of 1/sqrt(fan_in)
         self.init_state = nn.ParameterDict({
             "w1": nn.Parameter(torch.randn(*state_prefix, m, hd) * (scale / math.sqrt(m))),
             "b1": nn.Parameter(torch.zeros(*state_prefix, hd)),
@@ -121,18 +121,9 @@ class _FastWeightMemory(nn.Module):
         })
         self.query_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.out_proj = nn.ModuleList(nn.Linear(m, d) for _ in range(j))
-        if config.out_proj_init == "zero":
-            for proj in self.out_proj:
-                nn.init.zeros_(proj.weight)
-                nn.init.zeros_(proj.bias)
         self.key_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.value_proj = nn.ModuleList(nn.Linear(d, m) for _ in range(j))
         self.read_gate = nn.Parameter(torch.full((j,), float(config.read_gate_init)))
-        if config.write_gate == "token":  # u_j = 0, c_j = write_gate_init: every token starts at sigmoid(c_j)
-            self.write_gate_proj = nn.ModuleList(nn.Linear(d, 1) for _ in range(j))
-            for proj in self.write_gate_proj:
-                nn.init.zeros_(proj.weight)
-                nn.init.constant_(proj.bias, config.write_gate_init)
         self.num_guard_resets = 0
         self._step_scale = 1.0
 
@@ -210,23 +201,6 @@ class _FastWeightMemory(nn.Module):
         """Every site's key and value projections in one batched GEMM: z [C, J, B, N, D] -> 2 x [C, J, B, N, M]."""
         keys, values = _per_site_linear(z, self.key_proj, self.value_proj).chunk(2, dim=-1)  # [C, J, B, N, M] each
         return self._normalise_key(keys), values
-
-    def gate_tokens(self, weights: Tensor, write_features: Tensor) -> Tensor:
-        """Write weights [C, J, B, N] times ``memory.write_gate``'s per-token gate (unchanged for "none")."""
-        return self._gate_tokens(weights, self._write_input(write_features))
-
-    def _gate_tokens(self, weights: Tensor, z: Tensor) -> Tensor:
-        """``gate_tokens`` on the normalised write input z = LN(sg(write features)) [C, J, B, N, D]."""
-        if self.config.write_gate == "none":
-            return weights
-        return weights * self._token_gate(z)
-
-    def token_gate(self, write_features: Tensor) -> Tensor:
-        """sigmoid(u_j·LN(sg(z)) + c_j) of ``write_gate="token"``: [C, J, B, N, D] -> [C, J, B, N] (fp32)."""
-        return self._token_gate(self._write_input(write_features))
-
-    def _token_gate(self, z: Tensor) -> Tensor:
-        return torch.sigmoid(_per_site_linear(z, self.write_gate_proj).squeeze(-1))  # [C, J, B, N]
 
     def _normalise_key(self, x: Tensor) -> Tensor:
         """``memory.key_norm`` on keys and queries [..., M]: none, unit L2 norm, or RMS 1 (norm √M)."""
@@ -373,7 +347,7 @@ class SharedMemory(_FastWeightMemory):
         gate = self.flow_gate(tau.to(self.state_dtype))  # [C, B]
         alpha = torch.softmax(self.site_logits, dim=0)  # [J]
         weights = gate[:, None, :] * alpha[None, :, None] / (c * n * m)  # [C, J, B]
-        weights = self._gate_tokens(weights[..., None].expand(c, j, b, n), z)  # [C, J, B, N]
+        weights = weights[..., None].expand(c, j, b, n)  # [C, J, B, N]
         return _pool_sites(keys), _pool_sites(values), _pool_sites(weights)
 
     def _step_size_like(self, field: Tensor) -> Tensor:
@@ -404,7 +378,7 @@ class LayerLocalMemory(_FastWeightMemory):
         keys, values = self._keys_values(z)  # [C, J, B, N, M]
         c, j, b, n, m = keys.shape
         gate = torch.stack([self.flow_gate[s](tau.to(self.state_dtype)) for s in range(j)], dim=1)  # [C, J, B]
-        weights = self._gate_tokens((gate / (c * n * m))[..., None].expand(c, j, b, n), z)  # [C, J, B, N]
+        weights = (gate / (c * n * m))[..., None].expand(c, j, b, n)  # [C, J, B, N]
         return _per_site(keys), _per_site(values), _per_site(weights)
 
     def _step_size_like(self, field: Tensor) -> Tensor:

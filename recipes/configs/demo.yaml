@@ -25,7 +25,7 @@ arms:                         # label -> memory kind, training recipe (recipes/c
                               #   training step goes through torch.compile (train.py compile_step)
   # Matched Base and the oracle: recast's recipe, budget and seed without the memory, so the two differ only in
   # the memory (docs/results.md, "The memoryless arms on the memory recipe": Matched Base 12 / 10 / 70 % on T1-T3
-  # against 10 / 6 / 64 with the decision recipe's 3,500 x 32, in 0.95x its CPU time; the oracle in 0.77x)
+  # against 10 / 6 / 64 on single decision frames at 3,500 x 32, in 0.95x its CPU time; the oracle in 0.77x)
   matched_base: {memory: none, recipe: memory, compile_step: true}
   oracle: {memory: none, recipe: memory, privileged: true, compile_step: true}    # upper bound: progress in its task state
   # the memory arms write from the replicas' noised-action features (the paper's Algorithm 1) instead of a

@@ -36,8 +36,7 @@ def _inputs(policy: RecastPolicy, evaluations: int = 2):
             torch.rand(evaluations, B, dtype=torch.float64))
 
 
-CASES = [("shared", "fast", {}), ("shared", "paper", {}), ("layer_local", "fast", {}),
-         ("shared", "fast", {"write_gate": "token"}), ("none", "paper", {})]
+CASES = [("shared", "fast", {}), ("shared", "paper", {}), ("layer_local", "fast", {}), ("none", "paper", {})]
 
 
 @pytest.mark.parametrize("evaluations", [1, 2], ids=["C=1", "C=2"])  # C = 1: a deployment step's read

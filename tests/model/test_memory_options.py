@@ -21,12 +21,8 @@ OPTIONS = {
     "key_norm_l2": dict(key_norm="l2"),
     "key_norm_rms": dict(key_norm="rms"),
     "bounded": dict(step_size="bounded", max_lr=0.7),
-    "w0_init": dict(w0_init=0.3),
-    "out_proj_zero": dict(out_proj_init="zero"),
     "weight_norm": dict(weight_norm=True),
-    "write_gate": dict(write_gate="token"),
-    "all": dict(inner_norm=True, key_norm="rms", step_size="bounded", max_lr=0.7, weight_norm=True,
-                write_gate="token"),
+    "all": dict(inner_norm=True, key_norm="rms", step_size="bounded", max_lr=0.7, weight_norm=True),
 }
 
 
@@ -145,16 +141,6 @@ def test_weight_norm_keeps_every_column_at_its_init_norm():
                                    memory.init_state[name].norm(dim=-2).expand_as(state[name].norm(dim=-2)))
 
 
-def test_init_options_shape_the_initial_state_and_read():
-    torch.manual_seed(0)
-    wide = SharedMemory(dataclasses.replace(BASE, memory_dim=64, memory_hidden=256, w0_init=0.25))
-    std = float(wide.init_state["w1"].std()) * math.sqrt(64)
-    assert 0.2 < std < 0.3
-    zero = SharedMemory(dataclasses.replace(BASE, out_proj_init="zero"))
-    h = torch.randn(B, N, BASE.width)
-    torch.testing.assert_close(zero.read(h, zero.initial_state(B), 0), h)
-
-
 def test_fast_flavour_reaches_the_preset():
     cfg = preset("small", memory_flavour="fast")
     for name, value in MEMORY_FLAVOURS["fast"].items():
@@ -164,9 +150,8 @@ def test_fast_flavour_reaches_the_preset():
 
 
 @pytest.mark.parametrize(("field", "value"), [
-    ("key_norm", "layer"), ("step_size", "linear"), ("out_proj_init", "xavier"), ("inner_norm", "yes"),
+    ("key_norm", "layer"), ("step_size", "linear"), ("inner_norm", "yes"),
     ("weight_norm", 1), ("base_lr", -0.1), ("base_lr", math.inf), ("max_lr", 0.0), ("max_lr", math.nan),
-    ("w0_init", -1.0), ("write_gate", "scalar"), ("write_gate_init", math.nan), ("write_gate_init", True),
 ])
 def test_bad_option_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=rf"memory\.{field}="):
@@ -190,37 +175,3 @@ def test_weight_norm_refuses_a_zero_norm_init_column():
     with pytest.raises(ValueError, match=r"memory\.weight_norm.*init_state\['w2'\]"):
         memory.update(state, z, tau)
 
-
-def test_write_gate_init_sets_every_tokens_starting_weight_and_needs_the_gate():
-    memory = SharedMemory(dataclasses.replace(BASE, write_gate="token", write_gate_init=-2.0)).double()
-    gate = memory.token_gate(_inputs()[0])  # [C, J, B, N]; at init u_j = 0: the bias alone
-    torch.testing.assert_close(gate, torch.full_like(gate, 1 / (1 + math.exp(2.0))))
-    with pytest.raises(ValueError, match=r"memory\.write_gate_init=-2\.0 .*write_gate='none'"):
-        dataclasses.replace(BASE, write_gate_init=-2.0)
-
-
-@pytest.mark.parametrize("cls", [SharedMemory, LayerLocalMemory])
-def test_token_write_gate_weights_each_token(cls):
-    """A closed gate skips the write (W_{t+1} = W_t); a wide-open one is the ungated update; in between,
-    each token's weight is sigmoid(u_j·LN(z) + c_j)."""
-    gated, plain = _memory(cls, write_gate="token"), _memory(cls)
-    missing, unexpected = gated.load_state_dict(plain.state_dict(), strict=False)  # the same memory but the gate
-    assert not unexpected and all(name.startswith("write_gate_proj.") for name in missing)
-    state, (z, tau) = _state(gated), _inputs()
-    for proj in gated.write_gate_proj:  # the gate's logit: the bias alone (u_j = 0)
-        torch.nn.init.zeros_(proj.weight)
-    with torch.no_grad():
-        for bias in (-60.0, 60.0):
-            for proj in gated.write_gate_proj:
-                proj.bias.fill_(bias)
-            out = gated.update(state, z, tau)
-            expected = state if bias < 0 else plain.update(state, z, tau)
-            for name in FAST_STATE_FIELDS:
-                torch.testing.assert_close(out[name], expected[name], rtol=1e-12, atol=1e-12)
-    gated = _memory(cls, write_gate="token")  # perturbed u_j, c_j: tokens gated unequally
-    gate = gated.token_gate(z)  # [C, J, B, N]
-    assert gate.shape == (C, BASE.num_sites, B, N) and float(gate.std()) > 0.01
-    z_norm = torch.nn.functional.layer_norm(z, z.shape[-1:])
-    site = 1
-    proj = gated.write_gate_proj[site]
-    torch.testing.assert_close(gate[:, site], torch.sigmoid(z_norm[:, site] @ proj.weight[0] + proj.bias[0]))

@@ -158,7 +158,7 @@ def test_train_help_shows_the_recipe_its_options_and_the_env_configs():
     assert "data: ???              # demo store directory (recipes/collect_demos.py)" in text  # options + comments
     assert "hydra:" not in text and "override hydra/job_logging" not in text
     groups = text.split("== Config groups ==")[1]
-    assert ", ".join(available_env_configs()) in groups and "decision, memory, paper" in groups
+    assert ", ".join(available_env_configs()) in groups and "memory, paper" in groups and "decision" not in groups
     assert "budget" not in text  # the demo's group is not train's
 
 

@@ -176,10 +176,11 @@ def test_demo_budgets_are_per_recipe_and_checked():
 
     demo = load_recipe("demo")
     cfg = OmegaConf.create({"training_sets": {"memory": {"budgets": {
-        "decision": {"steps": 40, "windows": 32}, "memory": {"steps": 10, "windows": 0},
-        "paper": {"steps": 10, "windows": 2, "lr": 2e-3}}}}})
-    assert demo.arm_budget(cfg, "memory", "decision") == demo.Budget(40, 32, None)
-    assert demo.arm_budget(cfg, "memory", "paper") == demo.Budget(10, 2, 2e-3)
+        "paper": {"steps": 40, "windows": 32}, "memory": {"steps": 10, "windows": 0}}}}})
+    assert demo.arm_budget(cfg, "memory", "paper") == demo.Budget(40, 32, None)
+    with_lr = OmegaConf.create({"training_sets": {"memory": {"budgets": {"paper": {"steps": 10, "windows": 2,
+                                                                                  "lr": 2e-3}}}}})
+    assert demo.arm_budget(with_lr, "memory", "paper") == demo.Budget(10, 2, 2e-3)
     with pytest.raises(ValueError, match=r"budgets\.memory\.windows=0 is invalid: expected an int >= 1"):
         demo.arm_budget(cfg, "memory", "memory")
     with pytest.raises(ValueError, match="has no entry for recipe 'paper'"):
@@ -444,8 +445,8 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
     prints the same table."""
     out = tmp_path / "demo"
     overrides = [f"out_dir={out}", "~training_sets.memory.tasks", "+training_sets.memory.tasks={ButtonSequence-T1: s}",
-                 "training_sets.memory.budgets={decision: {steps: 2, windows: 4}, memory: {steps: 2, windows: 1}, "
-                 "paper: {steps: 2, windows: 2}}", "policy=tiny", "demos_per_task=2",
+                 "training_sets.memory.budgets={memory: {steps: 2, windows: 1}, paper: {steps: 2, windows: 2}}",
+                 "policy=tiny", "demos_per_task=2",
                  "episodes=2", "videos=1", "num_workers=0",
                  # eager steps: 2 steps cannot win back a compilation (tests/test_objectives.py checks compile_step)
                  *[f"arms.{arm}.compile_step=false" for arm in ("recast", "layer_local", "matched_base", "oracle")],

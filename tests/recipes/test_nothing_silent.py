@@ -73,10 +73,10 @@ def test_bad_train_numbers_are_refused_up_front(state_store, tmp_path, overrides
      r"10 positions at stride 4 \(the longest of the 2 episodes holds \d+ frames, \d positions at stride 4\); "
      r"a longer window is never filled"),
     # strict windows: only stored episodes that fit are sampled
-    (["recipe=decision", "recipe.window=8"], r"recipe\.window=8 is invalid: expected at most \d: the longest of "
-                                             r"the 2 episodes holds \d+ frames"),
+    (["recipe=paper", "recipe.stride=null", "recipe.window=8"],
+     r"recipe\.window=8 is invalid: expected at most \d: the longest of the 2 episodes holds \d+ frames"),
     (["recipe=paper", "recipe.window=30"], r"recipe\.window=30 is invalid: expected at most \d\d: .* at stride 1"),
-], ids=["memory-500", "decision-8", "paper-30"])
+], ids=["memory-500", "strict-8", "paper-30"])
 def test_a_window_longer_than_any_episode_is_refused_at_start(state_store, tmp_path, overrides, match):
     _refused(state_store, tmp_path / "run", overrides, match)
 

@@ -104,8 +104,6 @@ def reference_update(memory, state: TensorDict, z: torch.Tensor, tau: torch.Tens
                     weight = memory.flow_gate(tau[c, b]) * alpha / (c_evals * slots * cfg.memory_dim)
                     w_site = w
                 token_weight = weight.expand(slots)
-                if cfg.write_gate == "token":
-                    token_weight = token_weight * torch.sigmoid(memory.write_gate_proj[j](zn[c, j, b])).squeeze(-1)
                 losses[j] = losses[j] + (token_weight * (_mlp(cfg, w_site, keys) - values).pow(2).sum(-1)).sum()
         grads = torch.autograd.grad(sum(losses), list(w.values()), create_graph=True)
         for (name, w_b), g in zip(w.items(), grads, strict=True):

@@ -174,14 +174,3 @@ class ButtonExpert:
                 targets[i] = approach
         self.decision_frame = torch.from_numpy(decision)
         return targets
-
-
-class IrregularTimingButtonExpert(ButtonExpert):
-    """The button expert with a dwell of 0, 1 or 2 calls before each press (the default: 0 or 1), so the
-    call index predicts the progress less well and a memory has to record presses rather than count
-    calls (docs/experiments/main_job_preset.md, "Does the memory carry anything on the button tasks?" and
-    "Demos with irregular timing"). Longest T1-T3 episode: 16 calls (128 steps) of the 160-step limit.
-    ``collect_demos.py expert=recast_rl.envs.experts.button_expert:IrregularTimingButtonExpert``.
-    """
-
-    max_dwell_calls = 2

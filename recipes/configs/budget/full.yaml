@@ -7,13 +7,11 @@ training_sets:
   memory:
     tasks: {ButtonCount: count}              # added to the default set's T1-T3 (group: sequence)
     budgets:
-      decision: {steps: 12000, windows: 32, lr: 1.0e-3}
       memory: {steps: 4500, windows: 8, lr: 1.0e-3}
       paper: {steps: 12000, windows: 8, lr: 1.0e-3}
   manipulation:                              # PushCube, the gate that the pipeline learns (Matched Base >= 70%)
     tasks: {PushCube: manipulation}
     budgets:
-      decision: {steps: 6000, windows: 32, lr: 1.0e-3}
       memory: {steps: 2000, windows: 8, lr: 1.0e-3}
       paper: {steps: 6000, windows: 8, lr: 1.0e-3}
 env_overrides:                # task_state zero-padded to one width: the button tasks' 18 values in columns 0-17,

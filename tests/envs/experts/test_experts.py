@@ -60,12 +60,7 @@ def test_button_expert_action_shape_and_range():
     env.close()
 
 
-def test_irregular_timing_expert_dwells_up_to_two_calls_and_still_succeeds():
-    from recast_rl.envs.experts.button_expert import ButtonExpert, IrregularTimingButtonExpert
+def test_the_button_expert_dwells_zero_or_one_call_before_a_press():
+    from recast_rl.envs.experts.button_expert import ButtonExpert
 
-    default, irregular = ButtonExpert(), IrregularTimingButtonExpert()
-    assert {default._draw_dwell(8) for _ in range(200)} == {0, 8}
-    assert {irregular._draw_dwell(8) for _ in range(200)} == {0, 8, 16}
-    report = measure_expert("ButtonSequence-v1", 6, first_seed=FAST_FIRST_SEED, sequence="T1",
-                            max_episode_steps=160, expert=irregular)
-    assert report.failed_seeds == () and report.max_steps <= 16 * 8
+    assert {ButtonExpert()._draw_dwell(8) for _ in range(200)} == {0, 8}
