@@ -17,14 +17,10 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.train_step import build, make_windows
+from train_step import build, make_windows  # benchmarks/train_step.py: run as a script, this folder is on the path
 
 # the main job's recipes (recipes/configs/demo.yaml + budget/small.yaml): memory, B, T, R, flavour
 RECIPES = {

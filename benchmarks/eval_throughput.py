@@ -23,10 +23,10 @@ import time
 
 import torch
 
+from recast_rl.core.threads import set_threads
 from recast_rl.envs.config import load_env_config
 from recast_rl.evaluation.suite import LoadedPolicy, run_suite
 from recast_rl.policy import RecastPolicy
-from recast_rl.threads import set_threads
 
 
 def _policies(cfg) -> list[LoadedPolicy]:

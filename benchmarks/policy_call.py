@@ -19,8 +19,10 @@ import statistics
 import time
 
 import torch
-from flops import count_flops  # benchmarks/flops.py: run as a script, this folder is on the path
 
+from recast_rl.benchmarks.flops import (
+    count_flops,  # recast_rl/benchmarks/flops.py: run as a script, this folder is on the path
+)
 from recast_rl.config import preset
 from recast_rl.model.action_expert import ActionExpert, sample_chunk
 from recast_rl.model.compiled import compiled_sample_chunk

@@ -6,7 +6,7 @@ backward, and one Adam step. The three policies share the encoder, the DiT and i
 shapes; only the memory differs. Timings are interleaved in rotating order (A, B, C, B, C, A,
 C, A, B, ...) so machine noise hits all three alike and no kind always runs first (at the paper
 size the first of a round measured up to 1.4x slower, whichever kind it was); the median is
-reported, with the FLOP ratio (``benchmarks/flops.py``: ``torch.utils.flop_counter``'s formulas, matmuls,
+reported, with the FLOP ratio (``recast_rl/benchmarks/flops.py``: ``torch.utils.flop_counter``'s formulas, matmuls,
 convolutions and attention only, generated writes' no-graph generation included) next to the time ratio.
 
 Peak memory, per step:
@@ -31,10 +31,12 @@ import statistics
 import time
 
 import torch
-from flops import count_flops  # benchmarks/flops.py: run as a script, this folder is on the path
 from tensordict import NonTensorStack, TensorDict
 
 from recast_rl import keys
+from recast_rl.benchmarks.flops import (
+    count_flops,  # recast_rl/benchmarks/flops.py: run as a script, this folder is on the path
+)
 from recast_rl.config import MEMORY_FLAVOURS, preset
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy

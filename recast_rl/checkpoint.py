@@ -43,8 +43,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load, save_file
 from torch import nn
 
-from recast_rl.atomic import fsync_path, json_differences, read_json_record, replace_directory
 from recast_rl.config import PolicyConfig
+from recast_rl.core.atomic import fsync_path, json_differences, read_json_record, replace_directory
 from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder
 from recast_rl.policy import RecastPolicy
 

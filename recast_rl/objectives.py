@@ -45,12 +45,12 @@ from torch import Tensor
 from torchrl.objectives import LossModule
 
 from recast_rl import keys
+from recast_rl.core.validation import is_positive_int, require
 from recast_rl.model import flow
 from recast_rl.model.action_expert import ContextCache, euler_chunk
 from recast_rl.model.compiled import compiled_position, dense_fields, expert_forward, memory_step
 from recast_rl.model.memory import state_fields
 from recast_rl.policy import RecastPolicy
-from recast_rl.validation import is_positive_int, require
 
 WRITE_SOURCES: tuple[str, ...] = ("noised", "generated")
 

@@ -21,13 +21,13 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from recast_rl import recipe_help
-from recast_rl.collect import CollectStats, collect_demos
+from recast_rl.cli import recipe_help
+from recast_rl.cli.sweep import check_sweep_output
+from recast_rl.collection.demos import CollectStats, collect_demos
+from recast_rl.core.threads import set_threads
+from recast_rl.core.validation import refuse_renamed
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
-from recast_rl.sweep import check_sweep_output
-from recast_rl.threads import set_threads
-from recast_rl.validation import refuse_renamed
 
 logger = logging.getLogger("collect_demos")
 recipe_help.register()

@@ -48,15 +48,15 @@ import hydra
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
-from recast_rl import recipe_help
-from recast_rl.atomic import write_text_atomic
 from recast_rl.checkpoint import CheckpointError, read_checkpoint_metadata
+from recast_rl.cli import recipe_help
+from recast_rl.core.atomic import write_text_atomic
+from recast_rl.core.validation import is_positive_int, require
 from recast_rl.envs.config import load_env_configs
 from recast_rl.evaluation.metrics import EpisodeRecord
 from recast_rl.evaluation.probe import ProbeResult
 from recast_rl.evaluation.suite import write_results
 from recast_rl.train.curves import LossHistory, plot_curves, plot_success_curves
-from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger("demo")
 recipe_help.register()

@@ -23,7 +23,10 @@ import hydra
 from omegaconf import DictConfig, ListConfig
 from tqdm import tqdm
 
-from recast_rl import recipe_help
+from recast_rl.cli import recipe_help
+from recast_rl.cli.sweep import check_sweep_output
+from recast_rl.core.threads import set_threads
+from recast_rl.core.validation import require
 from recast_rl.data import DemoStore
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
@@ -40,9 +43,6 @@ from recast_rl.evaluation.suite import (
     write_results,
     write_videos,
 )
-from recast_rl.sweep import check_sweep_output
-from recast_rl.threads import set_threads
-from recast_rl.validation import require
 
 logger = logging.getLogger("evaluate")
 recipe_help.register()

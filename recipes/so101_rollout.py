@@ -42,7 +42,10 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Resize, TransformedEnv
 
-from recast_rl import keys, recipe_help
+from recast_rl import keys
+from recast_rl.cli import recipe_help
+from recast_rl.cli.sweep import check_sweep_output
+from recast_rl.core.validation import refuse_renamed
 from recast_rl.envs.config import SO101_REAL, SO101_SIM, EnvConfig
 from recast_rl.envs.config_groups import selected_env_config, selected_env_name
 from recast_rl.envs.so101.recorder import StepRecorder
@@ -55,8 +58,6 @@ from recast_rl.evaluation.trials import (
     run_trial,
     sim_success,
 )
-from recast_rl.sweep import check_sweep_output
-from recast_rl.validation import refuse_renamed
 
 logger = logging.getLogger("so101_rollout")
 recipe_help.register()

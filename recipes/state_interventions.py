@@ -22,8 +22,10 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from recast_rl import recipe_help
-from recast_rl.atomic import write_text_atomic
+from recast_rl.cli import recipe_help
+from recast_rl.cli.sweep import check_sweep_output
+from recast_rl.core.atomic import write_text_atomic
+from recast_rl.core.threads import set_threads
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
 from recast_rl.envs.tasks.config_ceiling import memoryless_ceiling_for
@@ -33,8 +35,6 @@ from recast_rl.evaluation.report import conditions_table, details_table, plot_su
 from recast_rl.evaluation.rollout import evaluate_episodes
 from recast_rl.evaluation.snapshot import save_fast_state, snapshot_from_policy_state
 from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, run_suite
-from recast_rl.sweep import check_sweep_output
-from recast_rl.threads import set_threads
 
 logger = logging.getLogger("state_interventions")
 recipe_help.register()

@@ -18,7 +18,7 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from recast_rl import recipe_help
+from recast_rl.cli import recipe_help
 from recast_rl.train import run_training
 
 recipe_help.register()

@@ -13,12 +13,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from recast_rl.checkpoint import load_policy
 from recast_rl.envs.config import load_env_config
 from recast_rl.envs.factory import make_base_env

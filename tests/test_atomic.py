@@ -3,7 +3,7 @@ import stat
 
 import pytest
 
-from recast_rl.atomic import write_text_atomic
+from recast_rl.core.atomic import write_text_atomic
 
 
 def test_write_replaces_the_content_and_leaves_no_temporary_file(tmp_path):

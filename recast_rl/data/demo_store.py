@@ -32,7 +32,7 @@ from torchrl.data import TensorDictReplayBuffer, TensorStorage
 from torchrl.envs.transforms import Transform
 
 from recast_rl import keys
-from recast_rl.atomic import read_json_record, write_text_atomic
+from recast_rl.core.atomic import read_json_record, write_text_atomic
 from recast_rl.data.chunks import action_chunks
 from recast_rl.data.schema import (
     FieldSpec,

@@ -58,7 +58,7 @@ def so101_export_map(episode: TensorDictBase) -> dict[str, NestedKey]:
 
 def joint_feature_names(size: int) -> list[str]:
     """LeRobot's per-dim names of an SO-101 state/action vector of ``size`` 6 (one arm) or 12 (two)."""
-    from recast_rl.so101_joints import ACTION_SUFFIX, DUAL_ARM, JOINT_NAMES, SINGLE_ARM, arm_prefix
+    from recast_rl.envs.so101.joints import ACTION_SUFFIX, DUAL_ARM, JOINT_NAMES, SINGLE_ARM, arm_prefix
 
     arms = {len(JOINT_NAMES): SINGLE_ARM, 2 * len(JOINT_NAMES): DUAL_ARM}.get(size)
     if arms is None:

@@ -28,9 +28,9 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded
 
 from recast_rl import keys
+from recast_rl.core.validation import is_positive_int, require
 from recast_rl.envs.checks import check_action_chunk
 from recast_rl.envs.maniskill import ManiSkillEnv
-from recast_rl.validation import is_positive_int, require
 
 
 class ChunkedManiSkillEnv(ManiSkillEnv):

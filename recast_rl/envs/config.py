@@ -22,7 +22,7 @@ from typing import Any
 
 import yaml
 
-from recast_rl.validation import is_positive_int, require
+from recast_rl.core.validation import is_positive_int, require
 
 #: the recipes' Hydra search path (``pkg://recast_rl.configs``): ``env/`` (the env configs) and ``recipes/``
 #: (the recipe configs); in the source tree both are links to the top-level ``envs/`` and ``recipes/configs/``

@@ -27,6 +27,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from recast_rl.core.validation import require
 from recast_rl.envs.config import (
     ENVS_DIR,
     EnvConfig,
@@ -34,7 +35,6 @@ from recast_rl.envs.config import (
     env_configs_from_fields,
     read_env_fields,
 )
-from recast_rl.validation import require
 
 #: the group of one env (``env=NAME``) and of several (``envs=[NAME, ...]``)
 ENV_GROUP = "env"

@@ -9,8 +9,8 @@ from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import MultiAction, StepCounter, Transform
 
 from recast_rl import keys
+from recast_rl.core.validation import is_positive_int, require
 from recast_rl.envs.checks import check_action_chunk
-from recast_rl.validation import is_positive_int, require
 
 
 class ChunkedActions(MultiAction):

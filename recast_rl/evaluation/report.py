@@ -8,7 +8,7 @@ import logging
 from collections.abc import Sequence
 from pathlib import Path
 
-from recast_rl.atomic import write_text_atomic
+from recast_rl.core.atomic import write_text_atomic
 from recast_rl.evaluation.metrics import EpisodeRecord, Summary
 
 logger = logging.getLogger(__name__)

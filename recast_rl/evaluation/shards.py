@@ -24,13 +24,13 @@ from dataclasses import dataclass
 
 import torch
 
+from recast_rl.core.threads import set_threads
+from recast_rl.core.validation import is_positive_int, require
 from recast_rl.envs.config import EnvConfig
 from recast_rl.evaluation.metrics import EpisodeRecord
 from recast_rl.evaluation.rollout import CallTrace, evaluate_episodes
 from recast_rl.evaluation.seeding import worker_quotas
 from recast_rl.policy import RecastPolicy
-from recast_rl.threads import set_threads
-from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger(__name__)
 

@@ -41,7 +41,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 
 from recast_rl import keys
-from recast_rl.atomic import fsync_path, json_differences, read_json_record, replace_directory, write_text_atomic
+from recast_rl.core.atomic import fsync_path, json_differences, read_json_record, replace_directory, write_text_atomic
 from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger(__name__)

@@ -23,8 +23,9 @@ from typing import Any
 
 import torch
 
-from recast_rl.atomic import write_text_atomic
 from recast_rl.checkpoint import load_policy, read_checkpoint_metadata
+from recast_rl.core.atomic import write_text_atomic
+from recast_rl.core.validation import require
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.tasks.config_ceiling import memoryless_ceiling_for
 from recast_rl.envs.video import write_mp4
@@ -42,7 +43,6 @@ from recast_rl.evaluation.report import (
 from recast_rl.evaluation.rollout import CallTrace
 from recast_rl.evaluation.shards import Shard, ShardResult, run_shards, seed_ranges
 from recast_rl.policy import RecastPolicy
-from recast_rl.validation import require
 
 logger = logging.getLogger(__name__)
 

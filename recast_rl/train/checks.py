@@ -7,10 +7,10 @@ import importlib.util
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from recast_rl.cli.sweep import check_sweep_output
+from recast_rl.core.validation import is_positive_int, require
 from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.config_groups import deprecated, selected_env_config
-from recast_rl.sweep import check_sweep_output
-from recast_rl.validation import is_positive_int, require
 
 #: config entries that must be ints >= 1, checked before anything is read or written
 POSITIVE_INTS: dict[str, str] = {

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from recast_rl.atomic import write_text_atomic
+from recast_rl.core.atomic import write_text_atomic
 
 CURVES_FILE = "curves.json"
 

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from recast_rl.validation import require
+from recast_rl.core.validation import require
 
 
 def make_optimizer(module: nn.Module, *, lr: float, weight_decay: float,

@@ -18,8 +18,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.nn.parallel import DistributedDataParallel
 
+from recast_rl.core.threads import set_threads
 from recast_rl.data import DemoStore
-from recast_rl.threads import set_threads
 from recast_rl.train.checks import check_config, configured_tasks
 from recast_rl.train.distributed import DistInfo, init_distributed
 from recast_rl.train.loop import Training, finish, train_loop

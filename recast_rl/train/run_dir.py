@@ -23,7 +23,7 @@ from pathlib import Path
 
 import yaml
 
-from recast_rl.atomic import write_text_atomic
+from recast_rl.core.atomic import write_text_atomic
 
 CONFIG_FILE = "config.yaml"
 POINTERS = ("last", "best")

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from recast_rl.validation import is_positive_int, require
+from recast_rl.core.validation import is_positive_int, require
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,10 @@ import torch
 from torchrl.data import TensorDictReplayBuffer
 
 from recast_rl import keys
+from recast_rl.core.validation import require
 from recast_rl.data import DemoStore, normalization_stats
 from recast_rl.data.demo_store import METADATA
 from recast_rl.policy import RecastPolicy
-from recast_rl.validation import require
 
 logger = logging.getLogger(__name__)
 

@@ -1,13 +1,10 @@
-"""``benchmarks/flops.py`` counts what ``torch.utils.flop_counter.FlopCounterMode`` counts, where both can run."""
+"""``recast_rl.benchmarks.flops`` counts what ``torch.utils.flop_counter.FlopCounterMode`` counts, where both run."""
 
-import sys
-from pathlib import Path
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))  # benchmarks/ is not a package
-from flops import count_flops
+from recast_rl.benchmarks.flops import count_flops
 
 
 def _step(model: torch.nn.Module, x: torch.Tensor) -> None:

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from recast_rl import keys
-from recast_rl.collect import collect_demos
+from recast_rl.collection.demos import collect_demos
 from recast_rl.data import DemoStore, normalization_stats
 from recast_rl.data.demo_store import METADATA, StoreCorruptedError
 from recast_rl.data.lerobot_import import LeRobotFormatError, import_lerobot_dataset, read_info

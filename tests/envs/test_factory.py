@@ -103,7 +103,7 @@ def test_make_env_refuses_a_policy_with_another_chunk_size():
 def test_the_four_env_stacks_come_from_one_builder(tmp_path):
     """Training default, evaluation, collection and the SO-101 rollout: the same ``make_env`` layers in the
     same order, one summed reward per policy call wherever actions are chunked (ParallelEnv's buffers need it)."""
-    from recast_rl.collect import make_collection_env
+    from recast_rl.collection.demos import make_collection_env
     from recast_rl.evaluation.rollout import make_eval_env
     from recast_rl.policy import RecastPolicy
     from tests.support.so101 import STATE_ONLY, rollout_config, rollout_recipe, save_tiny_checkpoint
@@ -151,7 +151,7 @@ def test_the_chunk_inside_the_env_keeps_the_stacks_layers_around_it():
     """chunk_execution="env": ChunkedManiSkillEnv takes the place of ManiSkillEnv + ChunkStepCounter +
     ChunkedActions in the default and evaluation stacks, the layers around it in the same order; collection
     still steps one action at a time."""
-    from recast_rl.collect import make_collection_env
+    from recast_rl.collection.demos import make_collection_env
     from recast_rl.envs.chunked_maniskill import ChunkedManiSkillEnv
     from recast_rl.envs.maniskill import ManiSkillEnv
     from recast_rl.evaluation.rollout import make_eval_env

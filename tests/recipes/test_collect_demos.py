@@ -14,12 +14,12 @@ import pytest
 import torch
 
 from recast_rl import keys
-from recast_rl.collect import collect_demos
+from recast_rl.collection.demos import collect_demos
 from recast_rl.data import DemoStore
 from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.factory import make_base_env
 from recast_rl.envs.so101.env import SO101Env
-from recast_rl.so101_joints import JointTable
+from recast_rl.envs.so101.joints import JointTable
 from tests.support.recipes import run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -27,7 +27,7 @@ TINY_TRAIN = ["policy=tiny", "steps=3", "batch_size=2", "val_fraction=0", "sched
 @pytest.fixture(scope="session")
 def two_task_store(tmp_path_factory) -> Path:
     """PushCube and ButtonSequence-T1 demos (state obs, task_state padded to 32) in one store."""
-    from recast_rl.collect import collect_demos
+    from recast_rl.collection.demos import collect_demos
     from recast_rl.envs.config import load_env_config
 
     path = tmp_path_factory.mktemp("eval") / "store"

@@ -171,7 +171,7 @@ def _check_recorded_lerobot(out: Path, rows: list[dict], rollouts: list, H: int,
     """record_lerobot: one LeRobot frame per env step, read back through the importer."""
     from recast_rl.data import DemoStore
     from recast_rl.data.lerobot_import import import_lerobot_dataset
-    from recast_rl.so101_joints import JointTable
+    from recast_rl.envs.so101.joints import JointTable
 
     import_lerobot_dataset(out / "lerobot", tmp_path / "store", chunk_size=H)
     store = DemoStore.open(tmp_path / "store")

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from recast_rl.sweep import swept_keys
+from recast_rl.cli.sweep import swept_keys
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -39,7 +39,7 @@ TINY = ["policy=tiny", "batch_size=2", "val_fraction=0.34", "schedule.warmup_ste
 @pytest.fixture(scope="session")
 def button_store(tmp_path_factory) -> Path:
     """Two tasks in one store (state obs, H=8): 4 one-press ButtonSequence and 3 one-press ButtonCount demos."""
-    from recast_rl.collect import collect_demos  # here: DDP workers import this module without the sim
+    from recast_rl.collection.demos import collect_demos  # here: DDP workers import this module without the sim
     from recast_rl.envs.config import load_env_config
 
     path = tmp_path_factory.mktemp("train") / "store"

@@ -2,7 +2,7 @@
 
 ``SO101Env`` owns the TorchRL side (specs, safety, units in the tensordict); a backend only
 moves joints and reports what it sees. Every backend speaks LeRobot's units (see
-:mod:`recast_rl.so101_joints`): body joints in degrees, the gripper in 0-100, so a policy
+:mod:`recast_rl.envs.so101.joints`): body joints in degrees, the gripper in 0-100, so a policy
 trained on the simulator reads the same numbers on the real arm.
 
 Joint vectors are ordered arm by arm (``arms`` order), each arm in ``JOINT_NAMES`` order:

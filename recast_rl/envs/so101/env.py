@@ -47,8 +47,8 @@ from torchrl.envs import EnvBase
 from recast_rl import keys
 from recast_rl.envs.checks import check_reset_kwargs
 from recast_rl.envs.so101.backend import BackendObservation, SO101Backend
+from recast_rl.envs.so101.joints import JointTable
 from recast_rl.envs.so101.safety import SafetyFilter, Watchdog
-from recast_rl.so101_joints import JointTable
 
 logger = logging.getLogger(__name__)
 

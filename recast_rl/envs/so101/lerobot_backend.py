@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from recast_rl.envs.so101.backend import BackendObservation
-from recast_rl.so101_joints import DUAL_ARM, SINGLE_ARM, JointTable
+from recast_rl.envs.so101.joints import DUAL_ARM, SINGLE_ARM, JointTable
 
 logger = logging.getLogger(__name__)
 

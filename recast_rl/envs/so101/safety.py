@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from recast_rl.so101_joints import JointTable
+from recast_rl.envs.so101.joints import JointTable
 
 logger = logging.getLogger(__name__)
 

@@ -10,7 +10,7 @@
     backend.disconnect()
 
 Units: the backend speaks LeRobot's (body joints in degrees, gripper 0-100) and converts with the
-one joint table, :class:`~recast_rl.so101_joints.JointTable`; the simulator speaks the URDF's
+one joint table, :class:`~recast_rl.envs.so101.joints.JointTable`; the simulator speaks the URDF's
 radians. Tasks: ``"ButtonSequence-v1"`` runs :data:`SO101_TASKS`' SO-101 variant of the task
 (task state, success and instruction come from the task); ``"none"`` is the bare arm on the
 floor of an empty scene (no task state, success ``None``).
@@ -41,7 +41,7 @@ import recast_rl.envs  # noqa: F401  (configures Vulkan before SAPIEN loads)
 from recast_rl.envs.hooks import TaskHooks, task_hooks
 from recast_rl.envs.so101.agent import REST_QPOS, SO101_UID, WRIST_CAMERA_UID
 from recast_rl.envs.so101.backend import BackendObservation
-from recast_rl.so101_joints import SINGLE_ARM, JointTable, validate_arms
+from recast_rl.envs.so101.joints import SINGLE_ARM, JointTable, validate_arms
 
 logger = logging.getLogger(__name__)
 

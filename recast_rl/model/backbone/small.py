@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from recast_rl.core.validation import is_positive_int, require
 from recast_rl.model.backbone.base import VectorToken, VisionLanguageEncoder
 from recast_rl.model.backbone.tokenizer import PAD_ID, WordHashTokenizer
-from recast_rl.validation import is_positive_int, require
 
 
 @dataclass

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from recast_rl.so101_joints import JOINT_NAMES
+from recast_rl.envs.so101.joints import JOINT_NAMES
 from tests.envs.so101.fake_feetech import FakeFeetechLine, FakeServo, install
 
 # A calibration as `lerobot-calibrate` writes it: body joints 1000-3000 (middle 2000), the gripper

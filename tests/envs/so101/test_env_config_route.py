@@ -13,10 +13,10 @@ from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.experts import make_expert
 from recast_rl.envs.factory import attach_policy, make_base_env, make_env
 from recast_rl.envs.so101.env import SO101Env
+from recast_rl.envs.so101.joints import JointTable
 from recast_rl.envs.so101.sim_backend import SO101SimBackend, sim_task_for
 from recast_rl.envs.transforms import ChunkedActions, ChunkStepCounter
 from recast_rl.policy import RecastPolicy
-from recast_rl.so101_joints import JointTable
 from tests.support.chunk_policies import count_renders, succeed_from_step
 
 H = 8

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from recast_rl.so101_joints import DUAL_ARM, JOINT_NAMES, JointTable, urdf_joint_limits
+from recast_rl.envs.so101.joints import DUAL_ARM, JOINT_NAMES, JointTable, urdf_joint_limits
 
 
 def test_limits_come_from_the_urdf_in_lerobot_units():

@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
+from recast_rl.envs.so101.joints import JointTable
 from recast_rl.envs.so101.safety import SafetyFilter, UnsafeActionError, Watchdog
-from recast_rl.so101_joints import JointTable
 
 
 @pytest.fixture

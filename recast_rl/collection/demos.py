@@ -37,6 +37,7 @@ from tensordict.utils import NestedKey
 from torchrl.envs import TransformedEnv
 
 from recast_rl import keys
+from recast_rl.core.validation import is_positive_int, require
 from recast_rl.data.demo_store import METADATA, DemoStore
 from recast_rl.data.schema import schema_from_episode
 from recast_rl.envs.config import EnvConfig
@@ -44,7 +45,6 @@ from recast_rl.envs.experts import make_expert
 from recast_rl.envs.factory import make_env, task_kwargs
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.so101.env import SO101Env
-from recast_rl.validation import is_positive_int, require
 
 logger = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """Where a ``compile_step`` compilation's time goes: one memory-recipe step at the demo preset, compiled.
 
-    python scripts/compile_cost.py                          # shared memory, inductor's default compile threads
-    python scripts/compile_cost.py --compile-threads 1      # kernels compiled in this process, no worker pool
+    python benchmarks/compile_cost.py                          # shared memory, inductor's default compile threads
+    python benchmarks/compile_cost.py --compile-threads 1      # kernels compiled in this process, no worker pool
 
 Builds the step as ``benchmarks/compile_step.py`` does (the main job's memory recipe: B = 8, T = 16,
 R = 2, noised writes, ``fast`` flavour, random state windows), clears nothing (point
@@ -13,14 +13,10 @@ other processes) and dynamo's per-phase compile times.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.train_step import build, make_windows
+from train_step import build, make_windows  # benchmarks/train_step.py: run as a script, this folder is on the path
 
 
 def main() -> None:

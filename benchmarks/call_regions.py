@@ -1,6 +1,6 @@
 """Where a deployment call's memory time goes: wall time of the reads and of the write inside one call.
 
-    python scripts/call_regions.py --presets small --batches 1 8 --repeats 50
+    python benchmarks/call_regions.py --presets small --batches 1 8 --repeats 50
 
 Builds ``benchmarks/policy_call.py``'s calls (Matched Base and RecastVLA, the same weights' shapes), times
 ``memory.read`` and ``memory.update`` inside each RecastVLA call with ``time.perf_counter`` wrappers, and
@@ -14,14 +14,10 @@ from __future__ import annotations
 import argparse
 import functools
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from policy_call import build  # benchmarks/ is not a package: on the path above
+from policy_call import build  # benchmarks/policy_call.py: run as a script, this folder is on the path
 
 from recast_rl.model.memory import _FastWeightMemory
 

@@ -1,6 +1,6 @@
 """Where one training step's CPU time goes: ``torch.profiler`` over a few steps of one recipe (issue 13).
 
-    python scripts/profile_train_step.py --preset demo --memory shared --batch 8 --window 16 --replicas 2 \
+    python benchmarks/profile_train_step.py --preset demo --memory shared --batch 8 --window 16 --replicas 2 \
         --write-source generated --memory-flavour fast --steps 3
 
 Builds the policy and windows as ``benchmarks/train_step.py`` does (random state windows, no camera),
@@ -11,15 +11,12 @@ time plus the step's wall time. One thread unless ``--threads`` says otherwise.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import torch
 from torch.profiler import ProfilerActivity, profile, record_function
+from train_step import build, make_windows  # benchmarks/train_step.py: run as a script, this folder is on the path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.train_step import build, make_windows
 from recast_rl.config import MEMORY_FLAVOURS
 
 

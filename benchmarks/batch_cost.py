@@ -7,22 +7,18 @@ the compilation; random state windows of the recipe's shape (``benchmarks/train_
 ``make_windows``: T = 16, R = 2, noised writes, the ``fast`` flavour). Prints the median step, the
 median per window and each batch's per-window cost relative to the first batch's.
 
-    python scripts/batch_cost.py --batches 8 16 --repeats 10 --compile-step
-    python scripts/batch_cost.py --batches 8 16 32 --memory layer_local
+    python benchmarks/batch_cost.py --batches 8 16 --repeats 10 --compile-step
+    python benchmarks/batch_cost.py --batches 8 16 32 --memory layer_local
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.train_step import build, make_windows
+from train_step import build, make_windows  # benchmarks/train_step.py: run as a script, this folder is on the path
 
 
 def main() -> None:

@@ -4,7 +4,7 @@ and the policy call's cost at batch 1 / 2 / 8 / 16 (docs/experiments/env_through
 TorchRL Collector) over N episodes, twice, against which the main job's per-call CPU time is read
 (docs/experiments/main_job_history.md, "The same job at f75f83b").
 
-    python scripts/eval_cost.py CHECKPOINT [--task ButtonSequence-T1] [--calls 60] [--collector-episodes 10]
+    python benchmarks/eval_cost.py CHECKPOINT [--task ButtonSequence-T1] [--calls 60] [--collector-episodes 10]
 """
 
 from __future__ import annotations
