@@ -1,5 +1,5 @@
-"""What a window costs in the main job's memory-recipe step at several batch sizes, side by side (issue 12:
-"fewer, larger batches"). If a step of 2B windows costs well under twice a step of B, the same frames
+"""What a window costs in the main job's memory-recipe step at several batch sizes, side by side ("fewer,
+larger batches", docs/results.md). If a step of 2B windows costs well under twice a step of B, the same frames
 train in fewer, cheaper steps.
 
 One policy per batch size (same seed), each stepped in turn (rotating order) after a warm-up that pays

@@ -4,7 +4,7 @@
    vs recast-rl's ``ManiSkillEnv`` (step + step_mdp, what a collector does) vs the full
    ``make_env`` stack (StepCounter + ChunkedActions + InitTracker, one H-step chunk per call) vs the
    same stack with the chunk run inside the env (``chunk_execution="env"``: ChunkedManiSkillEnv +
-   InitTracker). Target: the full stack <= 1.05x raw ManiSkill (issue 13; docs/envs.md has the measured
+   InitTracker). Target: the full stack <= 1.05x raw ManiSkill (docs/envs.md has the measured
    ratios).
 2. A 64x64 camera at H=8: time per policy call of the ``make_env`` stack (renders the chunk's last
    frame only; both chunk executions) vs the same stack with torchrl's plain ``MultiAction`` (renders

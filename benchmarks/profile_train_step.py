@@ -1,4 +1,4 @@
-"""Where one training step's CPU time goes: ``torch.profiler`` over a few steps of one recipe (issue 13).
+"""Where one training step's CPU time goes: ``torch.profiler`` over a few steps of one recipe (docs/results.md).
 
     python benchmarks/profile_train_step.py --preset demo --memory shared --batch 8 --window 16 --replicas 2 \
         --write-source generated --memory-flavour fast --steps 3

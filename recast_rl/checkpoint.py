@@ -10,7 +10,7 @@ A checkpoint is a directory::
         training.safetensors   optimizer state tensors (``optimizer.<param>.<name>``) and RNG states
                                (``rng.<name>``), when saved
 
-Integrity (issue 16 items 9, 10): the record holds ``files`` (the sha256 of every safetensors file) and
+Integrity: the record holds ``files`` (the sha256 of every safetensors file) and
 ``record_sha256``, a sha256 over the whole record without that entry (configs, ``files``, ``extra``), so an
 edited ``num_flow_steps`` or a same-size corrupted ``ema.safetensors`` is refused on load, naming the file or
 the record. Every floating tensor must be finite; a NaN or inf is refused with the tensor's name. A record

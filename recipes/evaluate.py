@@ -50,7 +50,7 @@ register_env_groups()
 
 
 def require_list(value: Any, name: str, example: str) -> None:
-    """A list where the config expects one: a str would be iterated letter by letter (issue 16 item 6)."""
+    """A list where the config expects one: a str would be iterated letter by letter."""
     require(isinstance(value, (list, tuple, ListConfig)), name, value, f"a list, not a {type(value).__name__}, "
             f"e.g. {example}")
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 13: the main job's evaluations with the chunk run by the transforms and inside the env (EnvConfig
+# The main job's evaluations with the chunk run by the transforms and inside the env (EnvConfig
 # chunk_execution), on a finished job's demos and trained arms: both out_dirs copy its demo stores and its runs/
 # (train.py finds every arm finished and skips it), so only the evaluation stages run. The two jobs run at
 # the same time, one stage at a time each (parallel_jobs=1), so each holds one of the two cores and both meet the

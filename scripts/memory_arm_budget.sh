@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 12: one memory arm of the main job trained at another budget (steps x windows per step, Adam lr), then
+# One memory arm of the main job trained at another budget (steps x windows per step, Adam lr), then
 # evaluated like the main job's plain evaluation (T1-T3, 50 episodes, seeds 100000-100049, the same noise). It runs
 # recipes/demo.py itself with the other arms removed, so every train.py / evaluate.py override is the main job's
 # (demo.train_job, demo.evaluations), on a finished job's demo store (linked, not collected again). Compare with

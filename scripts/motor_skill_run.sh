@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One motor-skill experiment of issue 12 (docs/results.md, "Main job preset: `demo`"): train one
+# One motor-skill experiment (docs/results.md, "Main job preset: `demo`"): train one
 # decision-recipe arm on a demo store, then evaluate it on the main job's 50 seeds per task.
 #
 #   scripts/motor_skill_run.sh NAME STORE PRIVILEGED [train.py overrides ...]

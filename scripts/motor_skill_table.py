@@ -1,4 +1,4 @@
-"""One table from the evaluations of ``scripts/motor_skill_run.sh`` runs (issue 12, docs/results.md).
+"""One table from the evaluations of ``scripts/motor_skill_run.sh`` runs (docs/results.md).
 
     python scripts/motor_skill_table.py runs/exp12/oracle_w64 runs/exp12/mb_w64 ...
 

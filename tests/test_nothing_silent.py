@@ -1,8 +1,8 @@
-"""Issue 16, the checkpoint and policy items: a same-size corrupted weights file (item 9) and an edited
-checkpoint record (item 10) are refused on load, naming the file or the record and the checksum expected;
+"""Nothing silent in checkpoints and the policy: a same-size corrupted weights file and an edited
+checkpoint record are refused on load, naming the file or the record and the checksum expected;
 a non-finite weight is refused naming the tensor; a record from before the checksums loads with a warning.
 A fast state of the wrong shape at the policy boundary is refused against ``memory.state_shapes()``
-(item 20), before the memory reads it. Nothing is loaded into a policy, written or stepped."""
+before the memory reads it. Nothing is loaded into a policy, written or stepped."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def test_the_record_holds_a_sha256_per_file_and_over_itself(saved):
 
 
 def test_a_same_size_corrupted_weights_file_is_refused(saved):
-    """Item 9: NaN bytes written over a weight of ema.safetensors, size unchanged."""
+    """NaN bytes written over a weight of ema.safetensors, size unchanged."""
     file = saved / ckpt.EMA_WEIGHTS
     data = bytearray(file.read_bytes())
     size = len(data)
@@ -75,7 +75,7 @@ def test_a_same_size_corrupted_weights_file_is_refused(saved):
     ("files", lambda r: r["files"].update({ckpt.EMA_WEIGHTS: "0" * 64})),
 ], ids=["num_flow_steps", "base_lr", "train_config", "files"])
 def test_an_edited_record_is_refused(saved, entry, edit):
-    """Item 10: editing the record (num_flow_steps, base_lr, ...) silently changed the policy."""
+    """editing the record (num_flow_steps, base_lr, ...) silently changed the policy."""
     record = _record(saved)
     edit(record)
     (saved / ckpt.METADATA).write_text(json.dumps(record, indent=1))
@@ -118,7 +118,7 @@ def test_an_old_checkpoint_without_checksums_loads_with_a_warning(saved, caplog)
 
 @pytest.mark.parametrize("old", [False, True], ids=["checksummed", "old"])
 def test_a_non_finite_weight_is_refused_naming_the_tensor(saved, old):
-    """Item 9: with or without checksums, a NaN or inf weight never reaches a policy."""
+    """with or without checksums, a NaN or inf weight never reaches a policy."""
     file = saved / ckpt.EMA_WEIGHTS
     weights = load_file(str(file))
     name = sorted(k for k, v in weights.items() if v.is_floating_point() and v.numel())[0]
@@ -136,7 +136,7 @@ def test_a_non_finite_weight_is_refused_naming_the_tensor(saved, old):
         load_policy(saved)
 
 
-# --- item 20: the fast state at the policy boundary ---------------------------------------------------------
+# --- the fast state at the policy boundary ---------------------------------------------------------
 def _obs(batch: int = 2) -> dict:
     gen = torch.Generator().manual_seed(5)
     return {keys.PROPRIO: torch.randn(batch, 5, generator=gen), keys.TASK_STATE: torch.randn(batch, 4, generator=gen),
@@ -152,7 +152,7 @@ def _policy_input(policy: RecastPolicy, state: dict[str, torch.Tensor], batch: i
 
 @pytest.mark.parametrize("memory", ["shared", "layer_local"])
 def test_a_fast_state_of_the_wrong_shape_is_refused_at_the_policy_boundary(memory):
-    """Item 20: a wrong-shaped ``w1`` failed as a raw size mismatch inside memory.py."""
+    """a wrong-shaped ``w1`` failed as a raw size mismatch inside memory.py."""
     policy = _policy(memory).eval()
     shapes = policy.memory.state_shapes()
     good = {name: state.clone() for name, state in policy.initial_state(2).items()}

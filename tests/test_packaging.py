@@ -1,5 +1,5 @@
-"""The installed package (a wheel, not the source tree) reaches the env and recipe configs (issue 15 item 4),
-and the declared dependencies cover the code's imports (item 3)."""
+"""The installed package (a wheel, not the source tree) reaches the env and recipe configs,
+and the declared dependencies cover the code's imports."""
 
 from __future__ import annotations
 

@@ -200,7 +200,7 @@ def collect_demos(
     if len(sizes) != 1:  # one store holds one H: its chunks must be what every env runs per policy call
         raise ValueError(f"env configs disagree on chunk_size {env_sizes}; expected one H for the store: set the "
                          "same chunk_size (and task_kwargs.chunk_size) in every env config")
-    # a store whose H differs from its env's would disagree with its own task info (issue 16 item 5)
+    # a store whose H differs from its env's would disagree with its own task info
     require(chunk_size is None or chunk_size == next(iter(sizes)), "chunk_size", chunk_size,
             f"null or the env configs' chunk_size {next(iter(sizes))} ({env_sizes}): the store's action chunks are "
             "the env's policy calls; to collect with another H set chunk_size and task_kwargs.chunk_size in the "

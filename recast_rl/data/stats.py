@@ -53,7 +53,7 @@ def normalization_stats(
     if not selected:
         raise ValueError("no frames to compute statistics from (empty store or episode selection)")
     # every float field of the selected episodes must be finite, not only those asked for: a NaN in any
-    # observation would otherwise surface only as a diverged memory at validation (issue 16 item 12)
+    # observation would otherwise surface only as a diverged memory at validation
     checked = [*fields, *(k for k in [*stored, keys.ACTION_CHUNK] if k not in fields and
                           (k == keys.ACTION_CHUNK or stored[k].dtype.is_floating_point))]
     frames = store.frames(checked)

@@ -106,7 +106,7 @@ def test_bad_json_is_reported(filled_store, store_path):
 def test_missing_metadata_is_reported(tmp_path):
     with pytest.raises(StoreNotFoundError, match=r"metadata\.json does not exist") as err:
         DemoStore.open(tmp_path)
-    assert not isinstance(err.value, StoreCorruptedError)  # missing, not damaged (issue 15 item 5)
+    assert not isinstance(err.value, StoreCorruptedError)  # missing, not damaged
 
 
 def test_a_missing_store_path_is_not_found_not_corrupted(tmp_path):

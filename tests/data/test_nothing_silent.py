@@ -1,9 +1,8 @@
-"""Issue 16, the data items: ``collect_demos episodes=0`` (item 13) and LeRobot ``info.json`` files that
-are truncated, lack ``features`` or are no JSON object (item 22) are refused naming the field, the
-value and the expected form, with nothing written. A store whose metadata and data disagree (item 11:
-a field's file of another size, rows or tasks edited) is refused on open; a non-finite value in any float
-field is refused when statistics are computed (item 12); ``collect_demos chunk_size=4`` into a new store
-while the env's H is 8 is refused (item 5); the ``pad_to`` overrides docs/data.md shows compose (item 17)."""
+"""Nothing silent in the data layer: ``collect_demos episodes=0`` and LeRobot ``info.json`` files that
+are truncated, lack ``features`` or are no JSON object are refused naming the field, the
+value and the expected form, with nothing written. A store whose metadata and data disagree (a field's
+file of another size, rows or tasks edited) is refused on open; a non-finite value in any float field
+is refused when statistics are computed; ``collect_demos chunk_size=4`` into a new store while the env's H is 8 is refused; the ``pad_to`` overrides docs/data.md shows compose."""
 
 from __future__ import annotations
 
@@ -82,7 +81,7 @@ def test_a_good_info_json_reads(tmp_path):
     assert read_info(tmp_path / "dataset") == GOOD_INFO
 
 
-# --- item 11: the store's metadata against its data ---------------------------------------------------------
+# --- the store's metadata against its data ---------------------------------------------------------
 def _edit_meta(store_path, edit) -> None:
     meta = json.loads((store_path / METADATA).read_text())
     edit(meta)
@@ -150,7 +149,7 @@ def test_an_interrupted_growth_still_opens(filled_store, store_path, caplog):
     assert "some data files already hold 2048 rows, the metadata says capacity 1024" in caplog.text
 
 
-# --- item 12: non-finite values found when statistics are computed ------------------------------------------
+# --- non-finite values found when statistics are computed ------------------------------------------
 @pytest.mark.parametrize("key", [keys.TASK_STATE, keys.PROPRIO])
 def test_a_non_finite_observation_is_refused_when_statistics_are_computed(filled_store, store_path, key):
     """The NaN used to surface only as a MemoryDivergenceError at validation. Every float field of the
@@ -169,7 +168,7 @@ def test_a_non_finite_observation_is_refused_when_statistics_are_computed(filled
     assert torch.isnan(filled_store._frames.get(key)[10, 1])
 
 
-# --- item 5: a store's H must be its env's ----------------------------------------------------------------
+# --- a store's H must be its env's ----------------------------------------------------------------
 def test_collect_demos_refuses_another_H_than_the_envs_before_anything_is_written(tmp_path):
     out = tmp_path / "store"
     cfg = load_env_config("ButtonSequence", {"obs_mode": "state"})  # H = 8
@@ -189,7 +188,7 @@ def test_collect_demos_refuses_another_H_than_the_envs_before_anything_is_writte
     assert not out.exists()
 
 
-# --- item 17: the pad_to forms docs/data.md documents compose in Hydra -------------------------------------
+# --- the pad_to forms docs/data.md documents compose in Hydra -------------------------------------
 def test_the_documented_pad_to_overrides_compose():
     """``pad_to='{task_state: 32}'`` (the old docs) fails in Hydra; every form docs/data.md shows now works."""
     from hydra import compose, initialize_config_dir

@@ -1,4 +1,4 @@
-"""Issue 16, the env items: bad actions, reset keywords and reset options are refused before anything
+"""Nothing silent in the envs: bad actions, reset keywords and reset options are refused before anything
 steps or resets, with a message naming the field, the value received and the form expected;
 out-of-range actions are clipped, counted and logged once per episode; actions needing grad are fine.
 
@@ -51,16 +51,16 @@ def test_the_chunked_env_spec_says_H_by_d_a(env):
 
 
 @pytest.mark.parametrize(("chunk", "message"), [
-    # item 1: another chunk length
+    # another chunk length
     (torch.zeros(12, D_A), r"'action' has shape \[12, 4\]; expected \[8, 4\]: a chunk of 12 actions, this env runs "
                            r"exactly H=8"),
     (torch.zeros(9, D_A), r"'action' has shape \[9, 4\]; expected \[8, 4\]: a chunk of 9 actions"),
-    # item 19: another action width, one action without the chunk dimension, an extra dimension
+    # another action width, one action without the chunk dimension, an extra dimension
     (torch.zeros(H, 3), r"'action' has shape \[8, 3\]; expected \[8, 4\]: actions of width 3, this env's actions "
                         r"have d_a=4"),
     (torch.zeros(D_A), r"'action' has shape \[4\]; expected \[8, 4\]: one action without the chunk dimension"),
     (torch.zeros(1, H, D_A), r"'action' has shape \[1, 8, 4\]; expected \[8, 4\]"),
-    # item 2: a non-finite entry anywhere in the chunk, refused before its first step
+    # a non-finite entry anywhere in the chunk, refused before its first step
     (_with(INF), r"'action' holds 1 non-finite entries \(e\.g\. \[inf\]\) at chunk steps \[5\]; expected finite"),
     (_with(-INF, step=0), r"non-finite entries \(e\.g\. \[-inf\]\) at chunk steps \[0\]"),
     (_with(NAN, step=7), r"non-finite entries \(e\.g\. \[nan\]\) at chunk steps \[7\]"),
@@ -122,7 +122,7 @@ def test_out_of_range_actions_are_clipped_counted_and_logged_once_per_episode(en
 
 
 def test_an_action_that_requires_grad_steps(env):
-    """Item 26: a policy called outside torch.no_grad() in a plain loop; the env detaches (actions are data)."""
+    """a policy called outside torch.no_grad() in a plain loop; the env detaches (actions are data)."""
     from recast_rl.policy import RecastPolicy
 
     cfg = load_env_config("ButtonSequence-T1", {"obs_mode": "state"})
@@ -157,7 +157,7 @@ def test_a_parallel_env_checks_and_detaches_chunks_before_the_workers_see_them()
 
 
 def test_reset_seed_is_refused_pointing_to_set_seed(env):
-    """Item 14: TorchRL seeds with set_seed (every ParallelEnv worker its own seed); reset(seed=) is refused."""
+    """TorchRL seeds with set_seed (every ParallelEnv worker its own seed); reset(seed=) is refused."""
     td = env.step(env.reset().set(keys.ACTION, torch.zeros(H, D_A)))["next"]
     with pytest.raises(TypeError, match=r"reset\(seed=1\) is not supported; expected env\.set_seed\(1\) then "
                                         r"env\.reset\(\)"):
@@ -191,7 +191,7 @@ def test_a_program_must_be_a_name_or_a_list_of_colours(sequence, message):
 
 @pytest.mark.parametrize(("sequence", "message"), BAD_SEQUENCES[:2], ids=["dict", "int"])
 def test_reset_options_with_a_bad_sequence_are_refused_before_the_reset(env, sequence, message):
-    """Items 7 and 18, through the project's TorchRL env (options are passed to the task) and the gym env."""
+    """through the project's TorchRL env (options are passed to the task) and the gym env."""
     td = env.step(env.reset(options={"sequence": "T3"}).set(keys.ACTION, torch.zeros(H, D_A)))["next"]
     assert td[keys.INSTRUCTION] == "press blue three times"
     with pytest.raises(ValueError, match=message):
@@ -228,9 +228,9 @@ def test_chunk_checks_need_no_simulator():
         ChunkedActions(dim=2)
 
 
-# --- item 4: EnvConfig.chunk_size vs task_kwargs.chunk_size; item 6: a str where a list is expected ----------
+# --- EnvConfig.chunk_size vs task_kwargs.chunk_size; a str where a list is expected ----------
 def test_an_env_config_whose_task_chunk_size_differs_is_refused(tmp_path):
-    """Item 4: the button tasks' success hold is 2 of task_kwargs['chunk_size'] env steps; another H than the
+    """the button tasks' success hold is 2 of task_kwargs['chunk_size'] env steps; another H than the
     policy's built an env whose hold was wrong. Now the factory passes EnvConfig.chunk_size to the task; a
     config (an old YAML) that still sets another task H is refused when built, so no env and no store."""
     expected = (r"EnvConfig\.task_kwargs\['chunk_size'\]=8 is invalid: expected EnvConfig\.chunk_size=4 \(the task's "
@@ -258,7 +258,7 @@ def test_an_env_config_whose_task_chunk_size_differs_is_refused(tmp_path):
     ({"pad_offset": ["task_state"]}, r"EnvConfig\.pad_offset=\['task_state'\] is invalid: expected a mapping"),
 ], ids=["instructions-str", "camera_size-str", "camera_size-int", "task_kwargs-str", "pad_to-str", "pad_offset-list"])
 def test_a_str_where_a_list_is_expected_is_refused(tmp_path, overrides, message):
-    """Item 6: ``instructions: "push the cube"`` became 13 one-letter instructions; now every list-typed
+    """``instructions: "push the cube"`` became 13 one-letter instructions; now every list-typed
     (and mapping-typed) EnvConfig field refuses another type, before any env or store exists."""
     with pytest.raises(ValueError, match=message):
         load_env_config("PickCube", overrides)

@@ -131,7 +131,7 @@ def test_markov_tasks_have_no_ceiling():
 def test_bad_configs_name_the_field():
     old_yaml = {"chunk_size": 4, "task_kwargs": {"sequence": "T1", "chunk_size": 8}}  # a task H of its own
     with pytest.raises(ValueError, match=r"task_kwargs\['chunk_size'\]=8 is invalid: expected EnvConfig.chunk_size=4"):
-        load_env_config("ButtonSequence-T1", overrides=old_yaml)  # refused when built (issue 16 item 4)
+        load_env_config("ButtonSequence-T1", overrides=old_yaml)  # refused when built
     # without one the factory gives the task H=4: the ceiling counts the calls the task's hold counts
     cfg = load_env_config("ButtonSequence-T1", overrides={"chunk_size": 4})
     env = built(cfg)

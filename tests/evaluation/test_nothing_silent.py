@@ -1,4 +1,4 @@
-"""Issue 16 item 21: a fast-state snapshot record whose entries have the wrong type (an edited
+"""A fast-state snapshot record whose entries have the wrong type (an edited
 ``snapshot.json``: a checksum that is an int, shapes that are no table ...) is refused naming the
 entry, its value and the expected form, not with a TypeError from inside the loader."""
 

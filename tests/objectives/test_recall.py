@@ -17,14 +17,14 @@ Optimiser: Adam 1e-3, grad-norm clip 1, train.py's warmup + cosine decay to 0.1 
 1,500: docs/results.md).
 
 Retention past the window (the cue 4, 8 and 16 frames before the decision frame) is measured on the
-same three seeds after 1,500 steps and is **not** learned reliably: the issue's target (<= 10 % of
+same three seeds after 1,500 steps and is **not** learned reliably: the target (<= 10 % of
 the floor at every gap, on every seed) is a strict xfail at gaps 4, 8 and 16, since each fails on
 some seed under both numerics measured (seed 2 is above the floor itself at every gap under
 both). Last-frame loss / floor, seeds 0 / 1 / 2 after 1,500 steps
 (``scripts/recall_retention.py``, docs/results.md "Retention past the training window, per seed"):
 
     gap                    3 (in window)         4                   8                   16
-    fast path (issue 13)   0.017/0.021/0.012     0.213/0.244/2.715   0.695/0.066/2.166   0.249/0.152/2.866
+    fast path              0.017/0.021/0.012     0.213/0.244/2.715   0.695/0.066/2.166   0.249/0.152/2.866
     main (f148d1f)         0.025/0.016/0.010     0.490/0.732/4.496   0.488/0.084/2.902   0.326/0.192/3.966
 
 Why (``scripts/recall_probe.py``, docs/results.md "Why retention past the window fails"): no input marks the
@@ -38,7 +38,7 @@ marker, decision frames drawn per window and every training write applied 1 .. 4
 
 A bar that passes under one numerics and fails under the other is not a bar: seed 0 after 3,000
 steps (what the retention tests asserted on before) measured 0.054 / 0.081 / 0.345 at gaps 4 / 8 / 16
-on main and 0.041 / 0.166 / 0.082 with issue 13's fused projections (same math, float32 rounding
+on main and 0.041 / 0.166 / 0.082 with the fast path's fused projections (same math, float32 rounding
 only), so "<= 10 % at gap 8" passed on one and "<= 10 % at gap 16" on the other. Its retention is
 logged, not asserted.
 
@@ -119,7 +119,7 @@ def test_memory_stays_learned_without_a_guard_trip(trained, record_property):
 def _not_retained(gap: int) -> pytest.MarkDecorator:
     """Strict, and only for the assertion: a fixture or model error still fails."""
     reason = (f"gap {gap}: not <= 10 % of the floor on every seed after {LEARN_STEPS} steps, on the fast path nor "
-              "on main's numerics before it (per-seed figures: module docstring, docs/results.md; issue 13)")
+              "on main's numerics before it (per-seed figures: module docstring, docs/results.md)")
     return pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason)
 
 
@@ -130,7 +130,7 @@ def _not_retained(gap: int) -> pytest.MarkDecorator:
     pytest.param(16, marks=_not_retained(16)),
 ])
 def test_recall_is_retained_beyond_the_training_window(trained, gap, record_property):
-    """The issue's target: trained on T = 4, every seed recalls the cue ``gap`` frames later (<= 10 % of the floor).
+    """The target: trained on T = 4, every seed recalls the cue ``gap`` frames later (<= 10 % of the floor).
 
     Not met at any gap on every seed, on this branch (fast path) nor on main's numerics before it: strict
     xfails, each failing on at least one seed under both (per-seed figures: the module docstring).

@@ -1,5 +1,5 @@
 """The env configs as Hydra config groups (``env=NAME env.FIELD=VALUE``, ``envs=[A,B] envs.A.FIELD=VALUE``)
-and each recipe's ``--help`` (issue 15 items 1-2)."""
+and each recipe's ``--help`` (docs/training.md, docs/envs.md)."""
 
 from __future__ import annotations
 

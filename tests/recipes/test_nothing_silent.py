@@ -1,8 +1,8 @@
-"""Issue 16, the recipe items: ``train`` refuses ``batch_size=0`` and ``val_batches=0`` up front (items 15,
-16), a ``recipe.window`` longer than any episode can be (item 8), and writes ``config.yaml`` and ``logs/``
-only once every check has passed (item 25); a NaN in the store stops it before anything is written
-(item 12). ``so101_rollout`` refuses a checkpoint that does not fit the arm before the first trial, with
-nothing in ``out_dir=`` (item 23); ``evaluate`` refuses a str where it expects a list (item 6). Each refusal
+"""Nothing silent in the recipes: ``train`` refuses ``batch_size=0`` and ``val_batches=0`` up front, a
+``recipe.window`` longer than any episode can be, and writes ``config.yaml`` and ``logs/`` only once every
+check has passed; a NaN in the store stops it before anything is written. ``so101_rollout`` refuses a
+checkpoint that does not fit the arm before the first trial, with nothing in ``out_dir=``; ``evaluate``
+refuses a str where it expects a list. Each refusal
 names the field, the value and the expected form, and leaves the output directory unwritten.
 
 The store is synthetic (no simulator): state fields only, H=4, episodes of 20..28 frames, collected with
@@ -90,7 +90,7 @@ def test_a_window_past_the_stored_episodes_but_within_the_limit_trains(state_sto
 
 
 def test_a_nan_in_the_store_stops_train_before_anything_is_written(state_store, tmp_path):
-    """Item 12 through the recipe: the statistics refuse it, before config.yaml or logs/ exist."""
+    """the statistics refuse it, before config.yaml or logs/ exist."""
     from recast_rl.data.demo_store import StoreCorruptedError
 
     damaged = tmp_path / "store"
@@ -103,7 +103,7 @@ def test_a_nan_in_the_store_stops_train_before_anything_is_written(state_store, 
     assert not out.exists()
 
 
-# --- item 23: so101_rollout checks the checkpoint against the arm before the first trial -----------------------
+# --- so101_rollout checks the checkpoint against the arm before the first trial -----------------------
 def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the_first_trial(tmp_path):
     """A checkpoint trained on padded observations (task_state width 32) used to fail 30 s into the first
     trial and leave trials.csv, so the rerun was refused. Now: refused when the env is built, nothing in out_dir=."""
@@ -130,7 +130,7 @@ def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the
     assert not (tmp_path / "out").exists() and log.csv.name == "trials.csv"
 
 
-# --- item 6 in the recipe configs: a str where evaluate.py expects a list -------------------------------------
+# --- a str where evaluate.py expects a list -------------------------------------
 @pytest.mark.parametrize(("overrides", "message"), [
     (["tasks=PushCube", "+policies.base=[ckpt]"], r"tasks='PushCube' is invalid: expected a list, not a str, e\.g\. "
                                                   r"envs=\[ButtonSequence-T1,PushCube\]"),
@@ -158,7 +158,7 @@ def test_evaluate_refuses_a_str_where_a_list_is_expected(tmp_path, overrides, me
     assert not (tmp_path / "eval").exists()
 
 
-# --- issue 14 item 6: one output option name, out_dir=, in every recipe; the old out= is refused ---------------
+# --- one output option name, out_dir=, in every recipe; the old out= is refused ---------------
 @pytest.mark.parametrize(("recipe", "overrides"), [
     ("collect_demos", ["env=PickCube"]),
     ("so101_rollout", ["checkpoint=ckpt/none"]),

@@ -1,4 +1,4 @@
-"""``-m`` sweeps: one output folder per job, or a refusal before anything is written (issue 15 item 5)."""
+"""``-m`` sweeps: one output folder per job, or a refusal before anything is written."""
 
 from __future__ import annotations
 

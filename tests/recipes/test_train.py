@@ -126,7 +126,7 @@ def test_smoke_run_writes_a_loadable_checkpoint(button_store, tmp_path):
 def test_bad_configs_are_refused_before_training(button_store, tmp_path, overrides, error, match):
     with pytest.raises(error, match=match):
         _run([f"data={button_store}", f"out_dir={tmp_path / 'run'}", *TINY, "steps=2", *overrides])
-    assert not (tmp_path / "run").exists()  # issue 16 item 25: no config.yaml or logs/ either
+    assert not (tmp_path / "run").exists()  # no config.yaml or logs/ either
 
 
 def test_memory_recipe_trains_the_layer_local_control_from_episode_starts(button_store, tmp_path):
@@ -337,7 +337,7 @@ def test_ddp_averages_the_ranks_gradients(button_store, tmp_path):
 
 
 def test_checkpoint_json_is_plain(button_store, tmp_path):
-    """Guard for later issues: the state studies read tasks and groups straight from checkpoint.json."""
+    """The state studies read tasks and groups straight from checkpoint.json."""
     out = tmp_path / "run"
     _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonCount"])
     meta = json.loads((RunDir(out).last / "checkpoint.json").read_text())
@@ -346,7 +346,7 @@ def test_checkpoint_json_is_plain(button_store, tmp_path):
 
 
 def test_the_env_config_node_is_recorded_with_its_field_overrides(button_store, tmp_path):
-    """``env=NAME env.FIELD=VALUE`` (issue 15 item 1): the run's config holds the composed env config."""
+    """``env=NAME env.FIELD=VALUE``: the run's config holds the composed env config."""
     out = tmp_path / "run"
     _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "val_fraction=0", "env=ButtonSequence",
           "env.max_episode_steps=80"])

@@ -1,5 +1,5 @@
-"""Issue 16, the SO-101 items: a serial port that does not exist is named before any calibration hint
-(item 24), and ``SO101Env.reset(seed=...)`` is refused pointing to ``set_seed`` (item 14)."""
+"""Nothing silent on the SO-101: a serial port that does not exist is named before any calibration hint,
+and ``SO101Env.reset(seed=...)`` is refused pointing to ``set_seed``."""
 
 from __future__ import annotations
 
