@@ -2,7 +2,8 @@
 are truncated, lack ``features`` or are no JSON object are refused naming the field, the
 value and the expected form, with nothing written. A store whose metadata and data disagree (a field's
 file of another size, rows or tasks edited) is refused on open; a non-finite value in any float field
-is refused when statistics are computed; ``collect_demos chunk_size=4`` into a new store while the env's H is 8 is refused; the ``pad_to`` overrides docs/data.md shows compose."""
+is refused when statistics are computed; ``collect_demos chunk_size=4`` into a new store while the env's
+H is 8 is refused; the ``pad_to`` overrides docs/data.md shows compose."""
 
 from __future__ import annotations
 
