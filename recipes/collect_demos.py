@@ -25,7 +25,6 @@ from recast_rl.cli import recipe_help
 from recast_rl.cli.sweep import check_sweep_output
 from recast_rl.collection.demos import CollectStats, collect_demos
 from recast_rl.core.threads import set_threads
-from recast_rl.core.validation import refuse_renamed
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
 
@@ -61,7 +60,6 @@ def make_progress(env_cfgs: list[EnvConfig], episodes: int):
 @hydra.main(config_path="configs", config_name="collect_demos", version_base=None)
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
-    refuse_renamed(cfg, "out", "out_dir")
     check_sweep_output(cfg, "out_dir")  # -m: one store per job
     set_threads(cfg.threads)
     env_cfgs = make_env_configs(cfg)

@@ -56,12 +56,10 @@ def require_list(value: Any, name: str, example: str) -> None:
 
 
 def task_configs(cfg: DictConfig, held_out: bool = False) -> dict[str, EnvConfig]:
-    """The env configs composed at ``envs`` (``held_out_envs``); the old name lists ``tasks`` and
-    ``held_out_tasks`` are still read."""
+    """The env configs composed at ``envs`` (``held_out_envs``)."""
     if held_out:
-        return composed_env_configs(cfg, "held_out_envs", "held_out_tasks", example="'envs@held_out_envs=[A]'",
-                                    legacy_replaces=True)
-    return composed_env_configs(cfg, "envs", "tasks", example="envs=[ButtonSequence-T1,PushCube]")
+        return composed_env_configs(cfg, "held_out_envs", example="'envs@held_out_envs=[A]'")
+    return composed_env_configs(cfg, "envs", example="envs=[ButtonSequence-T1,PushCube]")
 
 
 def training_instructions(policy: LoadedPolicy) -> set[str]:

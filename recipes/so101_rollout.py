@@ -45,7 +45,6 @@ from torchrl.envs import Resize, TransformedEnv
 from recast_rl import keys
 from recast_rl.cli import recipe_help
 from recast_rl.cli.sweep import check_sweep_output
-from recast_rl.core.validation import refuse_renamed
 from recast_rl.envs.config import SO101_REAL, SO101_SIM, EnvConfig
 from recast_rl.envs.config_groups import selected_env_config, selected_env_name
 from recast_rl.envs.so101.recorder import StepRecorder
@@ -289,7 +288,6 @@ def run_trials(
 @hydra.main(config_path="configs", config_name="so101_rollout", version_base=None)
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
-    refuse_renamed(cfg, "out", "out_dir")
     check_sweep_output(cfg, "out_dir")  # -m: one trial log per job
     from tqdm import tqdm
 

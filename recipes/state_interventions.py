@@ -101,9 +101,8 @@ def source_snapshots(policy: LoadedPolicy, tasks: dict[str, EnvConfig], needed: 
 
 
 def task_configs(cfg: DictConfig, groups: dict[str, str]) -> dict[str, EnvConfig]:
-    """``envs=[A,B]`` composed, in ``groups`` order (one group per env); without ``envs``, the old
-    spelling: the envs named by the keys of ``groups``, read from their YAML files."""
-    tasks = composed_env_configs(cfg, legacy_names="groups")
+    """``envs=[A,B]`` composed, in ``groups`` order (one group per env)."""
+    tasks = composed_env_configs(cfg)
     if set(tasks) != set(groups):
         raise ValueError(f"groups={groups} and envs={list(tasks)} name different envs: give one group per env")
     return {t: tasks[t] for t in groups}

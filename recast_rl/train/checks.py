@@ -10,7 +10,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from recast_rl.cli.sweep import check_sweep_output
 from recast_rl.core.validation import is_positive_int, require
 from recast_rl.envs.config import EnvConfig, load_env_config
-from recast_rl.envs.config_groups import deprecated, selected_env_config
+from recast_rl.envs.config_groups import selected_env_config
 
 #: config entries that must be ints >= 1, checked before anything is read or written
 POSITIVE_INTS: dict[str, str] = {
@@ -41,7 +41,7 @@ def check_logger(cfg: DictConfig) -> None:
 
 def eval_env_config(cfg: DictConfig) -> EnvConfig | None:
     """The env config ``env=NAME`` (and ``env.FIELD=VALUE``) composed, validated; None without ``env``."""
-    return selected_env_config(cfg, cfg.eval.env_overrides, legacy_key="eval.env_overrides")
+    return selected_env_config(cfg)
 
 
 def eval_env_configs(cfg: DictConfig) -> dict[str, EnvConfig]:
@@ -61,10 +61,7 @@ def eval_env_configs(cfg: DictConfig) -> dict[str, EnvConfig]:
     require(isinstance(tasks, ListConfig) and len(tasks) > 0, "eval.tasks", tasks,
             "a non-empty list of env config names, e.g. eval.tasks=[ButtonSequence,ButtonCount]")
     fields = OmegaConf.to_container(cfg.eval.task_fields, resolve=True)
-    legacy = OmegaConf.to_container(cfg.eval.env_overrides, resolve=True)
-    if legacy:
-        deprecated(f"eval.env_overrides={legacy}", "eval.task_fields, the same fields: +eval.task_fields.FIELD=VALUE")
-    return {str(t): load_env_config(str(t), {**fields, **legacy}) for t in tasks}
+    return {str(t): load_env_config(str(t), fields) for t in tasks}
 
 
 def configured_tasks(cfg: DictConfig) -> dict[str, str] | None:

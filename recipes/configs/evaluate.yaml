@@ -9,10 +9,6 @@ defaults:
 
 policies: {}           # label -> list of checkpoints (one per training seed; their episodes are pooled)
 held_out: false        # also evaluate held_out_envs, checking their programs are absent from every policy's training store
-tasks: null            # deprecated (a FutureWarning): env config names evaluated, e.g. tasks=[A,B]; use envs=[A,B]
-held_out_tasks: null   # deprecated (a FutureWarning): held-out env config names; use 'envs@held_out_envs=[A]'
-env_overrides: {}      # deprecated (a FutureWarning): EnvConfig fields for every task; use envs.NAME.FIELD=VALUE
-task_overrides: {}     # deprecated (a FutureWarning): {env name: EnvConfig fields}; use envs.NAME.FIELD=VALUE
 episodes: 20           # per policy, condition and task
 seed: 100000           # scene seeds seed .. seed + episodes - 1 (demos are collected from seed 0 upwards)
 noise_seed: 0          # generation noise: a function of (noise_seed, episode seed, call), the same for every policy

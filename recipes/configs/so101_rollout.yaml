@@ -24,7 +24,6 @@ max_relative_target: null  # largest joint change per step (LeRobot units), scal
 joint_limits: null         # {joint: [lower, upper]} narrowing the URDF limits (LeRobot units)
 watchdog_s: null           # hold the arm when no command arrives within this many seconds (hardware: e.g. 0.5)
 out_dir: ???               # directory for trials.jsonl / trials.csv / videos (must not hold a trial log yet)
-out: null                  # the old name of out_dir: refused with a message
 video: false               # write the frames the policy saw per trial to <out_dir>/videos/trial_<k>.mp4
 video_camera: null         # camera to record; null: the backend's first camera
 record_lerobot: false      # also record every env step (observation, command sent) and export <out_dir>/lerobot (LeRobotDataset v3.0)

@@ -12,8 +12,6 @@ groups: ???            # {env config name: group}, one entry per env of envs: wh
 sources: {}            # optional {target: {similar_task: SOURCE, other_task: SOURCE}}; default: the next task of
                        #   the target's group (similar) and the first task of the next group (other), in `groups` order
 source_seed: 900000    # each source rollout's scene seed (fixed before any target episode; kept whatever its outcome)
-env_overrides: {}      # deprecated (a FutureWarning): EnvConfig fields for every task; use envs.NAME.FIELD=VALUE
-task_overrides: {}     # deprecated (a FutureWarning): {env name: EnvConfig fields}; use envs.NAME.FIELD=VALUE
 episodes: 20
 seed: 100000
 noise_seed: 0

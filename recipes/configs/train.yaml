@@ -62,7 +62,6 @@ eval:                  # optional closed-loop evaluation of the EMA policy (slow
   task_fields: {}      # EnvConfig fields for every eval.tasks env, e.g. +eval.task_fields.obs_mode=state (tasks null: env.FIELD=VALUE)
   episodes: 4
   seed: 10000
-  env_overrides: {}    # deprecated (a FutureWarning): env.FIELD=VALUE (tasks null) or eval.task_fields (eval.tasks)
 log_level: INFO
 
 hydra:

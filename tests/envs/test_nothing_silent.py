@@ -243,7 +243,7 @@ def test_an_env_config_whose_task_chunk_size_differs_is_refused(tmp_path):
     out = tmp_path / "store"
     with pytest.raises(ValueError, match=expected):
         run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out_dir={out}", "obs_mode=state",
-                                     "+env_overrides.chunk_size=4", "+env_overrides.task_kwargs.chunk_size=8"])
+                                     "++env.chunk_size=4", "++env.task_kwargs.chunk_size=8"])
     assert not out.exists()
 
 
@@ -266,7 +266,7 @@ def test_a_str_where_a_list_is_expected_is_refused(tmp_path, overrides, message)
     out = tmp_path / "store"
     with pytest.raises(ValueError, match=message):
         run_recipe("collect_demos", ["env=PickCube", "episodes=1", f"out_dir={out}", "obs_mode=state",
-                                     f"+env_overrides.{name}={value!r}" if isinstance(value, str) else
-                                     f"+env_overrides.{name}={value}"])
+                                     f"++env.{name}={value!r}" if isinstance(value, str) else
+                                     f"++env.{name}={value}"])
     assert not out.exists()
     assert load_env_config("PickCube", {"instructions": ["push the cube"]}).instructions == ("push the cube",)

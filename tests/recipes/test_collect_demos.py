@@ -95,12 +95,12 @@ def test_failures_are_dropped_unless_kept(tmp_path):
 
 def test_recipe_puts_several_envs_in_one_store(tmp_path):
     run_recipe("collect_demos", [
-        "env=[ButtonSequence,ButtonCount]",
+        "envs=[ButtonSequence,ButtonCount]",
         "episodes=1",
         f"out_dir={tmp_path / 'multi'}",
         "obs_mode=state",
-        "+env_overrides.task_kwargs={chunk_size: 8}",
-        "+env_overrides.max_episode_steps=192",
+        *(f"{o}envs.{name}.{field}" for name in ("ButtonSequence", "ButtonCount") for o, field in (
+            ("~", "task_kwargs"), ("+", "task_kwargs={chunk_size: 8}"), ("++", "max_episode_steps=192"))),
         "seed=3",
     ])
     store = DemoStore.open(tmp_path / "multi", chunk_size=8)
@@ -120,7 +120,7 @@ def test_so101_recipe_collects_through_so101env_in_lerobot_units(tmp_path):
         "episodes=1",
         f"out_dir={tmp_path / 'so101'}",
         "obs_mode=state",
-        "+env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}",  # one press: ~40 steps
+        "~env.task_kwargs", "+env.task_kwargs={chunk_size: 8, sequence: [orange]}",  # one press: ~40 steps
     ])
     store = DemoStore.open(tmp_path / "so101", chunk_size=8)
     (task,) = store.tasks
@@ -161,7 +161,8 @@ def _run_recipe(out: Path, episodes: int, **popen) -> subprocess.Popen:
         f"episodes={episodes}",
         f"out_dir={out}",
         "obs_mode=state",
-        "+env_overrides.task_kwargs={chunk_size: 8, sequence: [orange]}",
+        "~env.task_kwargs",
+        "+env.task_kwargs={chunk_size: 8, sequence: [orange]}",
     ]
     return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
 

@@ -9,12 +9,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra.errors import MissingConfigException
+from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import OmegaConf
 
 from recast_rl.envs.config import available_env_configs, load_env_config
 from recast_rl.envs.config_groups import composed_env_configs, selected_env_config
-from recast_rl.train.checks import eval_env_config, eval_env_configs
+from recast_rl.train.checks import eval_env_configs
 from tests.support.recipes import compose_recipe, load_recipe, run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -69,34 +69,30 @@ def test_no_env_is_refused_with_the_available_ones():
         composed_env_configs(compose_recipe("evaluate", []))
 
 
-def test_the_old_spellings_still_work_with_a_future_warning():
-    new = load_recipe("evaluate").task_configs(compose_recipe("evaluate", [
-        "envs=[PushCube,ButtonSequence-T1]", "envs.PushCube.obs_mode=state", "envs.ButtonSequence-T1.obs_mode=state",
-        "envs.PushCube.max_episode_steps=30", "+envs.PushCube.pad_to={task_state: 36}"]))  # +: a field the YAML lacks
-    with pytest.warns(FutureWarning, match=r"naming the envs by tasks=\['PushCube', 'ButtonSequence-T1'\] is "
-                                           r"deprecated.*use envs=\[PushCube,ButtonSequence-T1\]"):
-        old = load_recipe("evaluate").task_configs(compose_recipe("evaluate", [
-            "tasks=[PushCube,ButtonSequence-T1]", "++env_overrides={obs_mode: state}",
-            "++task_overrides={PushCube: {max_episode_steps: 30, pad_to: {task_state: 36}}}"]))
-    assert old == new
-    with pytest.warns(FutureWarning, match=r"eval\.env_overrides=\{'obs_mode': 'state'\} is deprecated.*env\.FIELD"):
-        env = eval_env_config(compose_recipe("train", [
-            "data=x", "out_dir=y", "env=PushCube", "+eval.env_overrides.obs_mode=state"]))
-    assert env == load_env_config("PushCube", {"obs_mode": "state"})
-    with pytest.warns(FutureWarning, match=r"env=\[PushCube,PickCube\] is deprecated.*use envs=\[PushCube,PickCube\]"):
-        configs = load_recipe("collect_demos").make_env_configs(compose_recipe("collect_demos", [
-            "env=[PushCube,PickCube]", "out_dir=x"]))
-    assert [c.name for c in configs] == ["PushCube", "PickCube"]
-    assert configs[1] == load_env_config("PickCube")  # not PickCube's fields merged over PushCube's
+@pytest.mark.parametrize(("recipe", "override"), [
+    ("evaluate", "tasks=[PushCube]"), ("evaluate", "held_out_tasks=[PushCube]"),
+    ("evaluate", "env_overrides={obs_mode: state}"), ("state_interventions", "task_overrides={PushCube: {}}"),
+    ("collect_demos", "env_overrides={obs_mode: state}"), ("collect_demos", "out=x"), ("so101_rollout", "out=x"),
+    ("train", "eval.env_overrides={obs_mode: state}")])
+def test_the_removed_spellings_are_refused_when_the_config_is_composed(recipe, override):
+    """The side dicts and list names before the env config groups, and ``out=``, are gone (docs/training.md,
+    "Removed options"): Hydra refuses to set them, naming the key."""
+    key = override.split("=")[0]
+    with pytest.raises(ConfigCompositionException, match=rf"Could not override '{key}'"):
+        compose_recipe(recipe, [override])
 
 
-def test_both_spellings_at_once_or_lost_fields_are_refused():
-    with pytest.raises(ValueError, match=r"tasks=\['PickCube'\] is invalid: expected unset when "
-                                         r"envs=\['PushCube'\] names the envs"):
-        composed_env_configs(compose_recipe("evaluate", ["envs=[PushCube]", "tasks=[PickCube]"]), legacy_names="tasks")
+def test_several_envs_in_the_one_env_group_are_refused_naming_the_envs_group():
+    cfg = compose_recipe("collect_demos", ["env=[PushCube,PickCube]", "out_dir=x"])
+    with pytest.raises(ValueError, match=r"env=\['PushCube', 'PickCube'\] is invalid: expected one env config name; "
+                                         r"several envs are envs=\[PushCube,PickCube\] with envs\.NAME\.FIELD=VALUE"):
+        load_recipe("collect_demos").make_env_configs(cfg)
+
+
+def test_an_env_in_both_groups_or_lost_fields_are_refused():
     cfg = compose_recipe("collect_demos", ["env=[PushCube,PickCube]", "env.max_episode_steps=80", "out_dir=x"])
-    with pytest.raises(ValueError, match=r"expected one name when env fields are set \(\['env\.max_episode_steps=80'"
-                                         r"\]\); for several envs use envs=\[PushCube,PickCube\]"):
+    with pytest.raises(ValueError, match=r"expected one env config name; several envs are envs=\[PushCube,PickCube\] "
+                                         r"with envs\.NAME\.FIELD=VALUE"):
         load_recipe("collect_demos").make_env_configs(cfg)
     cfg = compose_recipe("collect_demos", ["env=PushCube", "envs=[PushCube]", "out_dir=x"])
     with pytest.raises(ValueError, match=r"env=\['PushCube'\] is invalid: expected env configs not also in envs"):
@@ -122,15 +118,13 @@ def test_train_eval_tasks_are_env_configs_by_name_with_the_task_fields():
     cfg = compose_recipe("train", [*base, "eval.tasks=[ButtonSequence,ButtonCount]",
                                    "+eval.task_fields.obs_mode=state"])
     assert eval_env_configs(cfg) == {name: load_env_config(name, {"obs_mode": "state"})
-                                           for name in ("ButtonSequence", "ButtonCount")}
+                                     for name in ("ButtonSequence", "ButtonCount")}
     assert eval_env_configs(compose_recipe("train", base)) == {
         "PushCube": load_env_config("PushCube", {"max_episode_steps": 80})}
-    with pytest.warns(FutureWarning, match=r"eval\.env_overrides=\{'max_episode_steps': 40\} is deprecated.*"
-                                           r"use eval\.task_fields, the same fields: \+eval\.task_fields\.FIELD=VALUE"):
-        legacy = eval_env_configs(compose_recipe("train", [
-            *base, "eval.tasks=[ButtonCount]", "+eval.task_fields.obs_mode=state",
-            "+eval.env_overrides.max_episode_steps=40"]))
-    assert legacy == {"ButtonCount": load_env_config("ButtonCount", {"obs_mode": "state", "max_episode_steps": 40})}
+    several = eval_env_configs(compose_recipe("train", [
+        *base, "eval.tasks=[ButtonCount]", "+eval.task_fields.obs_mode=state",
+        "+eval.task_fields.max_episode_steps=40"]))
+    assert several == {"ButtonCount": load_env_config("ButtonCount", {"obs_mode": "state", "max_episode_steps": 40})}
 
 
 def test_train_refuses_a_bad_eval_task_before_anything_is_written(tmp_path):

@@ -18,10 +18,16 @@ from recast_rl.evaluation.metrics import EpisodeRecord
 from recast_rl.evaluation.snapshot import load_fast_state
 from tests.support.recipes import load_recipe, run_recipe
 
-PAD = "{obs_mode: state, pad_to: {task_state: 32}}"
+PAD = {"obs_mode": "state", "pad_to": "{task_state: 32}"}
 TASKS = "{PushCube: manipulation, ButtonSequence-T1: sequence}"
 TINY_TRAIN = ["policy=tiny", "steps=3", "batch_size=2", "val_fraction=0", "schedule.warmup_steps=1", "progress=false",
               "logger=null", "balance=group", f"++tasks={TASKS}"]
+
+
+def _envs(*names: str, **fields: object) -> list[str]:
+    """``envs=[A,B]`` and each env's ``PAD`` fields (state observations, task_state padded to 32) and ``fields``."""
+    return [f"envs=[{','.join(names)}]", *(f"++envs.{name}.{field}={value}" for name in names
+                                            for field, value in {**PAD, **fields}.items())]
 
 
 @pytest.fixture(scope="session")
@@ -50,7 +56,7 @@ def checkpoints(two_task_store, tmp_path_factory) -> dict[str, Path]:
 def test_evaluate_writes_the_table_records_and_videos(checkpoints, tmp_path, capsys):
     out = tmp_path / "eval"
     run_recipe("evaluate", [f"++policies={{base: [{checkpoints['none']}], recast: [{checkpoints['shared']}]}}",
-                            "tasks=[PushCube]", "episodes=2", "seed=500", "processes=0", f"++env_overrides={PAD}",
+                            *_envs("PushCube"), "episodes=2", "seed=500", "processes=0",
                             "conditions=[full,reset_each_call]", "videos=1", f"out_dir={out}"])
     records = [EpisodeRecord.from_dict(r) for r in json.loads((out / "episodes.json").read_text())]
     runs = sorted({(r.policy, r.condition) for r in records})
@@ -77,8 +83,8 @@ def test_reset_each_call_reads_w0_at_every_call(checkpoints, tmp_path):
     """Under reset_each_call every call's update starts from W_0, so the drift after each call is the
     size of one update from W_0; under full the state accumulates and later calls differ."""
     out = tmp_path / "eval"
-    run_recipe("evaluate", [f"++policies={{recast: [{checkpoints['shared']}]}}", "tasks=[ButtonSequence-T1]",
-                            "episodes=1", "processes=0", f"++env_overrides={PAD}", "videos=0",
+    run_recipe("evaluate", [f"++policies={{recast: [{checkpoints['shared']}]}}", *_envs("ButtonSequence-T1"),
+                            "episodes=1", "processes=0", "videos=0",
                             "conditions=[full,reset_each_call]", f"out_dir={out}"])
     records = {r["condition"]: r for r in json.loads((out / "episodes.json").read_text())}
     full, reset = records["full"]["drift"], records["reset_each_call"]["drift"]
@@ -101,8 +107,8 @@ def test_probe_reads_the_full_episodes_without_simulating_them_again(checkpoints
 
     monkeypatch.setattr(shards, "evaluate_episodes", counted)  # processes=0: in this process
     out = tmp_path / "eval"
-    overrides = [f"++policies={{recast: [{checkpoints['shared']}]}}", "tasks=[ButtonSequence-T1]", "episodes=2",
-                 "processes=0", "++env_overrides={obs_mode: state, pad_to: {task_state: 32}, max_episode_steps: 40}",
+    overrides = [f"++policies={{recast: [{checkpoints['shared']}]}}", "episodes=2",
+                 *_envs("ButtonSequence-T1", max_episode_steps=40), "processes=0",
                  "videos=0", "probe=true", f"out_dir={out}"]
     run_recipe("evaluate", [*overrides, "conditions=[full,reset_each_call]"])
     assert runs == [("ButtonSequence-T1", "full", True), ("ButtonSequence-T1", "reset_each_call", False)]
@@ -118,9 +124,9 @@ def test_probe_reads_the_full_episodes_without_simulating_them_again(checkpoints
 
 def test_held_out_refuses_trained_programs(checkpoints, tmp_path):
     with pytest.raises(ValueError, match="are in the training store"):
-        run_recipe("evaluate", [f"++policies={{base: [{checkpoints['none']}]}}", "tasks=[PushCube]", "episodes=1",
-                                "processes=0", f"++env_overrides={PAD}", "held_out=true",
-                                "held_out_tasks=[ButtonSequence-T1]", f"out_dir={tmp_path}"])
+        run_recipe("evaluate", [f"++policies={{base: [{checkpoints['none']}]}}", *_envs("PushCube"), "episodes=1",
+                                "processes=0", "held_out=true", "envs@held_out_envs=[ButtonSequence-T1]",
+                                "++held_out_envs.ButtonSequence-T1.obs_mode=state", f"out_dir={tmp_path}"])
 
 
 def test_held_out_programs_are_checked_against_the_store(checkpoints, two_task_store):
@@ -137,7 +143,8 @@ def test_held_out_programs_are_checked_against_the_store(checkpoints, two_task_s
 def test_state_interventions_import_the_source_state(checkpoints, tmp_path, capsys):
     out = tmp_path / "studies"
     run_recipe("state_interventions", [f"checkpoint={checkpoints['shared']}", f"++groups={TASKS}", "episodes=2",
-                                       "processes=0", "num_workers=0", f"++env_overrides={PAD}", f"out_dir={out}"])
+                                       *_envs("PushCube", "ButtonSequence-T1"), "processes=0", "num_workers=0",
+                                       f"out_dir={out}"])
     text = (out / "results.md").read_text()
     assert "| task | full | reset_each_call | other_task |" in text  # no similar task in a one-task group
     assert "(from ButtonSequence-T1)" in text and "(from PushCube)" in text
@@ -168,7 +175,7 @@ def test_state_interventions_refuse_bad_sources(checkpoints, tmp_path):
         studies.resolve_sources(groups, {"A": {"other_task": "B"}})
     with pytest.raises(ValueError, match="Matched Base"):
         run_recipe("state_interventions", [f"checkpoint={checkpoints['none']}", f"++groups={TASKS}", "episodes=1",
-                                           f"++env_overrides={PAD}", f"out_dir={tmp_path}"])
+                                           *_envs("PushCube", "ButtonSequence-T1"), f"out_dir={tmp_path}"])
 
 
 def test_demo_budgets_are_per_recipe_and_checked():
@@ -248,8 +255,8 @@ def test_demo_evaluates_each_policy_in_its_own_stage_after_its_arm():
 
 
 def test_demo_passes_its_env_fields_the_hydra_way():
-    """Every stage gets ``envs=[...]`` and ``++envs.NAME.FIELD=VALUE`` (no deprecated spelling, so no
-    FutureWarning in the main job), the privileged arm's progress flag and per-task fields included;
+    """Every stage gets ``envs=[...]`` and ``++envs.NAME.FIELD=VALUE`` (the env config groups' spelling),
+    the privileged arm's progress flag and per-task fields included;
     and the overrides compose into the env configs the stage will build."""
     from omegaconf import OmegaConf
 

@@ -132,40 +132,23 @@ def test_so101_rollout_refuses_a_checkpoint_that_does_not_fit_the_arm_before_the
 
 # --- a str where evaluate.py expects a list -------------------------------------
 @pytest.mark.parametrize(("overrides", "message"), [
-    (["tasks=PushCube", "+policies.base=[ckpt]"], r"tasks='PushCube' is invalid: expected a list, not a str, e\.g\. "
-                                                  r"envs=\[ButtonSequence-T1,PushCube\]"),
-    (["tasks=[PushCube]", "+policies.base=runs/x/checkpoints/best"],
+    (["envs=[PushCube]", "+policies.base=runs/x/checkpoints/best"],
      r"policies\.base='runs/x/checkpoints/best' is invalid: expected a list, not a str, e\.g\. "
      r"'\+policies\.base=\[runs/x/checkpoints/best\]'"),
-    (["tasks=[PushCube]", "+policies.base=[ckpt]", "conditions=full"],
+    (["envs=[PushCube]", "+policies.base=[ckpt]", "conditions=full"],
      r"conditions='full' is invalid: expected a list, not a str, e\.g\. \[full, reset_each_call\]"),
-    (["tasks=[PushCube]", "+policies.base=[ckpt]", "held_out=true", "held_out_tasks=ButtonSequence"],
-     r"held_out_tasks='ButtonSequence' is invalid: expected a list"),
-], ids=["tasks", "policies", "conditions", "held_out_tasks"])
+], ids=["policies", "conditions"])
 def test_evaluate_refuses_a_str_where_a_list_is_expected(tmp_path, overrides, message, monkeypatch):
-    """``tasks=PushCube`` was iterated letter by letter (env config 'P' not found); a str checkpoint path
-    became one checkpoint per character."""
+    """A str checkpoint path became one checkpoint per character; a str condition list, one per letter."""
     from recast_rl.evaluation import suite
     from tests.support.recipes import compose_recipe, load_recipe
 
     monkeypatch.setattr(suite, "load_policy", lambda *a, **k: pytest.fail("a checkpoint was loaded"))
     cfg = compose_recipe("evaluate", [f"out_dir={tmp_path / 'eval'}", *overrides])
     recipe = load_recipe("evaluate")
-    if "held_out=true" in overrides:  # the policies load before the held-out check: give them a stand-in
-        monkeypatch.setattr(recipe, "load_policies", lambda *a, **k: [])
     with pytest.raises(ValueError, match=message):
         recipe.run(cfg, "python recipes/evaluate.py")
     assert not (tmp_path / "eval").exists()
 
 
-# --- one output option name, out_dir=, in every recipe; the old out= is refused ---------------
-@pytest.mark.parametrize(("recipe", "overrides"), [
-    ("collect_demos", ["env=PickCube"]),
-    ("so101_rollout", ["checkpoint=ckpt/none"]),
-])
-def test_the_old_out_option_is_refused_naming_out_dir(tmp_path, recipe, overrides):
-    out = tmp_path / "out"
-    with pytest.raises(ValueError, match=rf"out='{out}' is no longer an option: it was renamed out_dir=.*"
-                                         rf"pass out_dir={out}"):
-        run_recipe(recipe, [*overrides, f"out={out}"])
-    assert not out.exists()
+

@@ -49,14 +49,10 @@ def test_a_sweep_whose_out_dir_interpolates_the_seed_passes_the_check(tmp_path):
     assert _written(tmp_path) == ["multirun.yaml"]
 
 
-def test_collect_demos_sweeps_check_out_dir_and_the_old_out_is_refused_by_its_new_name(tmp_path):
-    """``out`` (null, kept only to name ``out_dir=`` in its refusal) is not the folder the sweep check reads."""
-    store, old, new = tmp_path / "store", tmp_path / "old", tmp_path / "new"
-    old.mkdir(), new.mkdir()
-    done = _launch("collect_demos", old, "-m", "seed=0,1", "env=PushCube", f"out={store}")
-    assert done.returncode != 0 and "-m sweep" not in done.stderr
-    assert f"out='{store}' is no longer an option: it was renamed out_dir=" in done.stderr
+def test_collect_demos_sweeps_check_out_dir(tmp_path):
+    store, new = tmp_path / "store", tmp_path / "new"
+    new.mkdir()
     done = _launch("collect_demos", new, "-m", "seed=0,1", "env=PushCube", f"out_dir={store}")
     assert done.returncode != 0
     assert f"out_dir='{store}' is the same folder for every job of this -m sweep over ['seed']" in done.stderr
-    assert not store.exists() and _written(old) == _written(new) == ["multirun.yaml"]
+    assert not store.exists() and _written(new) == ["multirun.yaml"]
