@@ -4,7 +4,7 @@
 # recipes/demo.py itself with the other arms removed, so every train.py / evaluate.py override is the main job's
 # (demo.train_job, demo.evaluations), on a finished job's demo store (linked, not collected again). Compare with
 # the same arm's row of that job (docs/experiments/main_job_budget.md, "Fewer, larger batches" and "Fewer steps at
-# a larger learning rate"); scripts/batch_cost.py measures step costs.
+# a larger learning rate"); benchmarks/batch_cost.py measures step costs.
 #   bash scripts/memory_arm_budget.sh DEMO_OUT_DIR [OUT_DIR]     # DEMO_OUT_DIR: a finished make demo's out_dir
 #   STEPS=1500 BATCH=8 LR=2e-3 LABEL=recast_s1500_lr2e-3 bash scripts/memory_arm_budget.sh runs/demo runs/exp_budget
 # Defaults: 1,250 x 16 at lr 1e-3, ARM=recast (the "fewer, larger batches" run); ARM=layer_local for the other
