@@ -27,12 +27,20 @@ from pathlib import Path
 
 import torch
 
-from recast_rl.benchmarks.recall import EVAL_DATA_SEED, EVAL_NOISE_SEED, EVAL_REPLICAS, EVAL_WINDOWS, floor
-from recast_rl.benchmarks.recall_data import ACTION_DIM, TASK_STATE_DIM, cue_windows
+from recast_rl.benchmarks.recall import (
+    EVAL_DATA_SEED,
+    EVAL_NOISE_SEED,
+    EVAL_REPLICAS,
+    EVAL_WINDOWS,
+    RecallRecipe,
+    floor,
+    recall_policy,
+    train_recall,
+)
+from recast_rl.benchmarks.recall_data import cue_windows
 from recast_rl.config import MEMORY_FLAVOURS
 from recast_rl.objectives import SequentialFlowMatchingLoss, reduce_frame_losses
 from recast_rl.policy import RecastPolicy
-from recast_rl.train.optim import make_scheduler
 from recast_rl.train.schedules import InnerLrWarmup, WindowSchedule
 
 logger = logging.getLogger("memory_sweep")
@@ -93,40 +101,30 @@ def evaluate(policy: RecastPolicy, window: int, horizon: int) -> tuple[float, fl
 
 def run(name: str, seed: int, args: argparse.Namespace) -> dict:
     kind, overrides, schedule = OPTION_SETS[name]
-    torch.manual_seed(seed)
-    policy = RecastPolicy.from_preset(args.preset, kind, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
-                                      on_divergence="reset", **overrides)
+    policy = recall_policy(kind, seed, preset=args.preset, flavour="paper", **overrides)  # the set's options only
     horizon = policy.config.expert.chunk_size
     floor_loss = floor(horizon)
-    data = torch.Generator().manual_seed(seed)
-    loss = SequentialFlowMatchingLoss(policy, replicas=2, generator=torch.Generator().manual_seed(seed))
-    optimizer = torch.optim.Adam(policy.parameters(), lr=args.lr)
     # --schedule cosine: train.py's warmup (50 steps) + cosine to 0.1 x lr at the last step; constant: none
-    scheduler = None
-    if args.schedule == "cosine":
-        scheduler = make_scheduler(optimizer, warmup_steps=50, total_steps=args.steps)
-    windows_at = window_schedule(args.window, schedule.get("window", False))
+    recipe = RecallRecipe(batch=args.batch, window=args.window, lr=args.lr, grad_clip=args.grad_clip,
+                          lr_schedule=args.schedule, total_steps=args.steps,
+                          window_schedule=window_schedule(args.window, schedule.get("window", False)),
+                          inner_lr_warmup=INNER_LR_WARMUP if schedule.get("warmup") else None)
     start, first_below, max_drift, curve = time.time(), None, 0.0, []
-    for step in range(1, args.steps + 1):
-        if schedule.get("warmup") and policy.memory.has_state:
-            policy.memory.step_scale = INNER_LR_WARMUP.scale_at(step)
-        windows, _ = cue_windows(args.batch, windows_at.window_at(step), horizon, data)
-        optimizer.zero_grad()
-        loss(windows)["loss_flow"].backward()
-        if args.grad_clip:
-            torch.nn.utils.clip_grad_norm_(policy.parameters(), args.grad_clip)
-        optimizer.step()
-        if scheduler is not None:
-            scheduler.step()
-        if step % args.eval_every == 0 or step == args.steps:
-            value, drift = evaluate(policy, args.window, horizon)
-            max_drift = max(max_drift, drift)
-            curve.append((step, value / floor_loss))
-            if first_below is None and value < 0.1 * floor_loss:
-                first_below = step
-            logger.info("%s seed %d T=%d step %d: last-frame %.4f (%.3f of floor), drift %.2f, trips %d, %.0fs",
-                        name, seed, args.window, step, value, value / floor_loss, drift,
-                        getattr(policy.memory, "num_guard_resets", 0), time.time() - start)
+
+    def evaluate_at(step: int) -> None:
+        nonlocal first_below, max_drift
+        if step % args.eval_every and step != args.steps:
+            return
+        value, drift = evaluate(policy, args.window, horizon)
+        max_drift = max(max_drift, drift)
+        curve.append((step, value / floor_loss))
+        if first_below is None and value < 0.1 * floor_loss:
+            first_below = step
+        logger.info("%s seed %d T=%d step %d: last-frame %.4f (%.3f of floor), drift %.2f, trips %d, %.0fs",
+                    name, seed, args.window, step, value, value / floor_loss, drift,
+                    getattr(policy.memory, "num_guard_resets", 0), time.time() - start)
+
+    train_recall(policy, seed, args.steps, recipe=recipe, data_seed=seed, noise_seed=seed, after_step=evaluate_at)
     record = {"set": name, "seed": seed, "preset": args.preset, "window": args.window, "steps": args.steps,
               "lr": args.lr, "batch": args.batch, "grad_clip": args.grad_clip, "schedule": args.schedule,
               "floor": floor_loss, "final_ratio": curve[-1][1], "first_below_10pct": first_below,

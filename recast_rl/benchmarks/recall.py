@@ -34,6 +34,7 @@ from recast_rl.benchmarks.recall_data import ACTION_DIM, TASK_STATE_DIM, cue_bli
 from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.policy import RecastPolicy
 from recast_rl.train.optim import make_scheduler
+from recast_rl.train.schedules import InnerLrWarmup, WindowSchedule
 
 logger = logging.getLogger(__name__)
 
@@ -46,8 +47,27 @@ EVAL_WINDOWS, EVAL_REPLICAS, EVAL_DATA_SEED, EVAL_NOISE_SEED = 128, 4, 12345, 99
 
 #: ``windows_fn(batch, window, horizon, generator) -> (windows [B, T], cue [B])``
 WindowsFn = Callable[..., tuple[TensorDict, torch.Tensor]]
-#: Adam and its warmup + cosine schedule, carried from one :func:`train_recall` call to the next
-Optimiser = tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LRScheduler]
+#: Adam and its lr schedule (None: a constant lr), carried from one :func:`train_recall` call to the next
+Optimiser = tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LRScheduler | None]
+LR_SCHEDULES = ("cosine", "constant")
+
+
+@dataclass(frozen=True)
+class RecallRecipe:
+    """How :func:`train_recall` trains (the defaults: the recall tests' setting)."""
+
+    batch: int = BATCH  # B: windows per Adam step
+    window: int = WINDOW  # T of the windows (the window schedule's T when it is set)
+    lr: float = LR
+    grad_clip: float = GRAD_CLIP  # the grad-norm clip; 0: off
+    lr_schedule: str = "cosine"  # "cosine": train.py's warmup + cosine to 0.1 x lr at total_steps; "constant"
+    total_steps: int = LEARN_STEPS  # the cosine schedule's length
+    window_schedule: WindowSchedule | None = None  # T per step (None: ``window`` throughout)
+    inner_lr_warmup: InnerLrWarmup | None = None  # the memory's step-size warmup (None: the full step)
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule={self.lr_schedule!r} is invalid: expected one of {LR_SCHEDULES}")
 
 
 @cache
@@ -67,28 +87,41 @@ def recall_policy(memory: str, seed: int, *, preset: str = PRESET, flavour: str 
 
 def train_recall(policy: RecastPolicy, seed: int, steps: int, start: int = 0, optimizer: Optimiser | None = None,
                  windows_fn: WindowsFn = cue_windows, write_source: str = "noised", burn_in: int = 0,
-                 write_repeats: int = 1) -> Optimiser:
-    """``steps`` Adam steps from step ``start`` (data and noise seeded from ``seed`` and ``start``), with
-    train.py's schedule: 50 warmup steps, cosine to 0.1 x lr at LEARN_STEPS, then 0.1 x lr.
+                 write_repeats: int = 1, *, recipe: RecallRecipe = RecallRecipe(), data_seed: int | None = None,
+                 noise_seed: int | None = None, after_step: Callable[[int], None] | None = None) -> Optimiser:
+    """Adam steps ``start + 1 .. start + steps`` of the recipe (by default train.py's schedule: 50 warmup steps,
+    cosine to 0.1 x lr at LEARN_STEPS, then 0.1 x lr; grad-norm clip 1).
 
     ``windows_fn`` draws each step's data (the hard recall task by default); ``write_source``, ``burn_in``
-    and ``write_repeats`` are the loss's. Pass the returned optimiser back to continue the same run."""
+    and ``write_repeats`` are the loss's. The data and noise generators start at ``data_seed`` and
+    ``noise_seed`` (default ``seed * 7919 + start`` and ``seed + start``, the recall tests' seeding).
+    ``after_step(step)`` runs after each step (e.g. an evaluation). Pass the returned optimiser back to
+    continue the same run."""
     horizon = policy.config.expert.chunk_size
-    data = torch.Generator().manual_seed(seed * 7919 + start)
+    data = torch.Generator().manual_seed(seed * 7919 + start if data_seed is None else data_seed)
     loss = SequentialFlowMatchingLoss(policy, replicas=REPLICAS, write_source=write_source,
-                                      generator=torch.Generator().manual_seed(seed + start),
+                                      generator=torch.Generator().manual_seed(
+                                          seed + start if noise_seed is None else noise_seed),
                                       burn_in=burn_in, write_repeats=write_repeats)
     if optimizer is None:
-        adam = torch.optim.Adam(policy.parameters(), lr=LR)
-        optimizer = (adam, make_scheduler(adam, warmup_steps=WARMUP_STEPS, total_steps=LEARN_STEPS))
+        adam = torch.optim.Adam(policy.parameters(), lr=recipe.lr)
+        optimizer = (adam, make_scheduler(adam, warmup_steps=WARMUP_STEPS, total_steps=recipe.total_steps)
+                     if recipe.lr_schedule == "cosine" else None)
     adam, scheduler = optimizer
-    for _ in range(steps):
-        windows, _ = windows_fn(BATCH, WINDOW, horizon, data)
+    for step in range(start + 1, start + steps + 1):
+        if recipe.inner_lr_warmup is not None and policy.memory.has_state:
+            policy.memory.step_scale = recipe.inner_lr_warmup.scale_at(step)
+        window = recipe.window if recipe.window_schedule is None else recipe.window_schedule.window_at(step)
+        windows, _ = windows_fn(recipe.batch, window, horizon, data)
         adam.zero_grad()
         loss(windows)["loss_flow"].backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), GRAD_CLIP)
+        if recipe.grad_clip:
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), recipe.grad_clip)
         adam.step()
-        scheduler.step()
+        if scheduler is not None:
+            scheduler.step()
+        if after_step is not None:
+            after_step(step)
     return optimizer
 
 
