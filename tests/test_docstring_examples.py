@@ -1,4 +1,4 @@
-"""The ``Examples`` blocks of the three entry points a newcomer meets first run as written (doctest)."""
+"""The ``Examples`` blocks of the entry points a newcomer meets first run as written (doctest)."""
 
 from __future__ import annotations
 
@@ -27,3 +27,9 @@ def test_make_env_example_runs():
     from recast_rl.envs.factory import make_env
 
     _run_examples(make_env)
+
+
+def test_the_recall_task_example_runs():
+    from recast_rl.benchmarks import recall
+
+    _run_examples(recall)

@@ -82,7 +82,8 @@ def test_pytest_hides_only_named_third_party_deprecations():
 
 
 def test_the_extras_install_the_optional_loggers():
-    """``logger=tensorboard|wandb`` (recipes/train.py LOGGERS) each have an extra that installs their package."""
+    """``logger=tensorboard|wandb`` (``recast_rl.train.checks.LOGGERS``) each have an extra that installs
+    their package."""
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     for name in ("tensorboard", "wandb"):
         assert any(req.startswith(name) for req in extras[name]), extras.get(name)

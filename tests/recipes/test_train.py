@@ -1,6 +1,7 @@
-"""recipes/train.py on real ButtonSequence/ButtonCount demos: smoke run, config errors, the memory recipe,
-the pieces it composes (schedule, RNG capture, run-dir pointers, curves), and in the slow stage:
-SIGKILL + resume reproduces the uninterrupted losses, torchrun with gloo, DDP gradient averaging."""
+"""Training (``recast_rl.train.run_training`` through recipes/train.py) on real ButtonSequence/ButtonCount demos:
+smoke run, config errors, the memory recipe, the pieces it composes (schedule, RNG capture, run-dir pointers,
+curves), and in the slow stage: SIGKILL + resume reproduces the uninterrupted losses, torchrun with gloo, DDP
+gradient averaging."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Recipes in-process: load a script from ``recipes/`` as a module, or run it with Hydra overrides."""
+"""Recipes in-process: load a script from ``recipes/`` as a module, or run it with Hydra overrides (a recipe
+whose run is one library call, ``train``, runs that call: ``recast_rl.train.run_training``)."""
 
 from __future__ import annotations
 
@@ -39,5 +40,10 @@ def compose_recipe(name: str, overrides: list[str]) -> DictConfig:
 
 def run_recipe(name: str, overrides: list[str]) -> None:
     """``python recipes/<name>.py *overrides``, in this process (config ``recipes/configs/<name>.yaml``)."""
+    if name == "train":  # recipes/train.py only composes the config and calls the library
+        from recast_rl.train import run_training
+
+        run_training(compose_recipe(name, overrides))
+        return
     recipe = load_recipe(name)
     recipe.main(compose_recipe(name, overrides))
