@@ -137,6 +137,10 @@ class PolicyConfig:
     """"shared" (RecastVLA), "layer_local" (App. A.2 control) or "none" (Matched Base)."""
     num_flow_steps: int = 4
     """K: Euler steps at deployment."""
+    next_press_classes: int = 0
+    """Outputs of a training-only head on the expert's slot tokens at its last site that names the next
+    press of the instructed program (``SequentialFlowMatchingLoss(next_press_weight=)``; the button tasks'
+    classes: ``recast_rl.envs.tasks.programs.NEXT_PRESS_CLASSES``); 0: no head. Nothing at deployment reads it."""
 
     def __post_init__(self) -> None:
         if isinstance(self.expert, dict):
@@ -145,6 +149,9 @@ class PolicyConfig:
             self.memory = MemoryConfig(**self.memory)
         require(self.memory_kind in MEMORY_KINDS, "memory_kind", self.memory_kind, f"one of {MEMORY_KINDS}")
         _positive_int("num_flow_steps", self.num_flow_steps)
+        require(isinstance(self.next_press_classes, int) and not isinstance(self.next_press_classes, bool)
+                and self.next_press_classes >= 0, "next_press_classes", self.next_press_classes,
+                "an int >= 0 (0: no next-press head)")
         # the memory's sizes are the expert's: derived here; a config that states them (a saved one) must agree
         require(self.memory.width in (None, self.expert.width), "memory.width", self.memory.width,
                  f"equal to expert.width={self.expert.width} (or left out: it is derived from the expert)")
@@ -229,14 +236,14 @@ def preset(name: str, memory_kind: str = "shared", memory_flavour: str = "paper"
     expert_fields = {f.name for f in dataclasses.fields(ExpertConfig)}
     memory_fields = {f.name for f in dataclasses.fields(MemoryConfig)}
     for key, value in overrides.items():
-        if key == "num_flow_steps":
+        if key in ("num_flow_steps", "next_press_classes"):
             top[key] = value
         elif key in expert_fields:
             expert[key] = value
         elif key in memory_fields:
             memory[key] = value
         else:
-            valid = sorted(expert_fields | memory_fields | {"num_flow_steps"})
+            valid = sorted(expert_fields | memory_fields | {"num_flow_steps", "next_press_classes"})
             raise ValueError(f"override {key}={value!r} is unknown: expected one of {valid}")
     return PolicyConfig(expert=ExpertConfig(**expert), memory=MemoryConfig(**memory),
                         memory_kind=memory_kind, **top)

@@ -37,9 +37,11 @@ single-frame flow-matching losses).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 from torchrl.objectives import LossModule
@@ -71,6 +73,9 @@ class FrameStep:
     """u* = A* - ε [R, B, H, d_a]."""
     velocity: Tensor
     """v [R, B, H, d_a] (no graph at burn-in positions)."""
+    slots: Tensor
+    """The slot tokens after the expert's last site, mean over the N slots [R, B, D]: what the next-press
+    head reads (``SequentialFlowMatchingLoss(next_press_weight=)``)."""
     generation_noise: Tensor | None
     """The generation's start noise [B, H, d_a] (``write_source="generated"`` and t < T-1), else None."""
 
@@ -118,6 +123,7 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
             if compile_step:
                 fields = dense_fields(fields)
             v, write_features = forward(policy.expert, memory, actions_tau, tau, contexts[t], fields)
+            slots = write_features[:, -1].mean(-2)  # [R, B, D]: the last site's slots, for the next-press head
             generation_noise = None
             next_state = state
             if t < window - 1 and memory.has_state:
@@ -136,7 +142,7 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                                        write_features, write_tau)
                 next_state = memory.guard(next_fields, state.batch_size, state.device)
         steps.append(FrameStep(state=state, noise=noise, tau=tau, actions_tau=actions_tau,
-                               target=flow.velocity_target(clean, noise), velocity=v,
+                               target=flow.velocity_target(clean, noise), velocity=v, slots=slots,
                                generation_noise=generation_noise))
         state = next_state
     return steps
@@ -174,11 +180,22 @@ class SequentialFlowMatchingLoss(LossModule):
         write_repeats: the most times a position's write is applied in training (module docstring); 1 (the
             default) writes once, as at deployment. For the training loss only: a validation loss that
             should measure the deployed policy keeps 1.
+        next_press_weight: λ of the next-press loss; 0 (the default) adds nothing. When positive, the
+            policy's next-press head (``PolicyConfig.next_press_classes``) reads each position's slots
+            (:attr:`FrameStep.slots`) and is trained with cross-entropy to name the next press of the frame's
+            program, the label ``next_press_table[instruction id, progress]``: dense supervision of what the
+            action loss supervises only at the few frames where the button choice shows in the actions
+            (docs/objectives.md, "The next-press loss"). The output then also holds ``loss_next_press``
+            (detached, before the λ). Training only: nothing at deployment reads the head.
+        next_press_table: ``[I, P]`` int64 labels by (instruction id, correct presses so far), ignore index
+            -100 (``recast_rl.envs.tasks.programs.next_press_table`` over the store's instructions); the
+            windows must then carry the progress ``("eval", "progress")`` (stores collected with it).
     """
 
     def __init__(self, policy: RecastPolicy, *, replicas: int = 4, write_source: str = "noised",
                  burn_in: int = 0, generator: torch.Generator | None = None, compile_step: bool = False,
-                 write_repeats: int = 1) -> None:
+                 write_repeats: int = 1, next_press_weight: float = 0.0,
+                 next_press_table: Tensor | None = None) -> None:
         super().__init__()
         _check_write_repeats(write_repeats)
         self.write_repeats = write_repeats
@@ -196,6 +213,11 @@ class SequentialFlowMatchingLoss(LossModule):
         observation_keys = [k for k in policy.in_keys if k not in policy.state_keys and k != keys.IS_INIT]
         self.in_keys = [*observation_keys, keys.ACTION_CHUNK, keys.ACTION_CHUNK_MASK, keys.WINDOW_MASK]
         self.out_keys = ["loss_flow", "loss_per_frame", "loss_last_frame"]
+        self.next_press_weight = _check_next_press(policy, next_press_weight, next_press_table)
+        self.next_press_table = next_press_table
+        if self.next_press_weight > 0:
+            self.in_keys += [PROGRESS, keys.INSTRUCTION_ID]
+            self.out_keys.append("loss_next_press")
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:  # no value estimator
         pass
@@ -207,7 +229,55 @@ class SequentialFlowMatchingLoss(LossModule):
                       write_repeats=self.write_repeats)
 
     def forward(self, windows: TensorDictBase) -> TensorDict:
-        return reduce_frame_losses(self.unroll(windows), windows, burn_in=self.burn_in)
+        steps = self.unroll(windows)
+        out = reduce_frame_losses(steps, windows, burn_in=self.burn_in)
+        if self.next_press_weight > 0:
+            next_press = next_press_loss(self.policy, steps, windows, self.next_press_table, burn_in=self.burn_in)
+            out.set("loss_flow", out.get("loss_flow") + self.next_press_weight * next_press)
+            out.set("loss_next_press", next_press.detach())
+        return out
+
+
+#: the windows' progress entry (correct presses so far, [B, T, 1] int64) that labels the next press
+PROGRESS = keys.eval_info_key("progress")
+
+
+def _check_next_press(policy: RecastPolicy, weight: float, table: Tensor | None) -> float:
+    require(isinstance(weight, int | float) and not isinstance(weight, bool) and math.isfinite(weight)
+            and weight >= 0, "next_press_weight", weight, "a finite float >= 0")
+    if weight == 0:
+        return 0.0
+    if policy.next_press_head is None:
+        raise ValueError(f"next_press_weight={weight} needs the policy's next-press head: build the policy with "
+                         "next_press_classes > 0 (PolicyConfig.next_press_classes)")
+    if table is None or table.dim() != 2 or table.dtype != torch.int64:
+        raise ValueError(f"next_press_weight={weight} needs next_press_table, int64 [instructions, progress "
+                         f"values]; got {None if table is None else (table.dtype, list(table.shape))}")
+    classes = policy.config.next_press_classes
+    bad = table[(table != -100) & ((table < 0) | (table >= classes))]
+    require(bad.numel() == 0, "next_press_table", sorted(set(bad.tolist())),
+            f"labels in [0, {classes}) (the policy's next_press_classes) or -100 (no label)")
+    return float(weight)
+
+
+def next_press_loss(policy: RecastPolicy, steps: list[FrameStep], windows: TensorDictBase, table: Tensor, *,
+                    burn_in: int = 0) -> Tensor:
+    """Cross-entropy of the next-press head on each trained position's slots [R, B, D], over the valid frames
+    that have a label: a scalar (0 when no frame has one)."""
+    device = steps[0].velocity.device
+    if PROGRESS not in windows.keys(True):
+        raise KeyError(f"windows have no {PROGRESS!r}: the next-press loss labels frames by their progress; "
+                       "collect the store again (recipes/collect_demos.py stores it for the button tasks)")
+    progress = windows.get(PROGRESS)[..., 0].to(device).clamp(0, table.shape[1] - 1)  # [B, T]
+    instruction = windows.get(keys.INSTRUCTION_ID).to(device)  # [B, T]
+    labels = table.to(device)[instruction, progress]  # [B, T]
+    labels = torch.where(windows.get(keys.WINDOW_MASK).to(device), labels, torch.full_like(labels, -100))
+    head = policy.next_press_head
+    logits = torch.stack([head(step.slots) for step in steps[burn_in:]], dim=2)  # [R, B, T', classes]
+    targets = labels[:, burn_in:len(steps)].expand(logits.shape[0], -1, -1)  # [R, B, T']
+    if bool((targets == -100).all()):
+        return logits.sum() * 0.0
+    return F.cross_entropy(logits.flatten(0, 2), targets.flatten(), ignore_index=-100)
 
 
 def squared_writes(steps: list[FrameStep], *, start: int = 0) -> Tensor:

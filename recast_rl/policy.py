@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from tensordict import NonTensorData, NonTensorStack, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor
+from torch import Tensor, nn
 from torchrl.data import Composite, Unbounded
 
 from recast_rl import keys
@@ -87,6 +87,9 @@ class RecastPolicy(TensorDictModuleBase):
         self.encoder = encoder
         self.expert = ActionExpert(config.expert)
         self.memory = build_memory(config.memory_kind, config.memory)
+        # training only: the next press from the slots at the last site (SequentialFlowMatchingLoss)
+        self.next_press_head = (nn.Linear(config.expert.width, config.next_press_classes)
+                                if config.next_press_classes else None)
         dims = {"action": config.expert.action_dim}
         if encoder.proprio_dim:
             dims["proprio"] = encoder.proprio_dim

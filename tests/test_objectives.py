@@ -343,3 +343,57 @@ def test_write_repeats_of_one_draws_nothing_more_and_bad_values_are_refused():
             SequentialFlowMatchingLoss(policy, write_repeats=bad)
         with pytest.raises(ValueError, match=f"write_repeats={bad!r}"):
             unroll(policy, windows, replicas=1, write_repeats=bad)
+
+
+def _next_press_windows(batch=2, window=3):
+    """Windows with the labels the next-press loss reads: instruction ids and the progress per frame."""
+    windows = _windows(batch, window)
+    windows.set(keys.INSTRUCTION_ID, torch.tensor([[0] * window, [1] * window])[:batch])
+    progress = torch.tensor([[0, 1, 2], [0, 0, 1]])[:batch, :window, None]  # [B, T, 1]
+    windows.set(objectives.PROGRESS, progress)
+    return windows
+
+
+#: instruction 0 names orange, blue, blue (classes 0, 1, 1, then done = 3); instruction 1 no program
+NEXT_PRESS_TABLE = torch.tensor([[0, 1, 1, 3, 3], [-100] * 5])
+
+
+@pytest.mark.parametrize("memory", ["shared", "none"])
+def test_next_press_loss_is_the_heads_cross_entropy_on_each_frames_next_press(memory):
+    """loss_next_press is the head's cross-entropy on the slots the unroll returns, labelled by
+    (instruction id, progress) through the table; frames without a program and padded frames add nothing,
+    and loss_flow grows by exactly λ times it."""
+    torch.manual_seed(0)
+    policy = RecastPolicy.from_preset("tiny", memory, action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
+                                      next_press_classes=4)
+    windows = _next_press_windows()
+    windows[keys.WINDOW_MASK][0, 2] = False  # its label (blue) must not count
+    plain = _loss(policy)(windows)
+    weighted = _loss(policy, next_press_weight=0.5, next_press_table=NEXT_PRESS_TABLE)
+    out = weighted(windows)
+    steps = _loss(policy).unroll(windows)
+    logits = torch.stack([policy.next_press_head(s.slots) for s in steps[:2]], dim=2)[:, 0]  # [R, 2, C]: window 0
+    expected = nn.functional.cross_entropy(logits.flatten(0, 1), torch.tensor([0, 1]).repeat(logits.shape[0]))
+    torch.testing.assert_close(out["loss_next_press"], expected)
+    torch.testing.assert_close(out["loss_flow"], plain["loss_flow"] + 0.5 * expected)
+    out["loss_flow"].backward()
+    assert policy.next_press_head.weight.grad.abs().sum() > 0
+    assert policy.encoder.word_embed.weight.grad.abs().sum() > 0  # the context the slots attend to learns too
+
+
+def test_next_press_loss_is_refused_without_its_head_its_table_or_its_labels():
+    policy = RecastPolicy.from_preset("tiny", "shared", action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM)
+    with pytest.raises(ValueError, match="needs the policy's next-press head"):
+        _loss(policy, next_press_weight=1.0, next_press_table=NEXT_PRESS_TABLE)
+    with pytest.raises(ValueError, match=r"next_press_weight=-1.0 is invalid"):
+        _loss(policy, next_press_weight=-1.0)
+    headed = RecastPolicy.from_preset("tiny", "shared", action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
+                                      next_press_classes=4)
+    with pytest.raises(ValueError, match="needs next_press_table"):
+        _loss(headed, next_press_weight=1.0)
+    with pytest.raises(ValueError, match=r"next_press_table=\[7\] is invalid"):
+        _loss(headed, next_press_weight=1.0, next_press_table=torch.tensor([[0, 7]]))
+    windows = _next_press_windows()
+    del windows[objectives.PROGRESS]
+    with pytest.raises(KeyError, match="collect the store again"):
+        _loss(headed, next_press_weight=1.0, next_press_table=NEXT_PRESS_TABLE)(windows)

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from mani_skill.utils.registration import REGISTERED_ENVS
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs import TransformedEnv
@@ -40,16 +41,21 @@ from recast_rl import keys
 from recast_rl.core.validation import is_positive_int, require
 from recast_rl.data.demo_store import METADATA, DemoStore
 from recast_rl.data.schema import schema_from_episode
-from recast_rl.envs.config import EnvConfig
+from recast_rl.envs.config import SO101_BACKENDS, EnvConfig
 from recast_rl.envs.experts import make_expert
 from recast_rl.envs.factory import make_env, task_kwargs
 from recast_rl.envs.maniskill import ManiSkillEnv
 from recast_rl.envs.so101.env import SO101Env
+from recast_rl.envs.tasks.button_base import ButtonTaskEnv
 
 logger = logging.getLogger(__name__)
 
 #: the observation fields a frame stores (those the env gives), plus the per-step action
 STORED_FIELDS: tuple[NestedKey, ...] = (keys.IMAGES, keys.PROPRIO, keys.TASK_STATE, keys.ACTION)
+#: training label a frame also stores when every env of the collection gives it (one store holds one schema),
+#: never a policy input: the button tasks' correct presses so far (the next-press loss's label, with the
+#: program the instruction names; SequentialFlowMatchingLoss(next_press_weight=))
+PROGRESS_LABEL: NestedKey = keys.eval_info_key("progress")
 
 
 @dataclass(frozen=True)
@@ -121,8 +127,10 @@ def expert_interface(env: TransformedEnv) -> tuple[Any, Callable[[torch.Tensor],
     raise TypeError(f"scripted experts run on ManiSkillEnv or SO101Env, got {type(base).__name__}")
 
 
-def run_expert_episode(env: TransformedEnv, expert: Any, seed: int, max_steps: int) -> Episode:
-    """Reset ``env`` with ``seed``, run ``expert`` until done (success, failure or the step limit)."""
+def run_expert_episode(env: TransformedEnv, expert: Any, seed: int, max_steps: int,
+                       labels: Sequence[NestedKey] = ()) -> Episode:
+    """Reset ``env`` with ``seed``, run ``expert`` until done (success, failure or the step limit); the frames
+    hold :data:`STORED_FIELDS` the env gives and the ``labels``."""
     if env.batch_size != torch.Size([]):
         raise ValueError(f"collection runs one env per process; env batch_size is {list(env.batch_size)}")
     sim, to_env_action = expert_interface(env)
@@ -135,10 +143,28 @@ def run_expert_episode(env: TransformedEnv, expert: Any, seed: int, max_steps: i
 
     rollout = env.rollout(max_steps, policy, tensordict=first, auto_reset=False, break_when_any_done=True)  # [T]
     instruction = rollout[0][keys.INSTRUCTION]
-    present = [k for k in STORED_FIELDS if k in rollout]
+    present = [k for k in STORED_FIELDS if k in rollout] + list(labels)
     frames = rollout.select(*present).clone()
     success = bool(rollout.get(("next", keys.SUCCESS))[-1].item())
     return Episode(frames, instruction, success, seed)
+
+
+def records_progress(cfg: EnvConfig) -> bool:
+    """Whether ``cfg``'s collection env gives the progress: a button task (ButtonSequence, ButtonCount,
+    RememberColor: ``ButtonTaskEnv.evaluate``) through ManiSkillEnv (SO101Env's schema has no eval entries)."""
+    if cfg.backend in SO101_BACKENDS or cfg.task_id not in REGISTERED_ENVS:
+        return False
+    return issubclass(REGISTERED_ENVS[cfg.task_id].cls, ButtonTaskEnv)
+
+
+def label_fields(env_cfgs: Sequence[EnvConfig], store: DemoStore | None) -> list[NestedKey]:
+    """The training labels a collection stores: the progress when every env publishes it and the store, if it
+    exists, holds it already (a store collected before it was recorded keeps its schema)."""
+    if not all(records_progress(cfg) for cfg in env_cfgs):
+        return []
+    if store is not None and PROGRESS_LABEL not in [spec.key for spec in store.schema]:
+        return []
+    return [PROGRESS_LABEL]
 
 
 #: EnvConfig fields that do not change what a collection stores, left out of the task table's record: a
@@ -210,6 +236,7 @@ def collect_demos(
     max_attempts = 10 * episodes if max_attempts is None else max_attempts
     out = Path(out)
     store: DemoStore | None = DemoStore.open(out, chunk_size, writable=True) if (out / METADATA).exists() else None
+    labels = label_fields(env_cfgs, store)
     results = []
     try:
         for cfg in env_cfgs:
@@ -241,7 +268,7 @@ def collect_demos(
                             f"({stats.failures_dropped} failures dropped); the expert's success rate is too low "
                             f"for episodes={episodes} (raise max_attempts or fix the expert)"
                         )
-                    ep = run_expert_episode(env, scripted, next_seed, cfg.max_episode_steps)
+                    ep = run_expert_episode(env, scripted, next_seed, cfg.max_episode_steps, labels)
                     next_seed += 1
                     stats.attempts += 1
                     stats.successes += ep.success

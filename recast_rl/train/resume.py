@@ -28,7 +28,7 @@ logger = logging.getLogger(__name__)
 #: config entries a resumed run may change (everything else must equal the saved config)
 RESUME_MAY_CHANGE = ("resume", "progress", "log_level", "logger", "eval", "threads", "compile_step")
 #: recipe fields added after runs were saved, with the value those runs trained with (a resume compares them so)
-RECIPE_FIELDS_ADDED: dict[str, Any] = {"write_repeats": 1}
+RECIPE_FIELDS_ADDED: dict[str, Any] = {"write_repeats": 1, "next_press_weight": 0.0}
 
 
 def check_run_dir(cfg: DictConfig, run: RunDir, config: dict) -> None:

@@ -20,6 +20,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from recast_rl.core.threads import set_threads
 from recast_rl.data import DemoStore
+from recast_rl.envs.tasks.programs import NEXT_PRESS_CLASSES
 from recast_rl.train.checks import check_config, configured_tasks
 from recast_rl.train.distributed import DistInfo, init_distributed
 from recast_rl.train.loop import Training, finish, train_loop
@@ -71,7 +72,7 @@ def run_training(cfg: DictConfig) -> None:
     demos = load_demos(cfg)  # tasks, train/val split
     policy, norm = make_policy(cfg, demos, info.device)  # normalisation statistics from the train split
     ema = make_ema(policy, cfg.ema.decay, warmup=cfg.ema.warmup)
-    spec = RecipeSpec.from_config(cfg, chunk_size=policy.config.expert.chunk_size)
+    spec = RecipeSpec.from_config(cfg, chunk_size=policy.config.expert.chunk_size, store=demos.store)
     log_setup(cfg, demos, policy, spec, norm)
 
     generators = make_generators(cfg, info)
@@ -141,6 +142,8 @@ def make_policy(cfg: DictConfig, demos: Demos, device: torch.device) -> tuple[Re
     """The policy sized from the store, its normaliser fitted on the train split, on ``device``; and the
     normaliser's summary (frames per field)."""
     overrides = OmegaConf.to_container(cfg.policy_overrides, resolve=True)
+    if cfg.recipe.get("next_press_weight", 0.0) > 0:  # the loss's head, one class per button colour and "done"
+        overrides.setdefault("next_press_classes", len(NEXT_PRESS_CLASSES))
     policy = policy_for_store(demos.store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size,
                               memory_flavour=cfg.memory_flavour,
                               encoder_overrides=OmegaConf.to_container(cfg.encoder_overrides, resolve=True),

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import torch
+from tensordict.utils import unravel_key
 from torchrl.data import TensorDictReplayBuffer
 
 from recast_rl import keys
@@ -151,11 +152,17 @@ def observation_fields(policy: RecastPolicy) -> list:
 
 def window_data(store: DemoStore, policy: RecastPolicy, *, window: int, batch_size: int, stride: int,
                 anchor: str, strict_length: bool, episodes: torch.Tensor, generator: torch.Generator,
-                balance_by: Mapping[int, str] | None = None) -> TensorDictReplayBuffer:
+                balance_by: Mapping[int, str] | None = None, labels: Sequence = ()) -> TensorDictReplayBuffer:
     """The store's [B, T] window buffer over ``episodes``, drawing with ``generator``; ``balance_by``
-    (episode -> group, :func:`episode_groups`) gives every group the same share of windows."""
+    (episode -> group, :func:`episode_groups`) gives every group the same share of windows; ``labels``: store
+    fields a loss reads beside the policy's inputs (e.g. the next-press loss's progress)."""
+    stored = {unravel_key(spec.key) for spec in store.schema}
+    missing = [k for k in labels if unravel_key(k) not in stored]
+    if missing:
+        raise KeyError(f"the demo store {store.path} has no {missing} (the training loss's labels): collect it "
+                       "again with recipes/collect_demos.py, which stores them for the tasks that publish them")
     return store.window_sampler(window, batch_size, stride=stride, anchor=anchor, strict_length=strict_length,
-                                episodes=episodes, fields=observation_fields(policy), generator=generator,
+                                episodes=episodes, fields=[*observation_fields(policy), *labels], generator=generator,
                                 balance_by=balance_by)
 
 

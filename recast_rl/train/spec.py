@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import torch
 from omegaconf import DictConfig
 
-from recast_rl.objectives import SequentialFlowMatchingLoss
+from recast_rl.core.validation import require
+from recast_rl.envs.tasks.programs import next_press_table
+from recast_rl.objectives import PROGRESS, SequentialFlowMatchingLoss
 from recast_rl.train.setup import window_data
 
 if TYPE_CHECKING:
@@ -32,15 +34,25 @@ class RecipeSpec:
     write_source: str  # what the memory writes: "noised" or "generated" actions
     burn_in: int  # leading calls of a window written to memory but not in the loss
     write_repeats: int  # the training loss applies each write 1 .. this many times (1: once, as deployed)
+    next_press_weight: float = 0.0  # λ of the next-press loss (0: none; docs/objectives.md)
+    # its labels by (instruction id, correct presses so far), from the store's instructions
+    next_press_table: torch.Tensor | None = field(default=None, compare=False, repr=False)
 
     @classmethod
-    def from_config(cls, cfg: DictConfig, *, chunk_size: int) -> RecipeSpec:
-        """``cfg.recipe`` and ``cfg.batch_size``; ``chunk_size`` (the policy's H) is the default stride."""
+    def from_config(cls, cfg: DictConfig, *, chunk_size: int, store: DemoStore | None = None) -> RecipeSpec:
+        """``cfg.recipe`` and ``cfg.batch_size``; ``chunk_size`` (the policy's H) is the default stride; ``store``
+        labels the next press when ``recipe.next_press_weight`` > 0."""
         recipe = cfg.recipe
+        weight = recipe.get("next_press_weight", 0.0)
+        table = None
+        if weight > 0:
+            require(store is not None, "recipe.next_press_weight", weight, "0 without a demo store to label")
+            table = torch.from_numpy(next_press_table(store.instructions))
         return cls(window=recipe.window, batch_size=cfg.batch_size,
                    stride=recipe.stride if recipe.stride is not None else chunk_size, anchor=recipe.anchor,
                    strict_length=recipe.strict_length, replicas=recipe.replicas, write_source=recipe.write_source,
-                   burn_in=recipe.burn_in, write_repeats=recipe.write_repeats)
+                   burn_in=recipe.burn_in, write_repeats=recipe.write_repeats, next_press_weight=weight,
+                   next_press_table=table)
 
     def windows(self, store: DemoStore, policy: RecastPolicy, episodes: torch.Tensor, generator: torch.Generator,
                 *, window: int | None = None, balance_by: dict[int, str] | None = None) -> TensorDictReplayBuffer:
@@ -48,7 +60,7 @@ class RecipeSpec:
         return window_data(store, policy, window=self.window if window is None else window,
                            batch_size=self.batch_size, stride=self.stride, anchor=self.anchor,
                            strict_length=self.strict_length, episodes=episodes, generator=generator,
-                           balance_by=balance_by)
+                           balance_by=balance_by, labels=[PROGRESS] if self.next_press_weight > 0 else [])
 
     def loss(self, policy: torch.nn.Module, generator: torch.Generator, *, training: bool,
              compile_step: bool = False) -> SequentialFlowMatchingLoss:
@@ -57,4 +69,6 @@ class RecipeSpec:
         deployed); ``compile_step``: through ``torch.compile``, for the training loss only."""
         return SequentialFlowMatchingLoss(policy, replicas=self.replicas, write_source=self.write_source,
                                           burn_in=self.burn_in, generator=generator, compile_step=compile_step,
-                                          write_repeats=self.write_repeats if training else 1)
+                                          write_repeats=self.write_repeats if training else 1,
+                                          next_press_weight=self.next_press_weight,
+                                          next_press_table=self.next_press_table)

@@ -1,5 +1,6 @@
-# recipes/demo.py: the main job (`make demo`): demos -> five arms on equal budgets -> one evaluation on the
-# same seeds (docs/demo.md). `make demo-full` runs budget=full.
+# recipes/demo.py: the main job (`make demo`): demos of the ButtonSequence distribution -> four arms on equal
+# budgets -> one evaluation on held-out T1-T3 and the distribution, same seeds (docs/demo.md). `make demo-full`
+# runs budget=full (adds the paper-recipe arm and the set trained on T1-T3 themselves).
 #   python recipes/demo.py                      # the default budget (docs/results.md: measured time)
 #   python recipes/demo.py budget=full          # larger budgets, PushCube gate, state studies (hours on a CPU)
 defaults:
@@ -7,10 +8,15 @@ defaults:
   - _self_
   - override hydra/job_logging: stdout
 
-out_dir: runs/demo            # demos/, demos_privileged/, runs/<set>/<arm>/, evaluations/, results/, summary.md
-training_sets:                # one checkpoint per arm and set (steps and windows per recipe: budget/*.yaml); each task
-  memory:                     #   is evaluated with its set's checkpoints. tasks: env config -> group (state studies)
-    tasks: {ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, ButtonSequence-T3: sequence}
+out_dir: runs/demo            # demos/<set>/, demos_privileged/<set>/, runs/<set>/<arm>/, evaluations/, results/, summary.md
+training_sets:                # one store and one checkpoint per arm and set (steps and windows per recipe: budget/*.yaml)
+  held_out:                   # the paper's protocol: train on the distribution (programs of 1-4 presses over orange /
+    tasks: {ButtonSequence: sequence}   # blue, T1-T3 excluded; tasks: env config -> group, for the state studies)
+    evaluate:                 # evaluated on: T1-T3 held out (evaluate.py held_out=true refuses a program of the
+      ButtonSequence-T1: sequence       #   set's store) and the training distribution itself (new scene seeds)
+      ButtonSequence-T2: sequence
+      ButtonSequence-T3: sequence
+      ButtonSequence: sequence
     privileged_arms: true     # the privileged arm trains here too (the button tasks publish their progress)
 env_overrides:                # every task: state observations, each policy call's chunk run inside the env (the
   obs_mode: state             #   transform stack's episodes to the entry, TorchRL's per-step machinery once per call:
@@ -37,7 +43,6 @@ arms:                         # label -> memory kind, training recipe (recipes/c
            compile_step: true}
   layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},
                 compile_step: true}
-  recast_paper: {memory: shared, recipe: paper, memory_flavour: paper}
 reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 before every call) when the
                               #   budget's conditions name it
 balance: task                 # every task the same share of training windows (train.py balance=)

@@ -213,17 +213,19 @@ def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused(tmp_path):
     cfg = compose_recipe("demo", [f"out_dir={tmp_path}"])
     assert demo.recipe_overrides("recast", cfg.arms.recast) == {"write_source": "noised"}  # the main job's memory arms
     assert demo.recipe_overrides("matched_base", cfg.arms.matched_base) == {}
-    _, job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "recast", cfg.arms.recast, Path("store"))
+    _, job = demo.train_job(demo.Stages("python", Path(".")), cfg, "held_out", "recast", cfg.arms.recast, Path("store"))
     assert "recipe.write_source=noised" in job[2] and "policy=demo" in job[2]
     assert "compile_step=true" in job[2]  # the memory recipe's step through torch.compile; the paper arm eager
     # the budget's lr comes after train_overrides, so it is the one train.py uses
     lr_cfg = compose_recipe("demo", [f"out_dir={tmp_path}", "train_overrides=['optim.lr=5e-4']"])
-    _, lr_job = demo.train_job(demo.Stages("python", Path(".")), lr_cfg, "memory", "recast", lr_cfg.arms.recast,
+    _, lr_job = demo.train_job(demo.Stages("python", Path(".")), lr_cfg, "held_out", "recast", lr_cfg.arms.recast,
                                Path("store"))
-    memory_lr = lr_cfg.training_sets.memory.budgets.memory.lr
+    memory_lr = lr_cfg.training_sets.held_out.budgets.memory.lr
     assert [a for a in lr_job[2] if a.startswith("optim.lr=")] == ["optim.lr=5e-4", f"optim.lr={memory_lr:g}"]
-    _, paper_job = demo.train_job(demo.Stages("python", Path(".")), cfg, "memory", "recast_paper",
-                                  cfg.arms.recast_paper, Path("store"))
+    full = compose_recipe("demo", [f"out_dir={tmp_path}", "budget=full"])  # the paper arm is demo-full's
+    assert "recast_paper" not in cfg.arms
+    _, paper_job = demo.train_job(demo.Stages("python", Path(".")), full, "memory", "recast_paper",
+                                  full.arms.recast_paper, Path("store"))
     assert "compile_step=false" in paper_job[2]
     with pytest.raises(ValueError, match=r"arms\.recast\.recipe_overrides=\{'window': 4\} is invalid"):
         demo.recipe_overrides("recast", OmegaConf.create({"recipe_overrides": {"window": 4}}))
@@ -237,19 +239,20 @@ def test_demo_evaluates_each_policy_in_its_own_stage_after_its_arm():
     demo = load_recipe("demo")
     cfg = compose_recipe("demo", [])
     runs = {arm: Path("runs") / arm for arm in cfg.arms}
-    planned = demo.evaluations(cfg, "memory", runs, Path("evaluations"))
+    planned = demo.evaluations(cfg, "held_out", runs, Path("evaluations"))
     by_name = {e.job.name: e for e in planned}
-    assert sorted(by_name) == sorted([*(f"evaluate memory/{a} (plain)" for a in cfg.arms if a != "oracle"),
-                                      "evaluate memory/oracle_privileged (privileged)",
-                                      "evaluate memory/recast (reset)"])
-    reset = by_name["evaluate memory/recast (reset)"]
-    assert reset.job.after == ("train memory/recast",) and reset.folder == Path("evaluations/reset/recast")
+    assert sorted(by_name) == sorted([*(f"evaluate held_out/{a} (plain)" for a in cfg.arms if a != "oracle"),
+                                      "evaluate held_out/oracle_privileged (privileged)",
+                                      "evaluate held_out/recast (reset)"])
+    reset = by_name["evaluate held_out/recast (reset)"]
+    assert reset.job.after == ("train held_out/recast",) and reset.folder == Path("evaluations/reset/recast")
     assert "conditions=[reset_each_call]" in reset.job.overrides and "videos=0" in reset.job.overrides
-    oracle = by_name["evaluate memory/oracle_privileged (privileged)"]
-    assert oracle.job.after == ("train memory/oracle",)
+    oracle = by_name["evaluate held_out/oracle_privileged (privileged)"]
+    assert oracle.job.after == ("train held_out/oracle",)
     assert "++policies={oracle_privileged: [runs/oracle/checkpoints/last]}" in oracle.job.overrides
-    assert "++envs.ButtonSequence-T1.privileged_progress=true" in oracle.job.overrides
-    assert not any("privileged_progress" in o for o in by_name["evaluate memory/matched_base (plain)"].job.overrides)
+    assert "++held_out_envs.ButtonSequence-T1.privileged_progress=true" in oracle.job.overrides
+    assert "++envs.ButtonSequence.privileged_progress=true" in oracle.job.overrides
+    assert not any("privileged_progress" in o for o in by_name["evaluate held_out/matched_base (plain)"].job.overrides)
     assert all("processes=0" in e.job.overrides for e in planned)
     assert len({e.folder for e in planned}) == len(planned)
 
@@ -451,40 +454,40 @@ def test_demo_runs_end_to_end_and_resumes(tmp_path, capsys):
     arm in its own store and env, Full vs Reset for recast; then a rerun skips the finished arms and
     prints the same table."""
     out = tmp_path / "demo"
-    overrides = [f"out_dir={out}", "~training_sets.memory.tasks", "+training_sets.memory.tasks={ButtonSequence-T1: s}",
-                 "training_sets.memory.budgets={memory: {steps: 2, windows: 1}, paper: {steps: 2, windows: 2}}",
-                 "policy=tiny", "demos_per_task=2",
-                 "episodes=2", "videos=1", "num_workers=0",
+    overrides = [f"out_dir={out}", "~training_sets.held_out.evaluate",
+                 "+training_sets.held_out.evaluate={ButtonSequence-T1: s, ButtonSequence: s}",
+                 "training_sets.held_out.budgets={memory: {steps: 2, windows: 1}}", "policy=tiny",
+                 "training_sets.held_out.demos_per_task=2", "episodes=2", "videos=1", "num_workers=0",
                  # eager steps: 2 steps cannot win back a compilation (tests/test_objectives.py checks compile_step)
                  *[f"arms.{arm}.compile_step=false" for arm in ("recast", "layer_local", "matched_base", "oracle")],
                  "train_overrides=['schedule.warmup_steps=1','val_fraction=0','progress=false']"]
     run_recipe("demo", overrides)
     first = capsys.readouterr().out
     header = next(line for line in first.splitlines() if line.startswith("| task |"))
-    for arm in ("matched_base", "oracle_privileged", "recast", "layer_local", "recast_paper"):
+    for arm in ("matched_base", "oracle_privileged", "recast", "layer_local"):
         assert f" {arm} |" in header
     assert "## Success, condition `reset_each_call`" in first
-    assert "| ButtonSequence-T1 | press orange once, then blue twice | 10 |" in first
-    arms = ("matched_base", "oracle", "recast", "layer_local", "recast_paper")
+    assert "| ButtonSequence-T1 (held out) | press orange once, then blue twice | 10 |" in first
+    arms = ("matched_base", "oracle", "recast", "layer_local")
     for arm in arms:
-        meta = read_checkpoint_metadata(out / "runs" / "memory" / arm / "checkpoints" / "last")
+        meta = read_checkpoint_metadata(out / "runs" / "held_out" / arm / "checkpoints" / "last")
         assert meta["step"] == 2
-        assert set(meta["extra"]["tasks"]) == {"ButtonSequence-T1"}
-    flavours = {arm: read_checkpoint_metadata(out / "runs" / "memory" / arm / "checkpoints" / "last")
-                ["policy_config"]["memory"]["inner_norm"] for arm in ("recast", "recast_paper")}
-    assert flavours == {"recast": True, "recast_paper": False}  # fast flavour vs the paper's equations
-    task_state = {p: read_checkpoint_metadata(out / "runs" / "memory" / p / "checkpoints" / "last")
+        assert set(meta["extra"]["tasks"]) == {"ButtonSequence"}
+    recast = read_checkpoint_metadata(out / "runs" / "held_out" / "recast" / "checkpoints" / "last")
+    assert recast["policy_config"]["memory"]["inner_norm"] is True  # the fast flavour
+    task_state = {p: read_checkpoint_metadata(out / "runs" / "held_out" / p / "checkpoints" / "last")
                   ["encoder"]["config"]["task_state_dim"] for p in ("matched_base", "oracle")}
     assert task_state["oracle"] == task_state["matched_base"] + 5 + 1  # + the progress one-hot and the returning bit
     records = json.loads((out / "results" / "episodes.json").read_text())
     by_condition = {c: sum(r["condition"] == c for r in records) for c in ("full", "reset_each_call")}
-    assert by_condition == {"full": 5 * 2, "reset_each_call": 2}  # arms x episodes; Reset for recast only
-    assert len(list((out / "results" / "videos").glob("*.mp4"))) == 5
-    assert "| train memory/recast_paper |" in first and "| total wall time" in first
-    assert (out / "results" / "learning_curves_memory.png").is_file() and "learning_curves_memory.png" in first
+    assert by_condition == {"full": 4 * 2 * 2, "reset_each_call": 2 * 2}  # arms x tasks x episodes; Reset: recast
+    assert {r["task"] for r in records} == {"ButtonSequence-T1 (held out)", "ButtonSequence"}
+    assert len(list((out / "results" / "videos").glob("*.mp4"))) == 4 * 2
+    assert "| train held_out/recast |" in first and "| total wall time" in first
+    assert (out / "results" / "learning_curves_held_out.png").is_file() and "learning_curves_held_out.png" in first
     run_recipe("demo", overrides)
     second = capsys.readouterr().out
-    assert second.count("skipped (finished at step 2)") == 5
+    assert second.count("skipped (finished at step 2)") == 4
     table = lambda text: text.split("## Details")[0].split("Command:")[1].split("\n", 1)[1]  # noqa: E731
     assert table(first) == table(second)
 
@@ -495,7 +498,8 @@ def test_demo_trains_the_arms_with_a_memory_first_longest_recipe_first(tmp_path)
     from tests.support.recipes import compose_recipe
 
     demo = load_recipe("demo")
-    cfg = compose_recipe("demo", [f"out_dir={tmp_path}"])
+    cfg = compose_recipe("demo", [f"out_dir={tmp_path}", "budget=full"])
     _, jobs = demo.train_jobs(demo.Stages("python", tmp_path), cfg, demo.stores(cfg))
-    assert [job.name for job in jobs] == [f"train memory/{arm}" for arm in
-                                          ("recast", "layer_local", "recast_paper", "matched_base", "oracle")]
+    memory_set = [job.name for job in jobs if job.name.startswith("train memory/")]
+    assert memory_set == [f"train memory/{arm}" for arm in
+                          ("recast", "layer_local", "recast_paper", "matched_base", "oracle")]

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import pytest
@@ -79,7 +80,7 @@ def test_smoke_run_writes_a_loadable_checkpoint(button_store, tmp_path):
     assert meta["extra"]["store"]["metadata_sha256"] == digest
     assert meta["train_config"]["recipe"] == {"name": "paper", "window": 4, "stride": 1, "anchor": "random",
                                               "strict_length": True, "replicas": 4, "write_source": "noised",
-                                              "burn_in": 0, "write_repeats": 1}
+                                              "burn_in": 0, "write_repeats": 1, "next_press_weight": 0.0}
     # one loss per step logged; validation at steps 2 and 4; the PNG exists
     assert {s: len(v) for s, v in _losses(out).items()} == {1: 1, 2: 1, 3: 1, 4: 1}
     history = LossHistory.load(out)
@@ -180,7 +181,7 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
     memory.windows("store", "policy", episodes, generator)
     memory.windows("store", "policy", episodes, generator, window=6, balance_by={0: "a"})
     shared = {"batch_size": 8, "stride": 8, "anchor": "start", "strict_length": False, "episodes": episodes,
-              "generator": generator}
+              "generator": generator, "labels": []}
     assert calls == [{"window": 16, **shared, "balance_by": None}, {"window": 6, **shared, "balance_by": {0: "a"}}]
 
     policy = RecastPolicy.from_preset("tiny", "none", action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM)
@@ -190,6 +191,17 @@ def test_the_recipe_spec_makes_every_window_buffer_and_loss_from_the_recipe(monk
         compose_recipe("train", ["data=x", "out_dir=y", "recipe.write_repeats=4"]), chunk_size=8)
     assert repeated.loss(policy, generator, training=True).write_repeats == 4  # the optimised loss only:
     assert repeated.loss(policy, generator, training=False).write_repeats == 1  # validation: one write a call
+    # the next-press loss: its labels from the store's instructions, the progress added to every window buffer
+    store = types.SimpleNamespace(instructions=["press orange once, then blue twice", "push the cube"])
+    pressing = train_spec.RecipeSpec.from_config(
+        compose_recipe("train", ["data=x", "out_dir=y", "recipe=memory", "recipe.next_press_weight=0.5"]),
+        chunk_size=8, store=store)
+    assert pressing.next_press_table.tolist() == [[0, 1, 1, 3, 3], [-100] * 5]
+    pressing.windows("store", "policy", episodes, generator)
+    assert calls[-1]["labels"] == [("eval", "progress")]
+    headed = RecastPolicy.from_preset("tiny", "shared", action_dim=ACTION_DIM, task_state_dim=TASK_STATE_DIM,
+                                      next_press_classes=4)
+    assert pressing.loss(headed, generator, training=False).next_press_weight == 0.5  # validation measures it too
 
 
 def test_rng_capture_restores_every_generator():
@@ -397,8 +409,8 @@ def test_ema_ramps_its_decay_and_copies_buffers():
 
 
 def test_resume_reads_a_recipe_saved_before_write_repeats_as_writing_once(tmp_path):
-    """A run saved before ``recipe.write_repeats`` existed trained with single writes: resuming it with 1 is the same
-    config, with 4 another one."""
+    """A run saved before ``recipe.write_repeats`` (``next_press_weight``) existed trained with single writes (no
+    next-press loss): resuming it with 1 (0) is the same config, with 4 (0.5) another one."""
     from omegaconf import OmegaConf
 
     from recast_rl.train.resume import check_run_dir
@@ -409,6 +421,9 @@ def test_resume_reads_a_recipe_saved_before_write_repeats_as_writing_once(tmp_pa
     recipe = {"name": "paper", "window": 4, "burn_in": 0}
     run.write_config({"batch_size": 2, "recipe": recipe})
     cfg = OmegaConf.create({"resume": True})
-    check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, "write_repeats": 1}})
+    added = {"write_repeats": 1, "next_press_weight": 0.0}
+    check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, **added}})
     with pytest.raises(ValueError, match=r"recipe: saved .*'write_repeats': 1.*now .*'write_repeats': 4"):
-        check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, "write_repeats": 4}})
+        check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, **added, "write_repeats": 4}})
+    with pytest.raises(ValueError, match=r"recipe: saved .*'next_press_weight': 0.0.*now .*'next_press_weight': 0.5"):
+        check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, **added, "next_press_weight": 0.5}})

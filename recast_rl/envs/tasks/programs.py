@@ -7,6 +7,7 @@ Programs are written with colour names; the envs turn them into button indices w
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -102,6 +103,51 @@ def instruction_text(program: Sequence[str]) -> str:
             runs.append((color, 1))
     parts = [f"{color} {_COUNT_WORDS[count]}" for color, count in runs]
     return "press " + ", then ".join(parts)
+
+
+_COUNTS = {word: count for count, word in _COUNT_WORDS.items()}
+_CLAUSE = re.compile(r"^(\w+) (once|twice|three times|four times)$")
+
+
+def program_from_instruction(text: str) -> tuple[str, ...] | None:
+    """The program an instruction written by :func:`instruction_text` names; ``None`` for any other text
+    (another task's instruction, e.g. PushCube's).
+
+    >>> program_from_instruction("press orange once, then blue twice")
+    ('orange', 'blue', 'blue')
+    >>> program_from_instruction("push the cube to the goal") is None
+    True
+    """
+    if not text.startswith("press "):
+        return None
+    program: list[str] = []
+    for clause in text.removeprefix("press ").split(", then "):
+        match = _CLAUSE.match(clause)
+        if match is None or match.group(1) not in PALETTE:
+            return None
+        program += [match.group(1)] * _COUNTS[match.group(2)]
+    return tuple(program) if MIN_PROGRAM_LENGTH <= len(program) <= MAX_PROGRAM_LENGTH else None
+
+
+#: classes of "the next press": each colour of :data:`PALETTE`, in its order, then "the program is done"
+NEXT_PRESS_CLASSES: tuple[str, ...] = (*PALETTE, "done")
+#: the label of a frame whose instruction names no program (cross-entropy's ignore index)
+NO_NEXT_PRESS = -100
+
+
+def next_press_table(instructions: Sequence[str]) -> np.ndarray:
+    """``[I, MAX_PROGRAM_LENGTH + 1]`` int64: row i, column k is the class (:data:`NEXT_PRESS_CLASSES`) of
+    instruction i's press k, "done" from its program's end on; :data:`NO_NEXT_PRESS` for a text that names no
+    program. Indexed by (instruction id, correct presses so far) it labels every frame with its next press."""
+    done = NEXT_PRESS_CLASSES.index("done")
+    table = np.full((len(instructions), MAX_PROGRAM_LENGTH + 1), NO_NEXT_PRESS, dtype=np.int64)
+    colours = list(PALETTE)
+    for row, text in enumerate(instructions):
+        program = program_from_instruction(text)
+        if program is not None:
+            table[row] = [colours.index(program[k]) if k < len(program) else done
+                          for k in range(MAX_PROGRAM_LENGTH + 1)]
+    return table
 
 
 @dataclass(frozen=True)

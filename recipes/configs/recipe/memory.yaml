@@ -9,3 +9,4 @@ replicas: 2
 write_source: generated
 burn_in: 0
 write_repeats: 1       # training writes applied 1 .. N times (drawn per call); 1: once, as at deployment
+next_press_weight: 0.0    # λ of the next-press loss (training only; docs/objectives.md, "The next-press loss")

@@ -60,3 +60,23 @@ def test_distribution_respects_lengths_and_exclusions():
 def test_distribution_checks_lengths():
     with pytest.raises(ValueError, match="lengths"):
         ProgramDistribution(lengths=(0, 5))
+
+
+def test_an_instruction_gives_back_its_program_and_labels_every_press_then_done():
+    import itertools
+
+    from recast_rl.envs.tasks.programs import (
+        NEXT_PRESS_CLASSES,
+        NO_NEXT_PRESS,
+        next_press_table,
+        program_from_instruction,
+    )
+
+    for length in range(1, 5):
+        for program in itertools.product(("orange", "blue", "green"), repeat=length):
+            assert program_from_instruction(instruction_text(program)) == program
+    for text in ("push the cube to the goal", "press red once", "press orange five times", "press orange once, then"):
+        assert program_from_instruction(text) is None
+    table = next_press_table(["press blue once, then orange twice", "push the cube"])
+    done = NEXT_PRESS_CLASSES.index("done")
+    assert table.tolist() == [[1, 0, 0, done, done], [NO_NEXT_PRESS] * 5]
