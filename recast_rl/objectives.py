@@ -50,7 +50,14 @@ from recast_rl import keys
 from recast_rl.core.validation import is_positive_int, require
 from recast_rl.model import flow
 from recast_rl.model.action_expert import ContextCache, euler_chunk
-from recast_rl.model.compiled import compiled_position, dense_fields, expert_forward, memory_step
+from recast_rl.model.compiled import (
+    compiled_position,
+    dense_fields,
+    expert_forward,
+    memory_step,
+    static_context,
+    static_context_length,
+)
 from recast_rl.model.memory import state_fields
 from recast_rl.policy import RecastPolicy
 
@@ -91,7 +98,7 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     applied r times, r drawn per position from 1 .. ``write_repeats`` for the whole batch (the module
     docstring); ``write_repeats=1`` draws nothing and writes once, as at deployment.
     ``compile_step`` runs each position's expert forward and memory step through it (``compiled_position``),
-    the guard and the checks staying eager.
+    the guard and the checks staying eager, on each position's context padded to one length (``static_context``).
     """
     _check_windows(policy, windows, burn_in)
     _check_write_repeats(write_repeats)
@@ -105,6 +112,9 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     cfg = policy.config.expert
     device = policy.expert.slots.device
     contexts = _frame_contexts(policy.encode(windows.reshape(-1)), window)  # encoded once per frame
+    if compile_step:  # one dense context shape whatever the batch's instructions and unroll length
+        length = static_context_length(contexts[0].mask.shape[1], policy.encoder.max_tokens())
+        contexts = [static_context(context, length) for context in contexts]
     targets = policy.normalizer.normalize("action", windows.get(keys.ACTION_CHUNK).to(device))  # [B, T, H, d_a]
     memory = policy.memory
     memory.check_step()

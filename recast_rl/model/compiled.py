@@ -6,6 +6,11 @@ policy's ``compile_call`` select them. Each compiles once per batch shape and mo
 at its first call: for the training step at the ``demo`` preset about 70-110 s on a CPU core, with a
 warm or cold inductor cache (docs/experiments/policy_cost.md, "Compiling the training step"). Only tensor arithmetic
 goes through them: the memory's guard and the input checks stay eager at their callers.
+
+A static graph would also compile again for every new context length L (instructions are padded to the
+longest in the batch) and every new stride of the context views (one per unroll length), so the training
+step pads each position's context to one fixed length, contiguous (``static_context``): masked tokens, which
+the expert's cross-attention gives zero weight, so the losses are the eager ones to float tolerance.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import functools
 from collections.abc import Callable
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import Tensor
 
@@ -25,6 +31,32 @@ def dense_fields(fields: FastState) -> FastState:
     """The state's fields as contiguous tensors: W_0 is expanded over the batch, and a compiled graph
     specialises on strides (an expanded W_0 and a dense W_t would compile twice)."""
     return tuple(f.contiguous() for f in fields)
+
+
+CONTEXT_BUCKET = 16
+"""Where the encoder sets no most context tokens, a compiled step pads L up to a multiple of this."""
+
+
+def static_context_length(length: int, longest: int | None) -> int:
+    """The context length a compiled step pads L = ``length`` to: ``longest`` (the encoder's most tokens,
+    ``VisionLanguageEncoder.max_tokens``) where it has one, else L rounded up to a multiple of
+    ``CONTEXT_BUCKET`` (a few graphs instead of one per L)."""
+    if longest is None:
+        return -(-length // CONTEXT_BUCKET) * CONTEXT_BUCKET
+    if length > longest:
+        raise ValueError(f"context length {length} is more than the encoder's most tokens {longest}")
+    return longest
+
+
+def static_context(context: ContextCache, length: int) -> ContextCache:
+    """``context`` padded with masked tokens to ``length`` >= L, every tensor dense: keys, values
+    [B, heads, L', head_dim] (zeros past L), mask [B, L'] (False past L)."""
+    extra = length - context.mask.shape[1]
+    if extra < 0:
+        raise ValueError(f"length={length} is shorter than the context's {context.mask.shape[1]} tokens")
+    return ContextCache(keys=[F.pad(k, (0, 0, 0, extra)).contiguous() for k in context.keys],
+                        values=[F.pad(v, (0, 0, 0, extra)).contiguous() for v in context.values],
+                        mask=F.pad(context.mask, (0, extra), value=False).contiguous())
 
 
 def expert_forward(expert: ActionExpert, memory: Memory, actions_tau: Tensor, tau: Tensor, context: ContextCache,

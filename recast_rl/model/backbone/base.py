@@ -31,6 +31,7 @@ class VisionLanguageEncoder(nn.Module, ABC):
     - ``image_size``: ``(H, W)`` every camera's image must have.
     - ``image_channels``: C of every camera's image.
     - ``proprio_dim`` / ``task_state_dim``: P / S; 0 means the input is not used and must be None.
+    - ``max_instruction_len``: the most instruction tokens ``tokenize`` gives; None (the default): no limit.
     """
 
     token_dim: int
@@ -39,6 +40,7 @@ class VisionLanguageEncoder(nn.Module, ABC):
     image_channels: int
     proprio_dim: int
     task_state_dim: int
+    max_instruction_len: int | None = None
 
     @abstractmethod
     def tokenize(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
@@ -58,6 +60,10 @@ class VisionLanguageEncoder(nn.Module, ABC):
     @abstractmethod
     def num_tokens(self, instruction_len: int) -> int:
         """T, the number of output tokens for instructions padded to ``instruction_len``."""
+
+    def max_tokens(self) -> int | None:
+        """The most output tokens T of any batch (``num_tokens(max_instruction_len)``); None without a limit."""
+        return None if self.max_instruction_len is None else self.num_tokens(self.max_instruction_len)
 
     def check_inputs(
         self,

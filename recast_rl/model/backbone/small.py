@@ -173,6 +173,7 @@ class SmallVisionLanguageEncoder(VisionLanguageEncoder):
         self.image_channels = config.image_channels
         self.proprio_dim = config.proprio_dim
         self.task_state_dim = config.task_state_dim
+        self.max_instruction_len = config.max_instruction_len
         self.tokenizer = WordHashTokenizer(config.vocab_size, config.max_instruction_len)
 
         num_cells = config.grid_size**2
