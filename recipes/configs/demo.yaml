@@ -20,29 +20,36 @@ training_sets:                # one store and one checkpoint per arm and set (st
     privileged_arms: true     # the privileged arm trains here too (the button tasks publish their progress)
 env_overrides:                # every task: state observations, each policy call's chunk run inside the env (the
   obs_mode: state             #   transform stack's episodes to the entry, TorchRL's per-step machinery once per call:
-  chunk_execution: env        #   docs/envs.md, "The chunk inside the env")
+  chunk_execution: env        #   docs/envs.md, "The chunk inside the env"); the instruction text the only
+  task_kwargs: {program_in_state: false}   # description of the program (docs/experiments/held_out_instructions.md)
 task_overrides: {}            # {env config: EnvConfig fields} for one task only
 policy: demo                  # the CPU main job's preset: tiny's layout at width 64 (tiny, width 32, did not learn the
                               #   motor skill at this budget; small, 128, learned less in the same wall time;
                               #   docs/results.md "Main job preset")
-encoder_overrides: {state_token: joint}   # SmallEncoderConfig fields for every arm (train.py encoder_overrides)
+encoder_overrides: {state_token: joint, text_encoder: gru}   # SmallEncoderConfig fields for every arm (train.py
+                              #   encoder_overrides): the GRU reads new programs where the transformer does not
+                              #   (docs/experiments/held_out_instructions.md)
 arms:                         # label -> memory kind, training recipe (recipes/configs/recipe/) and its field
                               #   overrides, memory flavour, whether it sees the task's progress and whether its
                               #   training step goes through torch.compile (train.py compile_step)
   # Matched Base and the oracle: recast's recipe, budget and seed without the memory, so the two differ only in
   # the memory (docs/results.md, "The memoryless arms on the memory recipe": Matched Base 12 / 10 / 70 % on T1-T3
   # against 10 / 6 / 64 on single decision frames at 3,500 x 32, in 0.95x its CPU time; the oracle in 0.77x)
-  matched_base: {memory: none, recipe: memory, compile_step: true}
-  oracle: {memory: none, recipe: memory, privileged: true, compile_step: true}    # upper bound: progress in its task state
+  # Every arm trains with the next-press loss (recipe.next_press_weight: docs/objectives.md), which took the oracle
+  # from 20 / 6 % to 50 / 62 % and RecastVLA from 12 / 10 % to 30 / 34 % on held-out T1 / T2
+  # (docs/experiments/held_out_instructions.md)
+  matched_base: {memory: none, recipe: memory, recipe_overrides: {next_press_weight: 0.5}, compile_step: true}
+  oracle: {memory: none, recipe: memory, privileged: true, recipe_overrides: {next_press_weight: 0.5},
+           compile_step: true}    # upper bound: progress in its task state
   # the memory arms write from the replicas' noised-action features (the paper's Algorithm 1) instead of a
   # K-step generation per frame: the same success at half the step time (docs/results.md, "Main job preset").
   # compile_step: ~1.6x faster memory-recipe steps after ~70 s of compilation (benchmarks/compile_step.py);
   # the paper recipe gains 1.30x, which its steps do not turn into a saving beside another run (recast_paper
   # compiled: 8.9 min against 7.4 eager at 3,500 steps; docs/results.md), so it stays eager
-  recast: {memory: shared, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},
-           compile_step: true}
-  layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast, recipe_overrides: {write_source: noised},
-                compile_step: true}
+  recast: {memory: shared, recipe: memory, memory_flavour: fast,
+           recipe_overrides: {write_source: noised, next_press_weight: 0.5}, compile_step: true}
+  layer_local: {memory: layer_local, recipe: memory, memory_flavour: fast,
+                recipe_overrides: {write_source: noised, next_press_weight: 0.5}, compile_step: true}
 reset_arms: [recast]          # arms also evaluated with reset_each_call (W_0 before every call) when the
                               #   budget's conditions name it
 balance: task                 # every task the same share of training windows (train.py balance=)

@@ -211,8 +211,9 @@ def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused(tmp_path):
 
     demo = load_recipe("demo")
     cfg = compose_recipe("demo", [f"out_dir={tmp_path}"])
-    assert demo.recipe_overrides("recast", cfg.arms.recast) == {"write_source": "noised"}  # the main job's memory arms
-    assert demo.recipe_overrides("matched_base", cfg.arms.matched_base) == {}
+    # the main job's memory arms write from the noised actions; every arm trains with the next-press loss
+    assert demo.recipe_overrides("recast", cfg.arms.recast) == {"write_source": "noised", "next_press_weight": 0.5}
+    assert demo.recipe_overrides("matched_base", cfg.arms.matched_base) == {"next_press_weight": 0.5}
     _, job = demo.train_job(demo.Stages("python", Path(".")), cfg, "held_out", "recast", cfg.arms.recast, Path("store"))
     assert "recipe.write_source=noised" in job[2] and "policy=demo" in job[2]
     assert "compile_step=true" in job[2]  # the memory recipe's step through torch.compile; the paper arm eager

@@ -22,7 +22,8 @@ training_sets:
       memory: {steps: 2000, windows: 8, lr: 1.0e-3}
       paper: {steps: 6000, windows: 8, lr: 1.0e-3}
 arms:
-  recast_paper: {memory: shared, recipe: paper, memory_flavour: paper}   # the paper's equations and recipe
+  recast_paper: {memory: shared, recipe: paper, memory_flavour: paper,   # the paper's equations and recipe
+                 recipe_overrides: {next_press_weight: 0.5}}
 env_overrides:                # task_state zero-padded to one width: the button tasks' 18 values in columns 0-17,
   pad_to: {task_state: 36}    #   PushCube's 17 (poses) in 18-34, so no column mixes meanings (docs/data.md)
 task_overrides:
