@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from recast_rl.cli import recipe_help
 from recast_rl.cli.sweep import check_sweep_output
+from recast_rl.core.lock import DirectoryLock
 from recast_rl.core.threads import set_threads
 from recast_rl.core.validation import require
 from recast_rl.data import DemoStore
@@ -112,20 +113,21 @@ def run(cfg: DictConfig, command: str) -> str:
         held = task_configs(cfg, held_out=True)
         check_held_out(policies, held)
         tasks.update({f"{name} (held out)": c for name, c in held.items()})
-    total = sum(len(tasks) * cfg.episodes * (len(cfg.conditions) if p.has_state else 1) for p in policies)
-    bar = tqdm(total=total, desc="evaluate", unit="episode")
-    traces: dict[str, CallTrace] | None = {} if cfg.probe else None
-    frames: dict = {}
-    records = run_suite(policies, tasks, episodes=cfg.episodes, seed=cfg.seed, noise_seed=cfg.noise_seed,
-                        processes=cfg.processes, num_workers=cfg.num_workers, conditions=list(cfg.conditions),
-                        on_episode=lambda r: bar.update(1), traces=traces, videos=cfg.videos, frames=frames)
-    bar.close()
-    probes = progress_probes(policies, traces) if traces is not None else None
     out_dir = Path(cfg.out_dir)
-    memoryless = sorted({p.label for p in policies if not p.has_state})
-    text, _ = write_results(out_dir, records, tasks, memoryless=memoryless, title=cfg.title, command=command,
-                            probes=probes)
-    write_videos(records, frames, out_dir / "videos")
+    with DirectoryLock(out_dir, "out_dir"):  # one evaluation writes out_dir at a time (a second one is refused)
+        total = sum(len(tasks) * cfg.episodes * (len(cfg.conditions) if p.has_state else 1) for p in policies)
+        bar = tqdm(total=total, desc="evaluate", unit="episode")
+        traces: dict[str, CallTrace] | None = {} if cfg.probe else None
+        frames: dict = {}
+        records = run_suite(policies, tasks, episodes=cfg.episodes, seed=cfg.seed, noise_seed=cfg.noise_seed,
+                            processes=cfg.processes, num_workers=cfg.num_workers, conditions=list(cfg.conditions),
+                            on_episode=lambda r: bar.update(1), traces=traces, videos=cfg.videos, frames=frames)
+        bar.close()
+        probes = progress_probes(policies, traces) if traces is not None else None
+        memoryless = sorted({p.label for p in policies if not p.has_state})
+        text, _ = write_results(out_dir, records, tasks, memoryless=memoryless, title=cfg.title, command=command,
+                                probes=probes)
+        write_videos(records, frames, out_dir / "videos")
     return text
 
 

@@ -16,7 +16,6 @@ capacity is reached, before the commit that needs the room.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import logging
 import os
@@ -33,6 +32,7 @@ from torchrl.envs.transforms import Transform
 
 from recast_rl import keys
 from recast_rl.core.atomic import read_json_record, write_text_atomic
+from recast_rl.core.lock import DirectoryLock
 from recast_rl.data.chunks import action_chunks
 from recast_rl.data.schema import (
     FieldSpec,
@@ -50,7 +50,7 @@ FORMAT = "recast-rl-demo-store"
 VERSION = 1
 METADATA = "metadata.json"
 FRAMES_DIR = "frames"
-_LOCK = ".lock"
+
 _MIN_CAPACITY = 1024
 
 
@@ -157,7 +157,7 @@ class DemoStore:
         self.path = path
         self._meta = meta
         self._writable = writable
-        self._lock_fd: int | None = None
+        self._lock: DirectoryLock | None = None
         self.chunk_size: int = meta["chunk_size"]
         self.schema: tuple[FieldSpec, ...] = tuple(FieldSpec.from_json(f) for f in meta["fields"])
         action = next(s for s in self.schema if s.key == keys.ACTION)
@@ -427,22 +427,15 @@ class DemoStore:
 
     # --- writer lock ----------------------------------------------------------------------------
     def _acquire_lock(self) -> DemoStore:
-        fd = os.open(self.path / _LOCK, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as e:
-            os.close(fd)
-            raise RuntimeError(f"{self.path} is being written by another process (lock {self.path / _LOCK})") from e
-        self._lock_fd = fd
+        self._lock = DirectoryLock(self.path, "the demo store").acquire()
         self._writable = True
         return self
 
     def close(self) -> None:
         """Release the writer lock (the store stays usable for reading)."""
-        if self._lock_fd is not None:
-            fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
         self._writable = False
 
     def __enter__(self) -> DemoStore:

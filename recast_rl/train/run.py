@@ -18,6 +18,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.nn.parallel import DistributedDataParallel
 
+from recast_rl.core.lock import DirectoryLock
 from recast_rl.core.threads import set_threads
 from recast_rl.data import DemoStore
 from recast_rl.envs.tasks.programs import NEXT_PRESS_CLASSES
@@ -90,7 +91,9 @@ def run_training(cfg: DictConfig) -> None:
     validate = (Validator(cfg, spec, demos.store, ema.module, demos.val_episodes, info.device, demos.balance_by)
                 if demos.val_episodes.numel() else None)
 
-    # every check passed: only now config.yaml and logs/ are written (a refused config leaves out_dir as it was)
+    # every check passed: only now config.yaml and logs/ are written (a refused config leaves out_dir as it was),
+    # by the one process that holds out_dir's lock until the run ends (a second run into it is refused here)
+    lock = DirectoryLock(run.root, "out_dir").acquire() if info.is_main else None
     if info.is_main:
         run.write_config(config)
     log = make_logger(cfg, run, info)
@@ -100,8 +103,12 @@ def run_training(cfg: DictConfig) -> None:
                         generators=generators, window_schedule=window_schedule, inner_lr_warmup=inner_lr_warmup,
                         train_data=train_data, train_loss=distributed_loss(cfg, info, loss_module),
                         optimizer=optimizer, scheduler=scheduler, validate=validate, log=log, progress=progress)
-    train_loop(training)
-    finish(training)
+    try:
+        train_loop(training)
+        finish(training)
+    finally:
+        if lock is not None:
+            lock.release()
 
 
 def start_process(cfg: DictConfig) -> DistInfo:

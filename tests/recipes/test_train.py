@@ -427,3 +427,18 @@ def test_resume_reads_a_recipe_saved_before_write_repeats_as_writing_once(tmp_pa
         check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, **added, "write_repeats": 4}})
     with pytest.raises(ValueError, match=r"recipe: saved .*'next_press_weight': 0.0.*now .*'next_press_weight': 0.5"):
         check_run_dir(cfg, run, {"batch_size": 2, "recipe": {**recipe, **added, "next_press_weight": 0.5}})
+
+
+def test_a_second_run_into_a_locked_out_dir_is_refused_before_it_writes(button_store, tmp_path):
+    """Two train.py runs into one out_dir: the one that does not hold the directory's lock stops before it writes
+    config.yaml or a checkpoint (a second writer used to interleave loss.csv and delete live checkpoints)."""
+    from recast_rl.core.lock import DirectoryLock, DirectoryLockedError
+
+    out = tmp_path / "run"
+    with DirectoryLock(out, "out_dir"):  # the first run, still writing
+        with pytest.raises(DirectoryLockedError, match=rf"out_dir={out} is being written by another process"):
+            _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2",
+                  "tasks={ButtonSequence: press, ButtonCount: count}"])
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]
+    _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "tasks={ButtonSequence: press, ButtonCount: count}"])
+    assert (out / "config.yaml").is_file()
