@@ -11,16 +11,18 @@ from typing import TYPE_CHECKING, Any
 import torch
 from omegaconf import DictConfig
 
-from recast_rl.checkpoint import load_training_state
+from recast_rl.checkpoint import load_training_state, read_checkpoint_metadata
 from recast_rl.train.curves import LossHistory
 from recast_rl.train.distributed import DistInfo
 from recast_rl.train.rng import restore_rng
 from recast_rl.train.run_dir import RunDir
+from recast_rl.train.setup import store_fingerprint
 
 if TYPE_CHECKING:
     from torch.optim.lr_scheduler import LRScheduler
     from torch.optim.swa_utils import AveragedModel
 
+    from recast_rl.data import DemoStore
     from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger(__name__)
@@ -58,6 +60,20 @@ class Progress:
     start_step: int = 0
     history: LossHistory = field(default_factory=LossHistory)
     best_val: float = math.inf
+
+
+def check_resumed_store(run: RunDir, store: DemoStore) -> None:
+    """A resumed run trains on the store it was saved with: its episodes, rows and commit record unchanged (a
+    store that grew since would give another train/validation split, an episode trained on could become a
+    validation one)."""
+    saved = (read_checkpoint_metadata(run.last).get("extra") or {}).get("store") or {}
+    now = store_fingerprint(store)
+    changed = [f"{k}: saved {saved[k]!r}, now {now[k]!r}" for k in ("num_episodes", "num_rows", "metadata_sha256")
+               if k in saved and saved[k] != now[k]]
+    if changed:
+        raise ValueError(f"resume=true: the demo store {store.path} changed since {run.last} was saved "
+                         f"({'; '.join(changed)}); resume on the store the run trained on (its train/validation "
+                         "split would change) or start a new out_dir")
 
 
 def resume_progress(run: RunDir, info: DistInfo, policy: RecastPolicy, ema: AveragedModel,

@@ -26,7 +26,7 @@ from recast_rl.train.checks import check_config, configured_tasks
 from recast_rl.train.distributed import DistInfo, init_distributed
 from recast_rl.train.loop import Training, finish, train_loop
 from recast_rl.train.optim import make_ema, make_optimizer, make_scheduler
-from recast_rl.train.resume import Progress, check_run_dir, resume_progress
+from recast_rl.train.resume import Progress, check_resumed_store, check_run_dir, resume_progress
 from recast_rl.train.run_dir import RunDir
 from recast_rl.train.schedules import InnerLrWarmup, WindowSchedule
 from recast_rl.train.setup import (
@@ -71,6 +71,8 @@ def run_training(cfg: DictConfig) -> None:
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
 
     demos = load_demos(cfg)  # tasks, train/val split
+    if cfg.resume:
+        check_resumed_store(run, demos.store)
     policy, norm = make_policy(cfg, demos, info.device)  # normalisation statistics from the train split
     ema = make_ema(policy, cfg.ema.decay, warmup=cfg.ema.warmup)
     spec = RecipeSpec.from_config(cfg, chunk_size=policy.config.expert.chunk_size, store=demos.store)

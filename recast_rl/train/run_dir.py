@@ -69,4 +69,15 @@ class RunDir:
         write_text_atomic(self.root / CONFIG_FILE, yaml.safe_dump(config, sort_keys=False))
 
     def read_config(self) -> dict:
-        return yaml.safe_load((self.root / CONFIG_FILE).read_text())
+        """The saved run config; a missing, empty or damaged ``config.yaml`` raises naming the file."""
+        path = self.root / CONFIG_FILE
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} is missing: the run in {self.root} cannot be resumed without the "
+                                    "config it trained with (start a new out_dir)")
+        try:
+            config = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as err:
+            raise ValueError(f"{path} is damaged ({err}); expected the run's config as YAML") from err
+        if not isinstance(config, dict) or not config:
+            raise ValueError(f"{path} holds {config!r}; expected the run's config (a mapping), as train.py wrote it")
+        return config

@@ -442,3 +442,28 @@ def test_a_second_run_into_a_locked_out_dir_is_refused_before_it_writes(button_s
         assert sorted(p.name for p in out.iterdir()) == [".lock"]
     _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "tasks={ButtonSequence: press, ButtonCount: count}"])
     assert (out / "config.yaml").is_file()
+
+
+def test_a_resume_checks_its_store_and_names_a_damaged_config(button_store, tmp_path):
+    """Resuming after the store grew would move episodes between the train and validation splits: refused,
+    naming the store and what changed. An emptied or deleted config.yaml is named, not an AttributeError."""
+    import shutil
+
+    from recast_rl.collection.demos import collect_demos
+    from recast_rl.envs.config import load_env_config
+
+    store = tmp_path / "store"
+    shutil.copytree(button_store, store)
+    out = tmp_path / "run"
+    args = [f"data={store}", f"out_dir={out}", *TINY, "steps=2", "tasks={ButtonSequence: press, ButtonCount: count}"]
+    _run(args)
+    sequence = load_env_config("ButtonSequence", {**SHORT, "task_kwargs": {"chunk_size": 8, "sequence": ["orange"]}})
+    collect_demos(store, [sequence], 5, durable=False)  # one more ButtonSequence episode
+    with pytest.raises(ValueError, match=rf"the demo store {store} changed since .*num_episodes: saved 7, now 8"):
+        _run([*args, "resume=true"])
+    (out / "config.yaml").write_text("")
+    with pytest.raises(ValueError, match=r"config.yaml holds None; expected the run's config"):
+        _run([*args, "resume=true"])
+    (out / "config.yaml").unlink()
+    with pytest.raises(FileNotFoundError, match=r"config.yaml is missing"):
+        _run([*args, "resume=true"])
