@@ -4,6 +4,7 @@ eval envs it names (docs/training.md)."""
 from __future__ import annotations
 
 import importlib.util
+import math
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -83,11 +84,36 @@ def check_config(cfg: DictConfig) -> None:
             and all(isinstance(b, float | int) and not isinstance(b, bool) and 0 <= b < 1 for b in betas),
             "optim.betas", OmegaConf.to_container(betas) if isinstance(betas, ListConfig) else betas,
             "a list of two floats in [0, 1), e.g. [0.9, 0.95]")
+    check_optimiser_numbers(cfg)
     check_logger(cfg)
     check_compile_step(cfg)
-    if cfg.eval.every:
+    require(is_count(cfg.eval.every), "eval.every", cfg.eval.every, "an int >= 0 (steps between closed-loop "
+            "evaluations; 0: off)")
+    if cfg.eval.every:  # refused now, not at the first evaluation after config.yaml and logs exist
+        require(is_positive_int(cfg.eval.episodes), "eval.episodes", cfg.eval.episodes,
+                "an int >= 1 (episodes per task at each closed-loop evaluation) with eval.every > 0")
+        require(is_count(cfg.eval.seed), "eval.seed", cfg.eval.seed, "an int >= 0 (the first evaluation scene seed)")
         eval_env_configs(cfg)  # the closed-loop eval envs, checked before anything is written
     check_sweep_output(cfg, "out_dir")  # -m: one out_dir per job
+
+
+def is_count(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def is_positive_float(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+
+
+def check_optimiser_numbers(cfg: DictConfig) -> None:
+    """Adam's lr finite and > 0, weight decay finite and >= 0, the clip norm > 0 or null (-1 clipped to
+    gradient ascent and 0 zeroed every gradient, and both trained to the end)."""
+    require(is_positive_float(cfg.optim.lr), "optim.lr", cfg.optim.lr, "a finite float > 0 (Adam's learning rate)")
+    decay = cfg.optim.weight_decay
+    require(decay == 0 or is_positive_float(decay), "optim.weight_decay", decay, "a finite float >= 0")
+    clip = cfg.optim.grad_clip
+    require(clip is None or is_positive_float(clip), "optim.grad_clip", clip,
+            "a finite float > 0 (the largest global gradient norm) or null (no clipping)")
 
 
 def check_compile_step(cfg: DictConfig) -> None:

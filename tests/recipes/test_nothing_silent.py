@@ -61,7 +61,19 @@ def _refused(store: Path, out: Path, overrides: list[str], match: str) -> None:
     (["optim.betas=0.9"], r"optim\.betas=0\.9 is invalid: expected a list of two floats in \[0, 1\), e\.g\. "
                           r"\[0\.9, 0\.95\]"),
     (["optim.betas='0.9, 0.95'"], r"optim\.betas='0\.9, 0\.95' is invalid: expected a list of two floats"),
-], ids=["batch_size-0", "val_batches-0", "val_every-0", "batch_size-negative", "betas-float", "betas-str"])
+    # -1 clipped to gradient ascent and 0 zeroed every gradient; both trained to the end
+    (["optim.grad_clip=-1.0"], r"optim\.grad_clip=-1\.0 is invalid: expected a finite float > 0 .* or null"),
+    (["optim.grad_clip=0"], r"optim\.grad_clip=0 is invalid: expected a finite float > 0"),
+    (["optim.grad_clip=nan"], r"optim\.grad_clip=nan is invalid"),
+    (["optim.lr=0"], r"optim\.lr=0 is invalid: expected a finite float > 0 \(Adam's learning rate\)"),
+    (["optim.weight_decay=-0.1"], r"optim\.weight_decay=-0\.1 is invalid: expected a finite float >= 0"),
+    # known at start: refused before config.yaml and logs exist, not at the first evaluation
+    (["eval.every=2", "eval.episodes=0", "env=ButtonSequence-T1"],
+     r"eval\.episodes=0 is invalid: expected an int >= 1 \(episodes per task at each closed-loop evaluation\)"),
+    (["eval.every=-1"], r"eval\.every=-1 is invalid: expected an int >= 0"),
+], ids=["batch_size-0", "val_batches-0", "val_every-0", "batch_size-negative", "betas-float", "betas-str",
+        "grad_clip-negative", "grad_clip-0", "grad_clip-nan", "lr-0", "weight_decay-negative", "eval-episodes-0",
+        "eval-every-negative"])
 def test_bad_train_numbers_are_refused_up_front(state_store, tmp_path, overrides, match):
     _refused(state_store, tmp_path / "run", overrides, match)
 
