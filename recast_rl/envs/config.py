@@ -222,13 +222,24 @@ def load_env_config(name: str | Path, overrides: dict[str, Any] | None = None, e
 def env_configs_from_fields(fields: Mapping[str, Mapping[str, Any]], overrides: Mapping[str, Any] | None = None,
                             task_overrides: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, EnvConfig]:
     """``{name: config}`` from each env's fields, with ``overrides`` (every env), then
-    ``task_overrides[name]`` (that env only, e.g. its ``pad_offset``) on top."""
+    ``task_overrides[name]`` (that env only, e.g. its ``pad_offset``) on top. A mapping field is merged key by
+    key into the env's own (``{"task_kwargs": {"program_in_state": False}}`` keeps T1's ``sequence``), as a
+    Hydra override ``++envs.T1.task_kwargs.program_in_state=false`` does."""
     task_overrides = dict(task_overrides or {})
     unknown = sorted(set(task_overrides) - set(fields))
     if unknown:
         raise ValueError(f"task_overrides names {unknown}, which are not among the tasks {list(fields)}")
-    return {str(n): EnvConfig.from_dict({**dict(f), **dict(overrides or {}), **dict(task_overrides.get(n) or {})})
+    return {str(n): EnvConfig.from_dict(_merged(_merged(dict(f), overrides or {}), task_overrides.get(n) or {}))
             for n, f in fields.items()}
+
+
+def _merged(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``top``'s entries on top, mappings merged recursively."""
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merged(out[key], value) if isinstance(value, Mapping) and isinstance(out.get(key), Mapping) \
+            else value
+    return out
 
 
 def load_env_configs(names: Iterable[str], overrides: Mapping[str, Any] | None = None,

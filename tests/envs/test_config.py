@@ -57,3 +57,18 @@ def test_unknown_control_mode_lists_valid_ones():
 def test_wrong_robot_for_fixed_robot_task():
     with pytest.raises(ValueError, match="robot='panda' for task PickCubeSO100-v1"):
         make_base_env(EnvConfig(task_id="PickCubeSO100-v1", robot="panda", control_mode="pd_joint_delta_pos"))
+
+
+def test_a_mapping_override_adds_to_the_env_configs_own():
+    """``{"task_kwargs": {"program_in_state": False}}`` for every task keeps T1's ``sequence`` and the
+    distribution's ``program_distribution`` (a replaced mapping made T1 the distribution: the main job's merged
+    table then printed the distribution's memoryless ceiling for T1)."""
+    from recast_rl.envs.config import load_env_configs
+
+    configs = load_env_configs(["ButtonSequence-T1", "ButtonSequence"],
+                               {"obs_mode": "state", "task_kwargs": {"program_in_state": False}},
+                               {"ButtonSequence": {"task_kwargs": {"program_distribution": {"lengths": [1]}}}})
+    assert configs["ButtonSequence-T1"].task_kwargs == {"sequence": "T1", "program_in_state": False}
+    assert configs["ButtonSequence"].task_kwargs == {
+        "program_distribution": {"lengths": [1], "exclude": ["T1", "T2", "T3"]}, "program_in_state": False}
+    assert configs["ButtonSequence-T1"].obs_mode == "state"

@@ -440,7 +440,8 @@ def test_a_second_run_into_a_locked_out_dir_is_refused_before_it_writes(button_s
             _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2",
                   "tasks={ButtonSequence: press, ButtonCount: count}"])
         assert sorted(p.name for p in out.iterdir()) == [".lock"]
-    _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2", "tasks={ButtonSequence: press, ButtonCount: count}"])
+    _run([f"data={button_store}", f"out_dir={out}", *TINY, "steps=2",
+          "tasks={ButtonSequence: press, ButtonCount: count}"])
     assert (out / "config.yaml").is_file()
 
 
