@@ -232,9 +232,16 @@ def collect_demos(
             "the env's policy calls; to collect with another H set chunk_size and task_kwargs.chunk_size in the "
             "env config")
     (chunk_size,) = sizes
+    # known before any episode is simulated: each refused naming the option
+    require(isinstance(keep_failures, bool), "keep_failures", keep_failures, "true or false")
+    require(isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0, "seed", seed,
+            "an int >= 0 (the first reset seed of a task new to the store)")
+    require(max_attempts is None or is_positive_int(max_attempts), "max_attempts", max_attempts,
+            "an int >= 1 (expert episodes per env config in this call) or null (10 x episodes)")
+    out = Path(out)
+    require(not out.exists() or out.is_dir(), "out_dir", str(out), "a directory (the demo store), not a file")
     pad_to = dict(pad_to or {})
     max_attempts = 10 * episodes if max_attempts is None else max_attempts
-    out = Path(out)
     store: DemoStore | None = DemoStore.open(out, chunk_size, writable=True) if (out / METADATA).exists() else None
     labels = label_fields(env_cfgs, store)
     results = []

@@ -47,6 +47,27 @@ def test_the_recipe_refuses_episodes_0(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(("overrides", "match"), [
+    (["keep_failures=no"], r"keep_failures='no' is invalid: expected true or false"),  # a truthy str stored failures
+    (["seed=-1"], r"seed=-1 is invalid: expected an int >= 0 \(the first reset seed"),
+    (["max_attempts=0"], r"max_attempts=0 is invalid: expected an int >= 1 \(expert episodes per env config"),
+], ids=["keep_failures-str", "seed-negative", "max_attempts-0"])
+def test_the_recipe_refuses_bad_options_before_it_simulates(tmp_path, overrides, match):
+    out = tmp_path / "store"
+    with pytest.raises(ValueError, match=match):
+        run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out_dir={out}", "obs_mode=state",
+                                     *overrides])
+    assert not out.exists()
+
+
+def test_a_store_path_that_is_a_file_is_refused_before_an_episode_runs(tmp_path):
+    out = tmp_path / "store"
+    out.write_text("not a store")
+    with pytest.raises(ValueError, match=rf"out_dir='{out}' is invalid: expected a directory \(the demo store\)"):
+        collect_demos(out, [load_env_config("ButtonSequence", {"obs_mode": "state"})], 1)
+    assert out.read_text() == "not a store"
+
+
 def _write_info(root, text: str) -> None:
     (root / "meta").mkdir(parents=True)
     (root / "meta" / "info.json").write_text(text)
