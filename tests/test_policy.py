@@ -252,3 +252,22 @@ def test_compiled_calls_give_the_eager_chunks_and_states():
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
     _assert_state_equal(compiled_state, eager_state)
     assert not torch.allclose(eager_chunks[2], eager_chunks[0])  # the later calls read a moved state
+
+
+def test_a_non_finite_or_float64_observation_is_refused_naming_the_key():
+    """A NaN proprio returned a chunk of NaN actions through act(), the path a robot script uses; a float64
+    one failed deep in a matmul ("mat1 and mat2 must have the same dtype")."""
+    from tensordict import TensorDict
+
+    policy = RecastPolicy.from_preset("tiny", "none", action_dim=4, proprio_dim=12)
+    nan = torch.zeros(12)
+    nan[3] = float("nan")
+    with pytest.raises(ValueError, match=r"proprio: expected finite values, got 1 non-finite entries in batch rows "
+                                         r"\[0\]"):
+        policy.act({"proprio": nan, "instruction": "press orange once"})
+    td = TensorDict({"proprio": torch.zeros(1, 12, dtype=torch.float64), "instruction": ["press orange once"],
+                     "is_init": torch.ones(1, 1, dtype=torch.bool)}, batch_size=[1])
+    with pytest.raises(ValueError, match=r"proprio: expected torch.float32 \(the encoder's dtype\), got float64"):
+        policy(td)
+    chunk = policy.act({"proprio": torch.zeros(12), "instruction": "press orange once"})
+    assert torch.isfinite(chunk).all()

@@ -93,9 +93,14 @@ class VisionLanguageEncoder(nn.Module, ABC):
             )
         batch = instruction_tokens.shape[0]
         _check_images(images, self.cameras, (self.image_channels, *self.image_size), batch)
-        _check_vector("proprio", proprio, self.proprio_dim, batch)
-        _check_vector("task_state", task_state, self.task_state_dim, batch)
+        dtype = self.vector_dtype()
+        _check_vector("proprio", proprio, self.proprio_dim, batch, dtype)
+        _check_vector("task_state", task_state, self.task_state_dim, batch, dtype)
         return batch
+
+    def vector_dtype(self) -> torch.dtype | None:
+        """The dtype proprio and task state must arrive in (``None``: any float; the encoder converts them)."""
+        return None
 
 
 class VectorToken(nn.Module):
@@ -146,7 +151,7 @@ def _check_images(
             )
 
 
-def _check_vector(field: str, x: Tensor | None, dim: int, batch: int) -> None:
+def _check_vector(field: str, x: Tensor | None, dim: int, batch: int, dtype: torch.dtype | None = None) -> None:
     if dim == 0:
         if x is not None:
             raise ValueError(
@@ -158,3 +163,11 @@ def _check_vector(field: str, x: Tensor | None, dim: int, batch: int) -> None:
         raise ValueError(f"{field}: expected float [B, {dim}] ({field}_dim={dim} in the config), got None")
     if not isinstance(x, Tensor) or not x.is_floating_point() or tuple(x.shape) != (batch, dim):
         raise ValueError(f"{field}: expected float [{batch}, {dim}], got {_describe(x)}")
+    if dtype is not None and x.dtype != dtype:
+        raise ValueError(f"{field}: expected {dtype} (the encoder's dtype), got {_describe(x)}; convert it first, "
+                         f"e.g. {field}.to({dtype})")
+    finite = torch.isfinite(x)
+    if not bool(finite.all()):
+        rows = (~finite).any(-1).nonzero().flatten().tolist()
+        raise ValueError(f"{field}: expected finite values, got {int((~finite).sum())} non-finite entries in batch "
+                         f"rows {rows[:8]}: a NaN or inf observation would give a chunk of NaN actions")

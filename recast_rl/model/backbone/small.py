@@ -212,6 +212,9 @@ class SmallVisionLanguageEncoder(VisionLanguageEncoder):
                 nn.init.trunc_normal_(p, std=0.02)
         nn.init.trunc_normal_(self.word_embed.weight, std=0.02)
 
+    def vector_dtype(self) -> torch.dtype:
+        return self.word_embed.weight.dtype  # the state MLPs' too: the whole encoder is one dtype
+
     def tokenize(self, instructions: list[str]) -> tuple[Tensor, Tensor]:
         return self.tokenizer(instructions)
 
