@@ -35,6 +35,7 @@ from recast_rl.envs.tasks.programs import (
     MIN_PROGRAM_LENGTH,
     ProgramDistribution,
     instruction_text,
+    program_from_instruction,
     resolve_program,
     validate_colors,
 )
@@ -141,14 +142,14 @@ def memoryless_ceiling_for_instruction(cfg: EnvConfig, instruction: str) -> floa
         return None
     colors = validate_colors(cfg.task_kwargs.get("colors", DEFAULT_COLORS))
     programs = _all_programs(colors, single_color=issubclass(task, ButtonCountEnv))
-    by_text = {instruction_text(p): p for p in programs}
-    if instruction not in by_text:
-        examples = sorted(by_text)[:3]
+    program = program_from_instruction(instruction)
+    if program not in programs:
+        examples = sorted(instruction_text(p) for p in programs)[:3]
         raise ValueError(
             f"instruction={instruction!r} is no program of {cfg.task_id} over colours {list(colors)}; "
             f"expected an instruction such as {examples}"
         )
-    return sequence_ceiling(by_text[instruction], episode_limit_calls(cfg))
+    return sequence_ceiling(program, episode_limit_calls(cfg))
 
 
 def _all_programs(colors: Sequence[str], single_color: bool) -> list[Program]:

@@ -7,7 +7,8 @@ Programs are written with colour names; the envs turn them into button indices w
 
 from __future__ import annotations
 
-import re
+import functools
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -105,8 +106,11 @@ def instruction_text(program: Sequence[str]) -> str:
     return "press " + ", then ".join(parts)
 
 
-_COUNTS = {word: count for count, word in _COUNT_WORDS.items()}
-_CLAUSE = re.compile(r"^(\w+) (once|twice|three times|four times)$")
+@functools.cache
+def _programs_by_text() -> dict[str, tuple[str, ...]]:
+    """:func:`instruction_text` inverted over every program of 1-4 presses over :data:`PALETTE`."""
+    lengths = range(MIN_PROGRAM_LENGTH, MAX_PROGRAM_LENGTH + 1)
+    return {instruction_text(p): p for n in lengths for p in itertools.product(PALETTE, repeat=n)}
 
 
 def program_from_instruction(text: str) -> tuple[str, ...] | None:
@@ -118,15 +122,7 @@ def program_from_instruction(text: str) -> tuple[str, ...] | None:
     >>> program_from_instruction("push the cube to the goal") is None
     True
     """
-    if not text.startswith("press "):
-        return None
-    program: list[str] = []
-    for clause in text.removeprefix("press ").split(", then "):
-        match = _CLAUSE.match(clause)
-        if match is None or match.group(1) not in PALETTE:
-            return None
-        program += [match.group(1)] * _COUNTS[match.group(2)]
-    return tuple(program) if MIN_PROGRAM_LENGTH <= len(program) <= MAX_PROGRAM_LENGTH else None
+    return _programs_by_text().get(text)
 
 
 #: classes of "the next press": each colour of :data:`PALETTE`, in its order, then "the program is done"
