@@ -50,6 +50,8 @@ TERMINATED: NestedKey = "terminated"
 TRUNCATED: NestedKey = "truncated"
 SUCCESS: NestedKey = "success"
 EVAL_INFO: NestedKey = "eval"  # a task's evaluate() info: bool flags [*B, 1] and int counts such as progress
+PROGRESS: NestedKey = (EVAL_INFO, "progress")  # int64 [*B, 1]: a button task's correct presses so far (privileged:
+                                               #   evaluation, and the next-press loss's label in a demo store)
 IS_INIT: NestedKey = "is_init"
 STEP_COUNT: NestedKey = "step_count"
 STEP_MASK: NestedKey = "_step"  # TorchRL's partial-step mask (MultiAction stops a chunk with it)

@@ -226,7 +226,7 @@ class SequentialFlowMatchingLoss(LossModule):
         self.next_press_weight = _check_next_press(policy, next_press_weight, next_press_table)
         self.next_press_table = next_press_table
         if self.next_press_weight > 0:
-            self.in_keys += [PROGRESS, keys.INSTRUCTION_ID]
+            self.in_keys += [keys.PROGRESS, keys.INSTRUCTION_ID]
             self.out_keys.append("loss_next_press")
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:  # no value estimator
@@ -246,10 +246,6 @@ class SequentialFlowMatchingLoss(LossModule):
             out.set("loss_flow", out.get("loss_flow") + self.next_press_weight * next_press)
             out.set("loss_next_press", next_press.detach())
         return out
-
-
-#: the windows' progress entry (correct presses so far, [B, T, 1] int64) that labels the next press
-PROGRESS = keys.eval_info_key("progress")
 
 
 def _check_next_press(policy: RecastPolicy, weight: float, table: Tensor | None) -> float:
@@ -275,10 +271,10 @@ def next_press_loss(policy: RecastPolicy, steps: list[FrameStep], windows: Tenso
     """Cross-entropy of the next-press head on each trained position's slots [R, B, D], over the valid frames
     that have a label: a scalar (0 when no frame has one)."""
     device = steps[0].velocity.device
-    if PROGRESS not in windows.keys(True):
-        raise KeyError(f"windows have no {PROGRESS!r}: the next-press loss labels frames by their progress; "
+    if keys.PROGRESS not in windows.keys(True):
+        raise KeyError(f"windows have no {keys.PROGRESS!r}: the next-press loss labels frames by their progress; "
                        "collect the store again (recipes/collect_demos.py stores it for the button tasks)")
-    progress = windows.get(PROGRESS)[..., 0].to(device).clamp(0, table.shape[1] - 1)  # [B, T]
+    progress = windows.get(keys.PROGRESS)[..., 0].to(device).clamp(0, table.shape[1] - 1)  # [B, T]
     instruction = windows.get(keys.INSTRUCTION_ID).to(device)  # [B, T]
     labels = table.to(device)[instruction, progress]  # [B, T]
     labels = torch.where(windows.get(keys.WINDOW_MASK).to(device), labels, torch.full_like(labels, -100))

@@ -350,7 +350,7 @@ def _next_press_windows(batch=2, window=3):
     windows = _windows(batch, window)
     windows.set(keys.INSTRUCTION_ID, torch.tensor([[0] * window, [1] * window])[:batch])
     progress = torch.tensor([[0, 1, 2], [0, 0, 1]])[:batch, :window, None]  # [B, T, 1]
-    windows.set(objectives.PROGRESS, progress)
+    windows.set(keys.PROGRESS, progress)
     return windows
 
 
@@ -394,6 +394,6 @@ def test_next_press_loss_is_refused_without_its_head_its_table_or_its_labels():
     with pytest.raises(ValueError, match=r"next_press_table=\[7\] is invalid"):
         _loss(headed, next_press_weight=1.0, next_press_table=torch.tensor([[0, 7]]))
     windows = _next_press_windows()
-    del windows[objectives.PROGRESS]
+    del windows[keys.PROGRESS]
     with pytest.raises(KeyError, match="collect the store again"):
         _loss(headed, next_press_weight=1.0, next_press_table=NEXT_PRESS_TABLE)(windows)

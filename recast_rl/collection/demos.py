@@ -52,10 +52,6 @@ logger = logging.getLogger(__name__)
 
 #: the observation fields a frame stores (those the env gives), plus the per-step action
 STORED_FIELDS: tuple[NestedKey, ...] = (keys.IMAGES, keys.PROPRIO, keys.TASK_STATE, keys.ACTION)
-#: training label a frame also stores when every env of the collection gives it (one store holds one schema),
-#: never a policy input: the button tasks' correct presses so far (the next-press loss's label, with the
-#: program the instruction names; SequentialFlowMatchingLoss(next_press_weight=))
-PROGRESS_LABEL: NestedKey = keys.eval_info_key("progress")
 
 
 @dataclass(frozen=True)
@@ -158,13 +154,14 @@ def records_progress(cfg: EnvConfig) -> bool:
 
 
 def label_fields(env_cfgs: Sequence[EnvConfig], store: DemoStore | None) -> list[NestedKey]:
-    """The training labels a collection stores: the progress when every env publishes it and the store, if it
-    exists, holds it already (a store collected before it was recorded keeps its schema)."""
+    """The training labels a collection stores beside :data:`STORED_FIELDS`, never a policy input: the progress
+    (``keys.PROGRESS``, the next-press loss's label) when every env gives it (one store holds one schema) and
+    the store, if it exists, holds it already (a store collected before it was recorded keeps its schema)."""
     if not all(records_progress(cfg) for cfg in env_cfgs):
         return []
-    if store is not None and PROGRESS_LABEL not in [spec.key for spec in store.schema]:
+    if store is not None and keys.PROGRESS not in [spec.key for spec in store.schema]:
         return []
-    return [PROGRESS_LABEL]
+    return [keys.PROGRESS]
 
 
 #: EnvConfig fields that do not change what a collection stores, left out of the task table's record: a

@@ -218,7 +218,7 @@ def _episode_record(policy: RecastPolicy, calls: list[TensorDictBase], cfg: EnvC
 
 
 def _append_trace(trace: CallTrace, calls: list[TensorDictBase], task: str) -> None:
-    progress_key = (keys.EVAL_INFO, "progress")
+    progress_key = keys.PROGRESS
     for index, c in enumerate(calls):
         if keys.FAST_STATE not in c:
             raise ValueError("a call trace needs a policy with a fast state (Matched Base has none)")

@@ -38,7 +38,7 @@ from recast_rl.train.setup import (
     resolve_tasks,
     task_episodes,
 )
-from recast_rl.train.spec import RecipeSpec
+from recast_rl.train.spec import RecipeSpec, trains_next_press
 from recast_rl.train.validator import Validator
 
 if TYPE_CHECKING:
@@ -151,7 +151,7 @@ def make_policy(cfg: DictConfig, demos: Demos, device: torch.device) -> tuple[Re
     """The policy sized from the store, its normaliser fitted on the train split, on ``device``; and the
     normaliser's summary (frames per field)."""
     overrides = OmegaConf.to_container(cfg.policy_overrides, resolve=True)
-    if cfg.recipe.get("next_press_weight", 0.0) > 0:  # the loss's head, one class per button colour and "done"
+    if trains_next_press(cfg):  # the loss's head, one class per button colour and "done"
         overrides.setdefault("next_press_classes", len(NEXT_PRESS_CLASSES))
     policy = policy_for_store(demos.store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size,
                               memory_flavour=cfg.memory_flavour,

@@ -8,9 +8,10 @@ from typing import TYPE_CHECKING
 import torch
 from omegaconf import DictConfig
 
+from recast_rl import keys
 from recast_rl.core.validation import require
 from recast_rl.envs.tasks.programs import next_press_table
-from recast_rl.objectives import PROGRESS, SequentialFlowMatchingLoss
+from recast_rl.objectives import SequentialFlowMatchingLoss
 from recast_rl.train.setup import window_data
 
 if TYPE_CHECKING:
@@ -18,6 +19,13 @@ if TYPE_CHECKING:
 
     from recast_rl.data import DemoStore
     from recast_rl.policy import RecastPolicy
+
+
+def trains_next_press(cfg: DictConfig) -> bool:
+    """Whether the run's loss has the next-press term (``recipe.next_press_weight`` a number > 0): the policy
+    then needs its head, the windows the progress and the loss the labels."""
+    weight = cfg.recipe.next_press_weight
+    return isinstance(weight, int | float) and not isinstance(weight, bool) and weight > 0
 
 
 @dataclass(frozen=True)
@@ -43,9 +51,9 @@ class RecipeSpec:
         """``cfg.recipe`` and ``cfg.batch_size``; ``chunk_size`` (the policy's H) is the default stride; ``store``
         labels the next press when ``recipe.next_press_weight`` > 0."""
         recipe = cfg.recipe
-        weight = recipe.get("next_press_weight", 0.0)
+        weight = recipe.next_press_weight  # its form is checked by the loss, which names it
         table = None
-        if weight > 0:
+        if trains_next_press(cfg):
             require(store is not None, "recipe.next_press_weight", weight, "0 without a demo store to label")
             table = torch.from_numpy(next_press_table(store.instructions))
         return cls(window=recipe.window, batch_size=cfg.batch_size,
@@ -60,7 +68,7 @@ class RecipeSpec:
         return window_data(store, policy, window=self.window if window is None else window,
                            batch_size=self.batch_size, stride=self.stride, anchor=self.anchor,
                            strict_length=self.strict_length, episodes=episodes, generator=generator,
-                           balance_by=balance_by, labels=[PROGRESS] if self.next_press_weight > 0 else [])
+                           balance_by=balance_by, labels=[keys.PROGRESS] if self.next_press_weight > 0 else [])
 
     def loss(self, policy: torch.nn.Module, generator: torch.Generator, *, training: bool,
              compile_step: bool = False) -> SequentialFlowMatchingLoss:
