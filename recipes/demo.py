@@ -242,7 +242,8 @@ def evaluated_tasks(cfg: DictConfig, training_set: str) -> dict[str, str]:
 def held_out_tasks(cfg: DictConfig, training_set: str) -> list[str]:
     """The evaluated env configs the set does not train on: evaluate.py runs them with ``held_out=true``,
     which refuses one whose programs are in the set's store."""
-    return [t for t in evaluated_tasks(cfg, training_set) if t not in set_tasks(cfg, training_set)]
+    trained = set_tasks(cfg, training_set)
+    return [t for t in evaluated_tasks(cfg, training_set) if t not in trained]
 
 
 def result_task(task: str, held_out: bool) -> str:
@@ -289,7 +290,7 @@ def overrides_for_envs(cfg: DictConfig, tasks: list[str], privileged: bool = Fal
     (evaluate.py's held-out tasks)."""
     task_overrides = OmegaConf.to_container(cfg.task_overrides)
     fields = [f"++{group}.{t}.{name}={yaml_flow(value)}" for t in tasks for name, value in
-              dotted({**env_overrides(cfg, privileged), **task_overrides.get(t, {})}).items()]
+              {**dotted(env_overrides(cfg, privileged)), **dotted(task_overrides.get(t, {}))}.items()]
     selection = "envs" if group == "envs" else f"envs@{group}"
     return [f"{selection}=[{','.join(tasks)}]", *fields]
 

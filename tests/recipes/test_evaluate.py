@@ -280,6 +280,25 @@ def test_demo_passes_its_env_fields_the_hydra_way():
         "ButtonSequence-T1": ("state", True, {}), "ButtonSequence-T2": ("state", True, {"task_state": 32})}
 
 
+def test_demo_merges_a_mapping_field_of_every_task_with_one_tasks_own():
+    """``env_overrides.task_kwargs`` and ``task_overrides[T1].task_kwargs`` both reach T1, key by key (as
+    ``load_env_configs`` merges them for the merged table), and T1 keeps its own ``sequence``."""
+    from omegaconf import OmegaConf
+
+    from recast_rl.envs.config import load_env_configs
+    from recast_rl.envs.config_groups import composed_env_configs
+    from tests.support.recipes import compose_recipe
+
+    demo = load_recipe("demo")
+    env_fields = {"task_kwargs": {"program_in_state": False}}
+    task_fields = {"ButtonSequence-T1": {"task_kwargs": {"robot_init_qpos_noise": 0.0}}}
+    cfg = OmegaConf.create({"env_overrides": env_fields, "task_overrides": task_fields})
+    composed = composed_env_configs(compose_recipe("evaluate", demo.overrides_for_envs(cfg, ["ButtonSequence-T1"])))
+    expected = {"sequence": "T1", "program_in_state": False, "robot_init_qpos_noise": 0.0}
+    assert composed["ButtonSequence-T1"].task_kwargs == expected
+    assert load_env_configs(["ButtonSequence-T1"], env_fields, task_fields)["ButtonSequence-T1"].task_kwargs == expected
+
+
 HELD_OUT_SET = {"tasks": {"ButtonSequence": "sequence"}, "demos_per_task": 7, "privileged_arms": True,
                 "evaluate": {"ButtonSequence-T1": "sequence", "ButtonSequence": "sequence"},
                 "budgets": {"memory": {"steps": 2, "windows": 1}, "paper": {"steps": 2, "windows": 1}}}
