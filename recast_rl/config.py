@@ -8,11 +8,10 @@ Four presets: ``paper`` (the paper's DiT-B action expert), ``small`` (a wider CP
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from recast_rl.core.validation import is_positive_int, require
+from recast_rl.core.validation import is_positive_float, is_positive_int, require
 
 MEMORY_KINDS: tuple[str, ...] = ("shared", "layer_local", "none")
 DIVERGENCE_POLICIES: tuple[str, ...] = ("raise", "reset")
@@ -87,8 +86,7 @@ class MemoryConfig:
         require(self.step_size in STEP_SIZE_FORMS, "memory.step_size", self.step_size, f"one of {STEP_SIZE_FORMS}")
         for name in ("base_lr", "max_lr"):
             value = getattr(self, name)
-            require(isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-                    and value > 0, f"memory.{name}", value, "a finite positive float")
+            require(is_positive_float(value), f"memory.{name}", value, "a finite positive float")
 
 
 @dataclass

@@ -37,7 +37,6 @@ single-frame flow-matching losses).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -47,7 +46,7 @@ from torch import Tensor
 from torchrl.objectives import LossModule
 
 from recast_rl import keys
-from recast_rl.core.validation import is_positive_int, require
+from recast_rl.core.validation import is_count, is_finite_number, is_positive_int, require
 from recast_rl.model import flow
 from recast_rl.model.action_expert import ContextCache, euler_chunk
 from recast_rl.model.compiled import (
@@ -211,8 +210,7 @@ class SequentialFlowMatchingLoss(LossModule):
         self.write_repeats = write_repeats
         require(is_positive_int(replicas), "replicas", replicas, "a positive integer")
         require(write_source in WRITE_SOURCES, "write_source", write_source, f"one of {WRITE_SOURCES}")
-        require(isinstance(burn_in, int) and not isinstance(burn_in, bool) and burn_in >= 0, "burn_in", burn_in,
-                "an integer >= 0")
+        require(is_count(burn_in), "burn_in", burn_in, "an integer >= 0")
         self.policy = policy
         self.replicas = replicas
         self.write_source = write_source
@@ -249,8 +247,7 @@ class SequentialFlowMatchingLoss(LossModule):
 
 
 def _check_next_press(policy: RecastPolicy, weight: float, table: Tensor | None) -> float:
-    require(isinstance(weight, int | float) and not isinstance(weight, bool) and math.isfinite(weight)
-            and weight >= 0, "next_press_weight", weight, "a finite float >= 0")
+    require(is_finite_number(weight) and weight >= 0, "next_press_weight", weight, "a finite float >= 0")
     if weight == 0:
         return 0.0
     if policy.next_press_head is None:

@@ -38,7 +38,7 @@ from tensordict.utils import NestedKey
 from torchrl.envs import TransformedEnv
 
 from recast_rl import keys
-from recast_rl.core.validation import is_positive_int, require
+from recast_rl.core.validation import is_count, is_positive_int, require
 from recast_rl.data.demo_store import METADATA, DemoStore
 from recast_rl.data.schema import schema_from_episode
 from recast_rl.envs.config import SO101_BACKENDS, EnvConfig
@@ -231,7 +231,7 @@ def collect_demos(
     (chunk_size,) = sizes
     # known before any episode is simulated: each refused naming the option
     require(isinstance(keep_failures, bool), "keep_failures", keep_failures, "true or false")
-    require(isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0, "seed", seed,
+    require(is_count(seed), "seed", seed,
             "an int >= 0 (the first reset seed of a task new to the store)")
     require(max_attempts is None or is_positive_int(max_attempts), "max_attempts", max_attempts,
             "an int >= 1 (expert episodes per env config in this call) or null (10 x episodes)")

@@ -32,6 +32,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import Tensor, nn
 
 from recast_rl.config import MemoryConfig
+from recast_rl.core.validation import is_positive_float
 from recast_rl.keys import FAST_STATE_FIELDS
 from recast_rl.model.fast_mlp import fast_mlp, write_loss, write_loss_grad
 
@@ -134,8 +135,7 @@ class _FastWeightMemory(nn.Module):
 
     @step_scale.setter
     def step_scale(self, value: float) -> None:
-        if not (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-                and value > 0):
+        if not is_positive_float(value):
             raise ValueError(f"memory step_scale={value!r} is invalid: expected a finite positive float")
         self._step_scale = float(value)
 

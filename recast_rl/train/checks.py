@@ -4,12 +4,11 @@ eval envs it names (docs/training.md)."""
 from __future__ import annotations
 
 import importlib.util
-import math
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from recast_rl.cli.sweep import check_sweep_output
-from recast_rl.core.validation import is_positive_int, require
+from recast_rl.core.validation import is_count, is_positive_float, is_positive_int, require
 from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.config_groups import selected_env_config
 
@@ -95,14 +94,6 @@ def check_config(cfg: DictConfig) -> None:
         require(is_count(cfg.eval.seed), "eval.seed", cfg.eval.seed, "an int >= 0 (the first evaluation scene seed)")
         eval_env_configs(cfg)  # the closed-loop eval envs, checked before anything is written
     check_sweep_output(cfg, "out_dir")  # -m: one out_dir per job
-
-
-def is_count(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
-
-
-def is_positive_float(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value > 0
 
 
 def check_optimiser_numbers(cfg: DictConfig) -> None:
