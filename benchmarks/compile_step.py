@@ -65,7 +65,7 @@ def store_steps(store: DemoStore, recipe: str, preset: str, batch: int,
     for compiled in (False, True):
         torch.manual_seed(0)
         policy = policy_for_store(store, preset, memory, memory_flavour=flavour,
-                                  encoder_overrides={"state_token": state_token})
+                                  encoder={"state_token": state_token})
         episodes = torch.arange(store.num_episodes)
         install_normalization(policy, store, episodes)
         loss = SequentialFlowMatchingLoss(policy, replicas=replicas, compile_step=compiled,

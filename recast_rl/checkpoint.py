@@ -9,8 +9,12 @@ A checkpoint is a directory::
         ema.safetensors        the EMA policy's state dict (when saved)
         training.safetensors   optimizer state tensors (``optimizer.<param>.<name>``) and RNG states
                                (``rng.<name>``), when saved
+        backbone/              a Hugging Face encoder's model config and processor files (tokenizer, image
+                               processor): its architecture, rebuilt offline. A fine-tuned backbone's weights
+                               are in the safetensors files; a frozen one (or a LoRA run's base) is referenced
+                               by path and the sha256 of its weights (``encoder.backbone``), checked on load
 
-Integrity: the record holds ``files`` (the sha256 of every safetensors file) and
+Integrity: the record holds ``files`` (the sha256 of every safetensors and ``backbone/`` file) and
 ``record_sha256``, a sha256 over the whole record without that entry (configs, ``files``, ``extra``), so an
 edited ``num_flow_steps`` or a same-size corrupted ``ema.safetensors`` is refused on load, naming the file or
 the record. Every floating tensor must be finite; a NaN or inf is refused with the tensor's name. A record
@@ -22,8 +26,12 @@ the directory are fsync'ed, then the directory is moved into place with ``os.rep
 mid-write leaves the previous checkpoint at ``path`` untouched (and a ``.tmp-*`` sibling that the
 next save removes). Replacing an existing checkpoint moves the old one aside first (two renames).
 
+Sharing a trained policy uses the field's layout instead: :func:`save_pretrained` writes ``config.json`` +
+``model.safetensors`` (+ ``backbone/``), :func:`load_pretrained` reads it from a directory or a hub repository,
+with the same checks (``RecastPolicy.save_pretrained`` / ``from_pretrained`` call these).
+
 Public API: :func:`save_checkpoint`, :func:`load_policy`, :func:`load_training_state`,
-:func:`read_checkpoint_metadata`, :class:`CheckpointError`.
+:func:`read_checkpoint_metadata`, :func:`save_pretrained`, :func:`load_pretrained`, :class:`CheckpointError`.
 """
 
 from __future__ import annotations
@@ -45,7 +53,7 @@ from torch import nn
 
 from recast_rl.config import PolicyConfig
 from recast_rl.core.atomic import fsync_path, json_differences, read_json_record, replace_directory
-from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder
+from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder, encoder_record
 from recast_rl.policy import RecastPolicy
 
 logger = logging.getLogger(__name__)
@@ -56,6 +64,7 @@ METADATA = "checkpoint.json"
 POLICY_WEIGHTS = "policy.safetensors"
 EMA_WEIGHTS = "ema.safetensors"
 TRAINING_STATE = "training.safetensors"
+BACKBONE_FILES = "backbone"
 _OPTIM_PREFIX = "optimizer."
 _RNG_PREFIX = "rng."
 #: record entries of the checksums: sha256 per safetensors file, and over the record without ``record_sha256``
@@ -122,12 +131,14 @@ def save_checkpoint(
     for name, value in (rng_state or {}).items():
         training[_RNG_PREFIX + name] = value.detach().cpu().contiguous()
 
+    referenced = set(_referenced_entries(policy))
     tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
-        files = {POLICY_WEIGHTS: _save_tensors(tmp / POLICY_WEIGHTS, policy.state_dict())}
+        files = {POLICY_WEIGHTS: _save_tensors(tmp / POLICY_WEIGHTS, _held(policy.state_dict(), referenced))}
         if ema_policy is not None:
-            files[EMA_WEIGHTS] = _save_tensors(tmp / EMA_WEIGHTS, ema_module.state_dict())
+            files[EMA_WEIGHTS] = _save_tensors(tmp / EMA_WEIGHTS, _held(ema_module.state_dict(), referenced))
+        files.update(_save_backbone_files(policy, tmp))
         if training:
             files[TRAINING_STATE] = _save_tensors(tmp / TRAINING_STATE, training)
         meta[FILES_ENTRY] = files
@@ -146,10 +157,37 @@ def save_checkpoint(
 
 
 def _encoder_record(policy: RecastPolicy) -> dict[str, Any]:
-    encoder = policy.encoder
-    if isinstance(encoder, SmallVisionLanguageEncoder):
-        return {"type": "small", "config": encoder.config.to_dict()}
-    return {"type": type(encoder).__name__, "config": None}
+    record = encoder_record(policy.encoder)
+    if record["type"] == "hf":
+        from recast_rl.model.backbone.hf_config import backbone_reference
+
+        record["backbone"] = backbone_reference(policy.encoder)
+    return record
+
+
+def _referenced_entries(policy: RecastPolicy) -> list[str]:
+    """The policy's state-dict entries the checkpoint references instead of holding (a frozen backbone's)."""
+    if isinstance(policy.encoder, SmallVisionLanguageEncoder):
+        return []
+    from recast_rl.model.backbone.hf_config import backbone_entries
+
+    return [f"encoder.{name}" for name in backbone_entries(policy.encoder)]
+
+
+def _held(state: Mapping[str, torch.Tensor], referenced: set[str]) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in state.items() if k not in referenced}
+
+
+def _save_backbone_files(policy: RecastPolicy, directory: Path) -> dict[str, str]:
+    """A Hugging Face encoder's config and processor files under ``backbone/``: {relative name: sha256}."""
+    if isinstance(policy.encoder, SmallVisionLanguageEncoder):
+        return {}
+    from recast_rl.model.backbone.hf_config import save_backbone_files
+
+    written = save_backbone_files(policy.encoder, directory / BACKBONE_FILES)
+    for file in written:
+        fsync_path(file)
+    return {str(f.relative_to(directory)): hashlib.sha256(f.read_bytes()).hexdigest() for f in written}
 
 
 def _save_tensors(file: Path, tensors: Mapping[str, torch.Tensor]) -> str:
@@ -279,25 +317,51 @@ def _read_tensors(file: Path, meta: Mapping[str, Any]) -> dict[str, torch.Tensor
 
 
 def build_policy(meta: Mapping[str, Any], source: Path | str = "<checkpoint>") -> RecastPolicy:
-    """An untrained policy of the checkpoint's architecture (from its JSON record)."""
+    """An untrained policy of the checkpoint's architecture (from its JSON record; a Hugging Face encoder from
+    the checkpoint's ``backbone/`` files, its referenced weights checked against their sha256)."""
     encoder = meta["encoder"]
-    if encoder.get("type") != "small":
-        raise CheckpointError(
-            f"{source}: the policy's encoder is {encoder.get('type')!r}; load_policy rebuilds only the "
-            "small encoder from JSON: build the policy yourself and load the weights with load_training_state"
-        )
+    kind = encoder.get("type")
+    if kind not in ("small", "hf"):
+        raise CheckpointError(f"{source}: the policy's encoder is {kind!r}; a checkpoint rebuilds 'small' or 'hf'")
     try:
         config = PolicyConfig.from_dict(meta["policy_config"])
-        encoder_config = SmallEncoderConfig(**encoder["config"])
+        if kind == "small":
+            return RecastPolicy(config, SmallVisionLanguageEncoder(SmallEncoderConfig(**encoder["config"])))
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{source}: the recorded policy/encoder config is invalid: {e}") from e
-    return RecastPolicy(config, SmallVisionLanguageEncoder(encoder_config))
+    from recast_rl.model.backbone.hf_config import hf_config_from_mapping, rebuild_hf_encoder
+
+    _check_backbone_files(meta, Path(source))
+    try:
+        hf = rebuild_hf_encoder(hf_config_from_mapping(encoder["config"]), Path(source) / BACKBONE_FILES,
+                                encoder.get("backbone"), str(source))
+    except (FileNotFoundError, ValueError, OSError) as e:
+        raise CheckpointError(str(e)) from e
+    return RecastPolicy(config, hf)
+
+
+def _check_backbone_files(meta: Mapping[str, Any], path: Path) -> None:
+    """Every ``backbone/`` file the record lists is present and unmodified."""
+    listed = {name: digest for name, digest in (meta.get(FILES_ENTRY) or {}).items()
+              if name.startswith(f"{BACKBONE_FILES}/")}
+    if not listed:
+        raise CheckpointError(f"{path}: the record lists no {BACKBONE_FILES}/ files; a Hugging Face encoder's "
+                              "checkpoint holds its model config and processor there")
+    for name, digest in listed.items():
+        file = path / name
+        if not file.is_file():
+            raise CheckpointError(f"{file} is missing from the checkpoint (the encoder's {BACKBONE_FILES}/ files)")
+        found = hashlib.sha256(file.read_bytes()).hexdigest()
+        if found != digest:
+            raise CheckpointError(f"{file} is damaged (modified or corrupted): its sha256 is {found[:16]}..., the "
+                                  f"record expects {digest[:16]}...")
 
 
 def _load_weights(module: nn.Module, file: Path, meta: Mapping[str, Any]) -> None:
     state = _read_tensors(file, meta)
     own = module.state_dict()
-    missing = sorted(set(own) - set(state))
+    referenced = set(_referenced_entries(module)) if isinstance(module, RecastPolicy) else set()
+    missing = sorted(set(own) - set(state) - referenced)
     unexpected = sorted(set(state) - set(own))
     wrong = [f"{k}: checkpoint {list(state[k].shape)}, model {list(own[k].shape)}"
              for k in sorted(set(own) & set(state)) if state[k].shape != own[k].shape]
@@ -311,7 +375,7 @@ def _load_weights(module: nn.Module, file: Path, meta: Mapping[str, Any]) -> Non
             parts.append(f"unexpected {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}")
         raise CheckpointError(f"{file} does not fit this model ({type(module).__name__}): " + ", ".join(parts))
     try:
-        module.load_state_dict(state, strict=True)
+        module.load_state_dict(state, strict=not referenced)
     except (RuntimeError, ValueError) as e:
         raise CheckpointError(f"{file} does not fit this model: {e}") from e
 
@@ -374,16 +438,90 @@ def _check_architecture(meta: Mapping[str, Any], policy: RecastPolicy, path: Pat
     checkpoint was written takes its default), must equal the policy's."""
     try:
         saved = PolicyConfig.from_dict(meta["policy_config"]).to_dict()
-        saved_encoder = (SmallEncoderConfig(**meta["encoder"]["config"]).to_dict()
-                         if meta["encoder"].get("type") == "small" else None)
+        kind = meta["encoder"].get("type")
+        saved_encoder = {"type": kind, "config": _recorded_encoder_config(kind, meta["encoder"]["config"])}
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: the recorded policy/encoder config is invalid: {e}") from e
     diffs = _diff("policy_config", saved, policy.config.to_dict())
-    if saved_encoder is not None and isinstance(policy.encoder, SmallVisionLanguageEncoder):
-        diffs += _diff("encoder", saved_encoder, policy.encoder.config.to_dict())
+    current = encoder_record(policy.encoder)
+    diffs += _diff("encoder", saved_encoder, {"type": current["type"], "config": current["config"]})
     if diffs:
         raise CheckpointError(f"{path} holds another architecture than the given policy: " + "; ".join(diffs[:8]))
 
 
+def _recorded_encoder_config(kind: str, values: Mapping[str, Any]) -> dict[str, Any]:
+    """A recorded encoder config read back through its dataclass (fields added since take their defaults)."""
+    if kind == "small":
+        return SmallEncoderConfig(**values).to_dict()
+    from recast_rl.model.backbone.hf_config import hf_config_from_mapping
+
+    return hf_config_from_mapping(values).to_dict()
+
+
 def _diff(prefix: str, saved: Any, current: Any) -> list[str]:
     return json_differences(prefix, saved, current, saved_label="checkpoint", current_label="policy")
+
+
+# --- sharing: config.json + model.safetensors -------------------------------------------------------------
+PRETRAINED_FORMAT = "recast-rl-pretrained"
+PRETRAINED_CONFIG = "config.json"
+PRETRAINED_WEIGHTS = "model.safetensors"
+
+
+def save_pretrained(policy: RecastPolicy, path: str | os.PathLike) -> Path:
+    """Write ``policy`` to share it, in the field's layout: ``config.json`` (policy and encoder config, checksums)
+    and ``model.safetensors`` (its weights, normaliser included), plus ``backbone/`` for a Hugging Face encoder;
+    atomically, as a checkpoint. A frozen backbone is referenced as in a checkpoint (path + sha256)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta: dict[str, Any] = {"format": PRETRAINED_FORMAT, "version": VERSION,
+                            "policy_config": policy.config.to_dict(), "encoder": _encoder_record(policy)}
+    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        referenced = set(_referenced_entries(policy))
+        files = {PRETRAINED_WEIGHTS: _save_tensors(tmp / PRETRAINED_WEIGHTS, _held(policy.state_dict(), referenced))}
+        files.update(_save_backbone_files(policy, tmp))
+        meta[FILES_ENTRY] = files
+        meta[RECORD_SHA256] = record_sha256(meta)
+        with open(tmp / PRETRAINED_CONFIG, "w") as f:
+            json.dump(meta, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        fsync_path(tmp)
+        replace_directory(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    logger.info("saved the policy to %s (%s + %s)", path, PRETRAINED_CONFIG, PRETRAINED_WEIGHTS)
+    return path
+
+
+def load_pretrained(path_or_repo_id: str | os.PathLike, *, device: str | torch.device = "cpu",
+                    revision: str | None = None) -> RecastPolicy:
+    """The policy :func:`save_pretrained` wrote, from a local directory or a Hugging Face hub repository id (only
+    a repo id that is not a local directory is downloaded, with ``huggingface_hub.snapshot_download``); checked
+    as a checkpoint is (record and file checksums, finite weights). Returns it in eval mode."""
+    path = Path(path_or_repo_id).expanduser()
+    if not path.is_dir():
+        from recast_rl.model.backbone.hf_config import is_hub_id
+
+        if not is_hub_id(str(path_or_repo_id)):
+            raise CheckpointError(f"{path_or_repo_id}: no such directory, and not a hub repository id (owner/name); "
+                                  f"expected a directory holding {PRETRAINED_CONFIG} and {PRETRAINED_WEIGHTS}")
+        from huggingface_hub import snapshot_download
+
+        path = Path(snapshot_download(str(path_or_repo_id), revision=revision))
+    file = path / PRETRAINED_CONFIG
+    if not file.is_file():
+        raise CheckpointError(f"{file} is missing: {path} is not a saved recast-rl policy (save_pretrained writes "
+                              f"{PRETRAINED_CONFIG} and {PRETRAINED_WEIGHTS})")
+    meta = read_json_record(file, record_format=PRETRAINED_FORMAT, version=VERSION, error=CheckpointError,
+                            what="the policy's config")
+    for name in ("policy_config", "encoder", FILES_ENTRY, RECORD_SHA256):
+        if name not in meta:
+            raise CheckpointError(f"{file}: entry {name!r} is missing")
+    _check_record(meta, file)
+    policy = build_policy(meta, path)
+    _load_weights(policy, path / PRETRAINED_WEIGHTS, meta)
+    return policy.to(device).eval()

@@ -22,6 +22,7 @@ and ``memory.update(state, write_features, tau)``.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -33,7 +34,8 @@ from torchrl.data import Composite, Unbounded
 from recast_rl import keys
 from recast_rl.config import PolicyConfig, preset
 from recast_rl.model.action_expert import ActionExpert, ContextCache, sample_chunk
-from recast_rl.model.backbone import SmallEncoderConfig, SmallVisionLanguageEncoder, VisionLanguageEncoder
+from recast_rl.model.backbone import VisionLanguageEncoder
+from recast_rl.model.backbone.factory import build_encoder
 from recast_rl.model.compiled import compiled_sample_chunk
 from recast_rl.model.memory import build_memory
 from recast_rl.model.normalizer import Normalizer
@@ -113,16 +115,34 @@ class RecastPolicy(TensorDictModuleBase):
     @classmethod
     def from_preset(cls, name: str, memory: str = "shared", *, action_dim: int,
                     cameras: tuple[str, ...] = (), image_size: tuple[int, int] = (64, 64),
-                    proprio_dim: int = 0, task_state_dim: int = 0, encoder_overrides: Mapping[str, Any] | None = None,
+                    proprio_dim: int = 0, task_state_dim: int = 0, encoder: Mapping[str, Any] | None = None,
                     **overrides: Any) -> RecastPolicy:
-        """Build offline with the small default encoder; observation sizes as given.
+        """Build with the encoder ``encoder`` chooses (``{"type": "small" | "hf", **fields}``; None: the small
+        default, offline); observation sizes as given.
 
-        ``encoder_overrides`` sets other ``SmallEncoderConfig`` fields (e.g. ``{"state_token": "joint"}``)."""
+        ``{"type": "small", "state_token": "joint"}`` sets ``SmallEncoderConfig`` fields; ``{"type": "hf",
+        "name_or_path": DIR, "train": "all"}`` builds the Hugging Face backbone (``HFEncoderConfig``)."""
         config = preset(name, memory_kind=memory, action_dim=action_dim, **overrides)
-        encoder = SmallVisionLanguageEncoder(SmallEncoderConfig(
-            token_dim=config.expert.context_dim, cameras=tuple(cameras), image_size=tuple(image_size),
-            proprio_dim=proprio_dim, task_state_dim=task_state_dim, **dict(encoder_overrides or {})))
-        return cls(config, encoder)
+        built = build_encoder(encoder, token_dim=config.expert.context_dim, cameras=tuple(cameras),
+                              image_size=tuple(image_size), proprio_dim=proprio_dim, task_state_dim=task_state_dim)
+        return cls(config, built)
+
+    # --- sharing ----------------------------------------------------------------------------------
+    def save_pretrained(self, path: str | Path) -> Path:
+        """Write ``config.json`` + ``model.safetensors`` (+ ``backbone/`` for a Hugging Face encoder) to share the
+        policy; :meth:`from_pretrained` reads it back (recast_rl.checkpoint.save_pretrained)."""
+        from recast_rl.checkpoint import save_pretrained
+
+        return save_pretrained(self, path)
+
+    @classmethod
+    def from_pretrained(cls, path_or_repo_id: str | Path, *, device: str | torch.device = "cpu",
+                        revision: str | None = None) -> RecastPolicy:
+        """A policy :meth:`save_pretrained` wrote, from a local directory or a hub repository id (downloaded only
+        when it is not a local directory); checksums verified. In eval mode."""
+        from recast_rl.checkpoint import load_pretrained
+
+        return load_pretrained(path_or_repo_id, device=device, revision=revision)
 
     @classmethod
     def from_env(cls, env, name: str = "small", memory: str = "shared", **overrides: Any) -> RecastPolicy:

@@ -369,7 +369,7 @@ def train_job(stages: Stages, cfg: DictConfig, training_set: str, arm: str, spec
         f"data={store}", f"policy={cfg.policy}", f"memory={spec.memory}", f"recipe={spec.recipe}",
         f"memory_flavour={spec.get('memory_flavour', 'paper')}",
         f"compile_step={str(spec.get('compile_step', False)).lower()}",
-        f"++encoder_overrides={yaml_flow(OmegaConf.to_container(cfg.encoder_overrides))}",
+        f"++encoder={yaml_flow(OmegaConf.to_container(cfg.encoder))}",
         f"steps={steps}", f"batch_size={windows}",
         f"balance={cfg.balance}", f"++tasks={yaml_flow(tasks)}", f"seed={cfg.train_seed}", f"threads={cfg.threads}",
         *[f"recipe.{key}={yaml_flow(value)}" for key, value in recipe_overrides(arm, spec).items()],

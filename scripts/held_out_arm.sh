@@ -4,7 +4,7 @@
 # job's seeds (docs/experiments/held_out_instructions.md). Eager steps (compile_step=false).
 #   bash scripts/held_out_arm.sh ARM DEMOS OUT [train.py overrides...]
 #   ARM: recast | matched_base | oracle (oracle: DEMOS must be the privileged store, evaluated in the privileged env)
-#   bash scripts/held_out_arm.sh recast runs/held_out/demos runs/held_out/recast_gru '++encoder_overrides.text_encoder=gru'
+#   bash scripts/held_out_arm.sh recast runs/held_out/demos runs/held_out/recast_gru '++encoder.text_encoder=gru'
 #   PROGRAM_IN_STATE=false bash scripts/held_out_arm.sh ...   # a store collected without the program one-hot
 set -euo pipefail
 arm=${1:?recast, matched_base or oracle}; demos=${2:?demo store}; out=${3:?out dir}; shift 3
@@ -28,7 +28,7 @@ if [[ $arm == oracle ]]; then
           ++held_out_envs.ButtonSequence-T2.privileged_progress=true ++held_out_envs.ButtonSequence-T3.privileged_progress=true)
 fi
 python recipes/train.py data="$demos" policy=demo recipe=memory "${train[@]}" compile_step=false \
-    '++encoder_overrides.state_token=joint' steps=1500 batch_size=8 optim.lr=0.002 balance=task \
+    '++encoder.state_token=joint' steps=1500 batch_size=8 optim.lr=0.002 balance=task \
     '++tasks={ButtonSequence: sequence}' seed=0 threads=1 out_dir="$out/train" "$@"
 python recipes/evaluate.py "++policies={$arm: [$out/train/checkpoints/last]}" 'envs=[ButtonSequence]' held_out=true \
     'envs@held_out_envs=[ButtonSequence-T1,ButtonSequence-T2,ButtonSequence-T3]' "${env[@]}" episodes=50 \

@@ -19,7 +19,7 @@ tasks='++tasks={ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, Button
 arm=${ARM:-memory=none recipe=decision steps=3500 batch_size=32}
 # shellcheck disable=SC2086  # $arm is a list of overrides
 python recipes/train.py data="$store" policy=tiny $arm balance=task \
-    "$tasks" optim.lr=1e-3 '++encoder_overrides={state_token: joint}' seed=0 threads=1 out_dir="$out" "$@"
+    "$tasks" optim.lr=1e-3 '++encoder.state_token=joint' seed=0 threads=1 out_dir="$out" "$@"
 envs=()
 for t in T1 T2 T3; do
     envs+=("++envs.ButtonSequence-$t.obs_mode=state" "++envs.ButtonSequence-$t.privileged_progress=$privileged")

@@ -155,7 +155,7 @@ def make_policy(cfg: DictConfig, demos: Demos, device: torch.device) -> tuple[Re
         overrides.setdefault("next_press_classes", len(NEXT_PRESS_CLASSES))
     policy = policy_for_store(demos.store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size,
                               memory_flavour=cfg.memory_flavour,
-                              encoder_overrides=OmegaConf.to_container(cfg.encoder_overrides, resolve=True),
+                              encoder=OmegaConf.to_container(cfg.encoder, resolve=True),
                               **overrides)
     norm = install_normalization(policy, demos.store, demos.train_episodes)
     policy.to(device)

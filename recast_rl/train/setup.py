@@ -53,8 +53,9 @@ def store_sizes(store: DemoStore) -> StoreSizes:
 
 
 def policy_for_store(store: DemoStore, preset: str, memory: str, *, chunk_size: int | None = None,
-                     **overrides: Any) -> RecastPolicy:
-    """A fresh policy sized from the store's schema; ``chunk_size`` (H) must equal the store's.
+                     encoder: Mapping[str, Any] | None = None, **overrides: Any) -> RecastPolicy:
+    """A fresh policy sized from the store's schema, with the encoder ``encoder`` chooses
+    (``RecastPolicy.from_preset``); ``chunk_size`` (H) must equal the store's.
 
     ``chunk_size=None`` takes the store's H (the preset's own is not used: a store holds one H).
     """
@@ -68,7 +69,8 @@ def policy_for_store(store: DemoStore, preset: str, memory: str, *, chunk_size: 
         raise ValueError("pass chunk_size as its own argument, not in overrides")
     return RecastPolicy.from_preset(preset, memory, action_dim=sizes.action_dim, cameras=sizes.cameras,
                                     image_size=sizes.image_size, proprio_dim=sizes.proprio_dim,
-                                    task_state_dim=sizes.task_state_dim, chunk_size=sizes.chunk_size, **overrides)
+                                    task_state_dim=sizes.task_state_dim, encoder=encoder, chunk_size=sizes.chunk_size,
+                                    **overrides)
 
 
 def resolve_tasks(store: DemoStore, tasks: Mapping[str, str] | None) -> dict[str, dict[str, Any]]:

@@ -26,8 +26,8 @@ task_overrides: {}            # {env config: EnvConfig fields} for one task only
 policy: demo                  # the CPU main job's preset: tiny's layout at width 64 (tiny, width 32, did not learn the
                               #   motor skill at this budget; small, 128, learned less in the same wall time;
                               #   docs/results.md "Main job preset")
-encoder_overrides: {state_token: joint, text_encoder: gru}   # SmallEncoderConfig fields for every arm (train.py
-                              #   encoder_overrides): the GRU reads new programs where the transformer does not
+encoder: {type: small, state_token: joint, text_encoder: gru}   # every arm's encoder (train.py encoder=, its
+                              #   SmallEncoderConfig fields): the GRU reads new programs where the transformer does not
                               #   (docs/experiments/held_out_instructions.md)
 arms:                         # label -> memory kind, training recipe (recipes/configs/recipe/) and its field
                               #   overrides, memory flavour, whether it sees the task's progress and whether its

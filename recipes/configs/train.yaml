@@ -6,6 +6,8 @@ defaults:
   - env: null         # env config (envs/NAME.yaml), e.g. env=PushCube env.max_episode_steps=80: names the task
                        #   (tasks: null -> {env: env}) and is the closed-loop eval env
   - recipe: paper      # paper: T=4, stride 1, R=4, noised writes | memory: T=16 from the episode start, stride H, R=2, generated writes
+  - encoder: small     # small: trained from scratch (CPU default) | hf: a Hugging Face Qwen-VL backbone on camera
+                       #   images (encoder=hf encoder.name_or_path=DIR; recipes/configs/encoder/, docs/backbone.md)
   - _self_
   - override hydra/job_logging: stdout
 
@@ -20,7 +22,6 @@ memory: shared         # shared (RecastVLA) | layer_local (App. A.2 control) | n
 chunk_size: null       # H; null: the store's H (another value than the store's is refused)
 memory_flavour: paper  # paper: the paper's memory equations | fast: the CPU flavour (config.MEMORY_FLAVOURS, docs/policy.md)
 policy_overrides: {}   # extra preset fields, e.g. +policy_overrides.num_blocks=2 on the command line
-encoder_overrides: {}  # SmallEncoderConfig fields, e.g. +encoder_overrides.state_token=joint (docs/backbone.md)
 
 # window, stride, anchor, strict_length, replicas, write_source, burn_in, write_repeats: set by the recipe group
 window_schedule: null  # window-length curriculum [[first_step, T], ...], e.g. [[0,2],[300,4]]; null: the recipe's T

@@ -215,6 +215,9 @@ class HFVisionLanguageEncoder(VisionLanguageEncoder):
             model.language_model.layers = model.language_model.layers[: self.layer]
             model.language_model.norm = nn.Identity()
             logger.info("kept %d of %d decoder layers (layer=%d)", self.layer, num_layers, layer)
+        # the chosen layer is the last one kept (always, once later layers are dropped): its output is the model's
+        # last_hidden_state, so the forward asks for no per-layer outputs
+        self._last_layer = self.layer == len(model.language_model.layers)
         self.vlm = model
         if freeze:
             self.vlm.requires_grad_(False)
@@ -335,10 +338,13 @@ class HFVisionLanguageEncoder(VisionLanguageEncoder):
                 pixel_values=pixel_values,
                 image_grid_thw=grid_thw,
                 mm_token_type_ids=mm_token_type_ids,
-                output_hidden_states=True,
+                output_hidden_states=not self._last_layer,
                 use_cache=False,
             )
-        hidden = out.hidden_states[self.layer]  # [B, P + L, hidden]
+        if not self._last_layer and out.hidden_states is None:
+            raise RuntimeError(f"layer={self.layer}: the backbone returned no hidden_states; build the encoder with "
+                               "drop_unused_layers=True (the chosen layer's output is then the last hidden state)")
+        hidden = out.last_hidden_state if self._last_layer else out.hidden_states[self.layer]  # [B, P + L, hidden]
         tokens = self.proj(hidden.to(self.proj[1].weight.dtype))  # [B, P + L, D]
 
         n_prefix = prefix.shape[1]
