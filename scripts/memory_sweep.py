@@ -1,31 +1,35 @@
-"""Memory options on the synthetic recall task: one table of option sets x seeds (docs/results.md).
+"""Memory options on the synthetic recall task: one table of option sets x seeds (docs/experiments/memory_flavour.md).
 
-    python scripts/memory_sweep.py --sets paper,inner_norm --seeds 0,1,2 --window 4 --steps 1500 \
-        --preset small --out runs/sweep/small_T4.jsonl       # appends one JSON line per run (resumable)
-    python scripts/memory_sweep.py --table runs/sweep/small_T4.jsonl   # the Markdown table of a results file
+    python scripts/memory_sweep.py -m set=paper,inner_norm seed=0,1,2 window=4 steps=1500 preset=small \
+        out=runs/sweep/small_T4      # one job per grid point, each its row in out/rows (rerun: resumes)
+    python scripts/memory_sweep.py --table runs/sweep/small_T4        # the Markdown table of a folder's rows
+
+A Hydra app (``scripts/configs/memory_sweep.yaml``): each job trains one (option set, seed) and writes its
+row atomically (``recast_rl.cli.rows``); at the end of the run or sweep the table of every row in ``out``
+is logged and written to ``out/table.md``. ``--table`` also reads the JSON-lines files of earlier runs.
 
 The task (``recast_rl.benchmarks.recall``, ``cue_windows(every_frame=False)``): frame 0's task state
 shows a ±1 cue, later frames show 0, and only the last frame's action chunk (the cue everywhere)
 depends on it; earlier chunks are 0. A cue-blind predictor cannot beat the Bayes floor
 (``cue_blind_floor``); Matched Base is trained as the control (set ``none``).
 
-Per run: the held-out last-frame loss every ``--eval-every`` steps (128 windows, fixed noise), the
+Per run: the held-out last-frame loss every ``eval_every`` steps (128 windows, fixed noise), the
 final loss as a fraction of the floor, the first step at which it fell below 10 % of the floor,
 the largest ‖W_t − W_0‖/‖W_0‖ seen at evaluation, the guard's trips (``on_divergence="reset"``, so a
 trip is counted instead of raised) and the wall time. Models trained on T = 4 are also evaluated
-with 4, 8 and 16 frames between cue and decision (``--retention``). One thread per process: run two
-processes side by side on a 2-core machine.
+with 4, 8 and 16 frames between cue and decision (``retention=true``). One thread per process: run two
+sweeps over disjoint grids side by side on a 2-core machine (same ``out``: each row is its own file).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
+import sys
 import time
-from pathlib import Path
 
+import hydra
 import torch
+from omegaconf import DictConfig
 
 from recast_rl.benchmarks.recall import (
     EVAL_DATA_SEED,
@@ -38,6 +42,7 @@ from recast_rl.benchmarks.recall import (
     train_recall,
 )
 from recast_rl.benchmarks.recall_data import cue_windows
+from recast_rl.cli.rows import TableCallback, read_rows, run_row
 from recast_rl.config import MEMORY_FLAVOURS
 from recast_rl.objectives import SequentialFlowMatchingLoss, reduce_frame_losses
 from recast_rl.policy import RecastPolicy
@@ -99,7 +104,8 @@ def evaluate(policy: RecastPolicy, window: int, horizon: int) -> tuple[float, fl
     return float(reduce_frame_losses(steps, windows)["loss_last_frame"]), drift_ratio
 
 
-def run(name: str, seed: int, args: argparse.Namespace) -> dict:
+def run(name: str, seed: int, args: DictConfig) -> dict:
+    """Train one option set on one seed; its row."""
     kind, overrides, schedule = OPTION_SETS[name]
     policy = recall_policy(kind, seed, preset=args.preset, flavour="paper", **overrides)  # the set's options only
     horizon = policy.config.expert.chunk_size
@@ -135,11 +141,10 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict:
     return record
 
 
-def table(path: Path) -> str:
+def table(records: list[dict]) -> str:
     """Markdown: one row per (set, T), seeds side by side."""
     rows: dict[tuple, list[dict]] = {}
-    for line in path.read_text().splitlines():
-        record = json.loads(line)
+    for record in records:
         key = (record["set"], record["preset"], record["window"], record["steps"], record.get("lr", 3e-3),
                record.get("grad_clip", 0.0), record.get("schedule", "constant"))
         rows.setdefault(key, []).append(record)
@@ -147,8 +152,8 @@ def table(path: Path) -> str:
            "last-frame loss / floor, final (best) per seed | "
            "first step < 10 % | max drift ratio | guard trips | retention @4/8/16 (first seed with it) | s per run |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (name, preset_name, window, steps, lr, clip, schedule), records in rows.items():
-        records.sort(key=lambda r: r["seed"])
+    for (name, preset_name, window, steps, lr, clip, schedule), group in rows.items():
+        records = sorted(group, key=lambda r: r["seed"])
         ratios = " / ".join(f"{r['final_ratio']:.3f} ({min(v for _, v in r['curve']):.3f})" for r in records)
         firsts = " / ".join(str(r["first_below_10pct"] or "-") for r in records)
         drift = max(r["max_drift_ratio"] for r in records)
@@ -163,49 +168,24 @@ def table(path: Path) -> str:
     return "\n".join(out)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sets", default="paper,inner_norm", help=f"comma list of {sorted(OPTION_SETS)}")
-    parser.add_argument("--seeds", default="0,1,2")
-    parser.add_argument("--preset", default="small")
-    parser.add_argument("--window", type=int, default=4)
-    parser.add_argument("--steps", type=int, default=1500)
-    parser.add_argument("--batch", type=int, default=16)
-    parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument("--grad-clip", type=float, default=1.0, help="grad-norm clip (0: off; train.py: 1.0)")
-    parser.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
-                        help="outer lr: constant, or train.py's warmup + cosine decay to 0.1 x lr")
-    parser.add_argument("--eval-every", type=int, default=100)
-    parser.add_argument("--retention", action="store_true", help="also evaluate gaps 4/8/16 at the end")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", type=Path)
-    parser.add_argument("--table", type=Path, help="print the table of a results file and exit")
-    args = parser.parse_args()
-    if args.table:
-        print(table(args.table))
-        return
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
-    torch.set_num_threads(args.threads)
-    unknown = [s for s in args.sets.split(",") if s not in OPTION_SETS]
-    if unknown:
-        parser.error(f"--sets: unknown option sets {unknown}: expected names from {sorted(OPTION_SETS)}")
-    done = set()
-    if args.out and args.out.exists():
-        done = {(r["set"], r["seed"], r["preset"], r["window"], r["steps"], r.get("lr", 3e-3),
-                 r.get("grad_clip", 0.0), r.get("schedule", "constant"))
-                for r in map(json.loads, args.out.read_text().splitlines())}
-    for name in args.sets.split(","):
-        for seed in map(int, args.seeds.split(",")):
-            if (name, seed, args.preset, args.window, args.steps, args.lr, args.grad_clip, args.schedule) in done:
-                continue
-            record = run(name, seed, args)
-            if args.out:
-                args.out.parent.mkdir(parents=True, exist_ok=True)
-                with args.out.open("a") as f:
-                    f.write(json.dumps(record) + "\n")
-    if args.out:
-        print(table(args.out))
+class PrintTable(TableCallback):
+    """The sweep's table on stdout, as ``--table`` prints it."""
+
+    def emit(self, text: str) -> None:
+        print(text)
+
+
+@hydra.main(config_path="configs", config_name="memory_sweep", version_base=None)
+def main(cfg: DictConfig) -> None:
+    """One (option set, seed): its row in ``cfg.out``/rows, unless it is there."""
+    if cfg.set not in OPTION_SETS:
+        raise ValueError(f"set={cfg.set!r} is unknown: expected one of {sorted(OPTION_SETS)}")
+    torch.set_num_threads(cfg.threads)
+    run_row(cfg, f"{cfg.out}/rows", lambda: run(cfg.set, cfg.seed, cfg))
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--table"]:  # the table of sweep folders or JSON-lines files, no run
+        print(table(read_rows(sys.argv[2:])))
+    else:
+        main()
