@@ -1,58 +1,64 @@
 """The hard recall task (``recast_rl.benchmarks.recall``): per seed, the last-frame loss / cue-blind floor
 after training, and its retention 4, 8 and 16 frames past the window.
 
-    python benchmarks/recall.py --preset tiny --flavour fast --seeds 0,1,2
-    python benchmarks/recall.py --memory none --seeds 0          # Matched Base, the control (stays >= 1)
-    python benchmarks/recall.py --seeds 0,1,2 --out runs/recall/tiny_fast.jsonl   # one JSON line per seed
+    python benchmarks/recall.py -m seed=0,1,2 preset=tiny flavour=fast
+    python benchmarks/recall.py memory=none seed=0 out=runs/recall/base   # Matched Base, the control (stays >= 1)
+    python benchmarks/recall.py --table runs/recall                       # the Markdown table of a folder's rows
 
-One thread; about 2-4 minutes of one core per seed at ``tiny``.
+A Hydra app (``benchmarks/configs/recall.yaml``): each job trains one seed and writes its row atomically to
+``out/rows`` (``recast_rl.cli.rows``; a rerun skips the seeds that have one); at the end of the run or sweep
+the table of every row in ``out`` is printed and written to ``out/table.md``. One thread; about 2-4 minutes
+of one core per seed at ``tiny``.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
-import logging
-from pathlib import Path
+import sys
 
-from recast_rl.benchmarks.recall import FLAVOUR, LEARN_STEPS, PRESET, RETENTION_GAPS, RecallResult, run_recall
+import hydra
+from omegaconf import DictConfig
+
+from recast_rl.benchmarks.recall import RETENTION_GAPS, run_recall
+from recast_rl.cli.rows import TableCallback, read_rows, run_row
 from recast_rl.config import MEMORY_FLAVOURS
 
 
-def table(results: list[RecallResult]) -> str:
-    """Markdown: one row per seed."""
+def table(records: list[dict]) -> str:
+    """Markdown: one row per seed, in the order the rows were written."""
     gaps = " | ".join(f"gap {g}" for g in RETENTION_GAPS)
     lines = [f"| memory | seed | steps | last frame / floor | {gaps} | guard trips |",
              "|---|---|---|---|" + "---|" * len(RETENTION_GAPS) + "---|"]
-    for r in results:
-        cells = " | ".join(f"{r.retention[g]:.3f}" for g in RETENTION_GAPS)
-        lines.append(f"| {r.memory} | {r.seed} | {r.steps} | {r.ratio:.3f} | {cells} | {r.guard_trips} |")
+    for r in records:
+        cells = " | ".join(f"{r['retention'][str(g)]:.3f}" for g in RETENTION_GAPS)
+        lines.append(f"| {r['memory']} | {r['seed']} | {r['steps']} | {r['ratio']:.3f} | {cells} "
+                     f"| {r['guard_trips']} |")
     return "\n".join(lines)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--preset", default=PRESET, help="the policy preset (widths)")
-    parser.add_argument("--flavour", default=FLAVOUR, choices=sorted(MEMORY_FLAVOURS), help="the memory flavour")
-    parser.add_argument("--memory", default="shared", help="the memory kind (none: Matched Base)")
-    parser.add_argument("--seeds", default="0,1,2", help="comma list of seeds")
-    parser.add_argument("--steps", type=int, default=LEARN_STEPS, help="Adam steps per seed")
-    parser.add_argument("--out", type=Path, help="append one JSON line per seed here")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
-    try:
-        seeds = tuple(int(s) for s in args.seeds.split(","))
-    except ValueError:
-        parser.error(f"--seeds={args.seeds!r} is invalid: expected a comma list of ints, e.g. 0,1,2")
-    results = run_recall(seeds, memory=args.memory, preset=args.preset, flavour=args.flavour, steps=args.steps)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        with args.out.open("a") as f:
-            for r in results:
-                f.write(json.dumps({**dataclasses.asdict(r), "preset": args.preset, "flavour": args.flavour}) + "\n")
-    print(table(results))
+class PrintTable(TableCallback):
+    """The sweep's table on stdout, as ``--table`` prints it."""
+
+    def emit(self, text: str) -> None:
+        print(text)
+
+
+@hydra.main(config_path="configs", config_name="recall", version_base=None)
+def main(cfg: DictConfig) -> None:
+    """One seed: its row in ``cfg.out``/rows, unless it is there."""
+    if cfg.flavour not in MEMORY_FLAVOURS:
+        raise ValueError(f"flavour={cfg.flavour!r} is unknown: expected one of {sorted(MEMORY_FLAVOURS)}")
+
+    def compute() -> dict:
+        (result,) = run_recall((cfg.seed,), memory=cfg.memory, preset=cfg.preset, flavour=cfg.flavour,
+                               steps=cfg.steps)
+        return {**dataclasses.asdict(result), "preset": cfg.preset, "flavour": cfg.flavour}
+
+    run_row(cfg, f"{cfg.out}/rows", compute)
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--table"]:  # the table of sweep folders or JSON-lines files, no run
+        print(table(read_rows(sys.argv[2:])))
+    else:
+        main()
