@@ -20,6 +20,10 @@ training recipe change can fix the policy above it; a high one puts the failure 
 training makes the encoder learn (docs/experiments/held_out_instructions.md).
 
     python scripts/grounding_probe.py --encoder transformer,gru --seeds 0,1,2,3,4 --text-layers 1,2 --readout attend
+
+An argparse loop, not a Hydra multirun as ``scripts/memory_sweep.py`` is: each grid point takes seconds and
+writes no results file (the table is logged row by row), so one job per point adds a folder of rows and
+Hydra's start-up per job for nothing the loop lacks.
 """
 
 from __future__ import annotations

@@ -42,6 +42,10 @@ the replicas' noised-action features, in training and evaluation (records: ``que
 ``--write-repeats N`` applies each training write 1 .. N times (``tests/objectives/test_retention.py`` is
 ``query_varied``, generated, 4).
 One thread, about 2-4 minutes of one core per seed (noised writes; generated: 2.5-3).
+
+An argparse loop, not a Hydra multirun as ``scripts/memory_sweep.py`` is: ``--save`` and ``--evaluate-saved``
+pair a training pass with a later measuring pass over the same saved policies, and the documented runs
+(docs/experiments/recall_training.md) append to the JSON-lines files these commands name; it is not converted.
 """
 
 from __future__ import annotations

@@ -15,6 +15,10 @@ reports the same gaps there, the model the test's retention assertions used befo
 The figures depend on float-level numerics: run the script in each checkout to compare, with
 ``PYTHONPATH`` at that checkout (each record names the ``recast_rl`` it imported and its commit).
 One thread (the test's own setting); about 3-4 minutes of one core per 1,500 steps at ``tiny``.
+
+An argparse loop, not a Hydra multirun as ``scripts/memory_sweep.py`` is: ``--stable`` continues seed 0's
+training run past 1,500 steps in the same process, so one seed gives two records from one run, which a
+row per job does not hold.
 """
 
 from __future__ import annotations
