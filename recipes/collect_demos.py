@@ -27,6 +27,7 @@ from recast_rl.collection.demos import CollectStats, collect_demos
 from recast_rl.core.threads import set_threads
 from recast_rl.envs.config import EnvConfig
 from recast_rl.envs.config_groups import composed_env_configs, register_env_groups
+from recast_rl.recipes.schemas import check_recipe_options
 
 logger = logging.getLogger("collect_demos")
 recipe_help.register()
@@ -59,6 +60,7 @@ def make_progress(env_cfgs: list[EnvConfig], episodes: int):
 
 @hydra.main(config_path="configs", config_name="collect_demos", version_base=None)
 def main(cfg: DictConfig) -> None:
+    check_recipe_options(cfg, "collect_demos")  # every option's type and range, before anything is written
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
     check_sweep_output(cfg, "out_dir")  # -m: one store per job
     set_threads(cfg.threads)

@@ -56,6 +56,7 @@ from recast_rl.envs.config import load_env_configs
 from recast_rl.evaluation.metrics import EpisodeRecord
 from recast_rl.evaluation.probe import ProbeResult
 from recast_rl.evaluation.suite import write_results
+from recast_rl.recipes.schemas import check_recipe_options
 from recast_rl.train.curves import LossHistory, plot_curves, plot_success_curves
 
 logger = logging.getLogger("demo")
@@ -532,6 +533,7 @@ def run(cfg: DictConfig, command: str) -> str:
 
 @hydra.main(config_path="configs", config_name="demo", version_base=None)
 def main(cfg: DictConfig) -> None:
+    check_recipe_options(cfg, "demo")  # every option's type and range, before anything is written
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
     print(run(cfg, "python recipes/demo.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])))  # the job's result
 

@@ -44,6 +44,7 @@ from recast_rl.evaluation.suite import (
     write_results,
     write_videos,
 )
+from recast_rl.recipes.schemas import check_recipe_options
 
 logger = logging.getLogger("evaluate")
 recipe_help.register()
@@ -133,6 +134,7 @@ def run(cfg: DictConfig, command: str) -> str:
 
 @hydra.main(config_path="configs", config_name="evaluate", version_base=None)
 def main(cfg: DictConfig) -> None:
+    check_recipe_options(cfg, "evaluate")  # every option's type and range, before anything is written
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
     check_sweep_output(cfg, "out_dir")
     set_threads(cfg.threads)

@@ -57,6 +57,7 @@ from recast_rl.evaluation.trials import (
     run_trial,
     sim_success,
 )
+from recast_rl.recipes.schemas import check_recipe_options
 
 logger = logging.getLogger("so101_rollout")
 recipe_help.register()
@@ -287,6 +288,7 @@ def run_trials(
 
 @hydra.main(config_path="configs", config_name="so101_rollout", version_base=None)
 def main(cfg: DictConfig) -> None:
+    check_recipe_options(cfg, "so101_rollout")  # every option's type and range, before anything is written
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
     check_sweep_output(cfg, "out_dir")  # -m: one trial log per job
     from tqdm import tqdm

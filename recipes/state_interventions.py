@@ -35,6 +35,7 @@ from recast_rl.evaluation.report import conditions_table, details_table, plot_su
 from recast_rl.evaluation.rollout import evaluate_episodes
 from recast_rl.evaluation.snapshot import save_fast_state, snapshot_from_policy_state
 from recast_rl.evaluation.suite import LoadedPolicy, PolicySpec, load_policies, run_suite
+from recast_rl.recipes.schemas import check_recipe_options
 
 logger = logging.getLogger("state_interventions")
 recipe_help.register()
@@ -162,6 +163,7 @@ def run(cfg: DictConfig, command: str) -> str:
 
 @hydra.main(config_path="configs", config_name="state_interventions", version_base=None)
 def main(cfg: DictConfig) -> None:
+    check_recipe_options(cfg, "state_interventions")  # every option's type and range, before anything is written
     logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
     check_sweep_output(cfg, "out_dir")
     set_threads(cfg.threads)

@@ -17,7 +17,7 @@ LAYERS: dict[str, set[str]] = {
     "data": {"data"},
     "envs": {"envs"},
     "recipe support": {"cli", "configs"},
-    "loops": {"collection", "train", "evaluation", "benchmarks"},
+    "loops": {"collection", "train", "evaluation", "benchmarks", "recipes"},
 }
 FOUNDATIONS = LAYERS["foundations"]
 #: layer -> the ``recast_rl`` modules it may import besides its own layer's (a dotted name allows that module
@@ -79,6 +79,7 @@ def test_a_module_in_no_layer_or_importing_upward_is_caught():
     assert not _allowed("policy", "data") and not _allowed("train.run", "envs")
     assert not _allowed("envs.factory", "data") and _allowed("envs.so101.joints", "data")
     assert _allowed("core.validation", "envs") and _allowed("envs.config", "loops")
+    assert not _allowed("recipes.schemas", "recipe support")  # the schemas read the loops' choices
 
 
 def test_every_top_level_module_is_in_exactly_one_layer():

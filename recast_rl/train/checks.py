@@ -8,20 +8,9 @@ import importlib.util
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from recast_rl.cli.sweep import check_sweep_output
-from recast_rl.core.validation import is_count, is_positive_float, is_positive_int, require
+from recast_rl.core.validation import require
 from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.config_groups import selected_env_config
-
-#: config entries that must be ints >= 1, checked before anything is read or written
-POSITIVE_INTS: dict[str, str] = {
-    "batch_size": "an int >= 1 (windows per optimiser step)",
-    "val_batches": "an int >= 1 (validation batches of batch_size windows; val_fraction=0 disables validation)",
-    "steps": "an int >= 1 (optimiser steps)",
-    "log_every": "an int >= 1 (steps between train-loss logs)",
-    "val_every": "an int >= 1 (steps between validations)",
-    "checkpoint_every": "an int >= 1 (steps between last checkpoints)",
-}
-
 
 #: logger name -> the package it needs
 LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}
@@ -72,45 +61,20 @@ def configured_tasks(cfg: DictConfig) -> dict[str, str] | None:
 
 
 def check_config(cfg: DictConfig) -> None:
-    """Every refusal that needs no store: precision, the positive ints, ``optim.betas``, the logger, the
-    closed-loop eval envs, the sweep's out_dir (before anything is read or written)."""
-    if cfg.precision not in ("fp32", "bf16"):
-        raise ValueError(f"precision={cfg.precision!r} is invalid: expected 'fp32' or 'bf16'")
-    for name, expected in POSITIVE_INTS.items():  # refused here, not deep in the buffer or at step val_every
-        require(is_positive_int(OmegaConf.select(cfg, name)), name, OmegaConf.select(cfg, name), expected)
-    betas = cfg.optim.betas  # a str or one float would become tuple("0.9") deep inside AdamW
-    require(isinstance(betas, ListConfig) and len(betas) == 2
-            and all(isinstance(b, float | int) and not isinstance(b, bool) and 0 <= b < 1 for b in betas),
-            "optim.betas", OmegaConf.to_container(betas) if isinstance(betas, ListConfig) else betas,
-            "a list of two floats in [0, 1), e.g. [0.9, 0.95]")
-    check_optimiser_numbers(cfg)
+    """Every refusal that needs no store and that the schema (each option's type and range,
+    :func:`~recast_rl.recipes.schemas.check_recipe_options`, run first) cannot say: the logger's package,
+    ``compile_step`` with the inner-lr warmup, the closed-loop eval envs, the sweep's out_dir (before anything
+    is read or written)."""
     check_logger(cfg)
     check_compile_step(cfg)
-    require(is_count(cfg.eval.every), "eval.every", cfg.eval.every, "an int >= 0 (steps between closed-loop "
-            "evaluations; 0: off)")
     if cfg.eval.every:  # refused now, not at the first evaluation after config.yaml and logs exist
-        require(is_positive_int(cfg.eval.episodes), "eval.episodes", cfg.eval.episodes,
-                "an int >= 1 (episodes per task at each closed-loop evaluation) with eval.every > 0")
-        require(is_count(cfg.eval.seed), "eval.seed", cfg.eval.seed, "an int >= 0 (the first evaluation scene seed)")
         eval_env_configs(cfg)  # the closed-loop eval envs, checked before anything is written
     check_sweep_output(cfg, "out_dir")  # -m: one out_dir per job
 
 
-def check_optimiser_numbers(cfg: DictConfig) -> None:
-    """Adam's lr finite and > 0, weight decay finite and >= 0, the clip norm > 0 or null (-1 clipped to
-    gradient ascent and 0 zeroed every gradient, and both trained to the end)."""
-    require(is_positive_float(cfg.optim.lr), "optim.lr", cfg.optim.lr, "a finite float > 0 (Adam's learning rate)")
-    decay = cfg.optim.weight_decay
-    require(decay == 0 or is_positive_float(decay), "optim.weight_decay", decay, "a finite float >= 0")
-    clip = cfg.optim.grad_clip
-    require(clip is None or is_positive_float(clip), "optim.grad_clip", clip,
-            "a finite float > 0 (the largest global gradient norm) or null (no clipping)")
-
-
 def check_compile_step(cfg: DictConfig) -> None:
-    """``compile_step`` is a bool, and not combined with the inner-lr warmup (its step scale changes at
-    every step, which would recompile the memory step every step)."""
-    require(isinstance(cfg.compile_step, bool), "compile_step", cfg.compile_step, "true or false")
+    """``compile_step`` not combined with the inner-lr warmup (its step scale changes at every step, which
+    would recompile the memory step every step)."""
     if cfg.compile_step and cfg.memory_schedule.inner_lr_warmup_steps:
         raise ValueError(f"compile_step=true with memory_schedule.inner_lr_warmup_steps="
                          f"{cfg.memory_schedule.inner_lr_warmup_steps}: expected 0 (the warmup changes the memory's "

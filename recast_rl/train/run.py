@@ -22,6 +22,7 @@ from recast_rl.core.lock import DirectoryLock
 from recast_rl.core.threads import set_threads
 from recast_rl.data import DemoStore
 from recast_rl.envs.tasks.programs import NEXT_PRESS_CLASSES
+from recast_rl.recipes.schemas import check_recipe_options
 from recast_rl.train.checks import check_config, configured_tasks
 from recast_rl.train.distributed import DistInfo, init_distributed
 from recast_rl.train.loop import Training, finish, train_loop
@@ -63,6 +64,7 @@ def run_training(cfg: DictConfig) -> None:
         ...     cfg = compose("train", overrides=["data=demos/buttons", "policy=tiny", "out_dir=outputs/runs/t"])
         >>> run_training(cfg)  # doctest: +SKIP
     """
+    check_recipe_options(cfg, "train")  # every option's type and range (recast_rl/recipes/schemas.py)
     check_config(cfg)
     info = start_process(cfg)
     config = OmegaConf.to_container(cfg, resolve=True)
