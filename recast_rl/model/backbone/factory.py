@@ -67,3 +67,22 @@ def encoder_record(encoder: VisionLanguageEncoder) -> dict[str, Any]:
         return {"type": "hf", "config": hf_encoder_config(encoder).to_dict()}
     raise TypeError(f"encoder: a {type(encoder).__name__} cannot be recorded; expected SmallVisionLanguageEncoder "
                     "or an HFVisionLanguageEncoder built by build_hf_encoder")
+
+
+def check_encoder_choice(values: Any) -> bool:
+    """Refuse a bad encoder choice before anything is built or written (the recipes' schema calls this): the
+    ``type``, each field's type and range (the config dataclass's own checks), and for ``hf`` that
+    ``name_or_path`` is a Qwen-VL checkpoint directory or a hub id. True when it is good."""
+    require(isinstance(values, Mapping), "encoder", values, "a mapping {type: small | hf, ...fields}")
+    kind = encoder_type(values)
+    fields = {k: v for k, v in values.items() if k != "type"}
+    if kind == "small":
+        known = set(SmallEncoderConfig.__dataclass_fields__)
+        unknown = sorted(set(fields) - known)
+        require(not unknown, "encoder", unknown, f"fields of the small encoder: {sorted(known)}")
+        SmallEncoderConfig(**fields)
+        return True
+    from recast_rl.model.backbone.hf_config import hf_config_from_mapping, resolve_backbone
+
+    resolve_backbone(hf_config_from_mapping(fields).name_or_path)
+    return True

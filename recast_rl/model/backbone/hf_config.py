@@ -78,7 +78,7 @@ class HFEncoderConfig:
     def __post_init__(self) -> None:
         self.cameras = tuple(self.cameras)
         self.image_size = tuple(self.image_size)
-        require(isinstance(self.name_or_path, str) and bool(self.name_or_path), "encoder.name_or_path",
+        require(isinstance(self.name_or_path, str) and self.name_or_path not in ("", "???"), "encoder.name_or_path",
                 self.name_or_path, "a local Qwen-VL checkpoint directory or a hub id (owner/name)")
         require(self.dtype in DTYPES, "encoder.dtype", self.dtype, f"one of {tuple(DTYPES)}")
         require(self.train in TRAIN_MODES, "encoder.train", self.train, f"one of {TRAIN_MODES}")
@@ -123,7 +123,7 @@ def resolve_backbone(name_or_path: str) -> tuple[str, bool]:
     if path.is_dir():
         config = path / "config.json"
         if not config.is_file():
-            raise FileNotFoundError(f"encoder.name_or_path={name_or_path!r}: {config} is missing; expected a "
+            raise ValueError(f"encoder.name_or_path={name_or_path!r}: {config} is missing; expected a "
                                     "Qwen-VL checkpoint directory (save_pretrained's layout: config.json, weights, "
                                     "the processor's tokenizer and preprocessor files)")
         try:
@@ -138,7 +138,7 @@ def resolve_backbone(name_or_path: str) -> tuple[str, bool]:
         logger.info("encoder.name_or_path=%r is not a local directory: loading it from the Hugging Face hub",
                     name_or_path)
         return name_or_path, False
-    raise FileNotFoundError(f"encoder.name_or_path={name_or_path!r}: no such directory ({path.resolve()}), and not a "
+    raise ValueError(f"encoder.name_or_path={name_or_path!r}: no such directory ({path.resolve()}), and not a "
                             "hub id (owner/name); expected a Qwen-VL checkpoint directory holding config.json")
 
 
@@ -271,7 +271,7 @@ def rebuild_hf_encoder(config: HFEncoderConfig, files: Path, reference: Mapping[
         name = reference["name_or_path"]
         try:
             where, local_only = resolve_backbone(name)
-        except (FileNotFoundError, ValueError) as e:
+        except ValueError as e:
             raise FileNotFoundError(f"{source}: the checkpoint references its frozen backbone at {name!r} "
                                     f"(sha256 {reference['sha256'][:16]}...), which cannot be read: {e}") from e
         model = transformers.AutoModel.from_pretrained(where, dtype=dtype, local_files_only=local_only)
