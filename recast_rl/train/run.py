@@ -22,6 +22,7 @@ from recast_rl.core.lock import DirectoryLock
 from recast_rl.core.threads import set_threads
 from recast_rl.data import DemoStore
 from recast_rl.envs.tasks.programs import NEXT_PRESS_CLASSES
+from recast_rl.model.backbone.hf_config import check_dtype_on_device
 from recast_rl.recipes.schemas import check_recipe_options
 from recast_rl.train.checks import check_config, configured_tasks
 from recast_rl.train.distributed import DistInfo, init_distributed
@@ -155,9 +156,12 @@ def make_policy(cfg: DictConfig, demos: Demos, device: torch.device) -> tuple[Re
     overrides = OmegaConf.to_container(cfg.policy_overrides, resolve=True)
     if trains_next_press(cfg):  # the loss's head, one class per button colour and "done"
         overrides.setdefault("next_press_classes", len(NEXT_PRESS_CLASSES))
+    encoder = OmegaConf.to_container(cfg.encoder, resolve=True)
+    if encoder.get("type") == "hf":
+        check_dtype_on_device(encoder.get("dtype", "float32"), device)
     policy = policy_for_store(demos.store, cfg.policy, cfg.memory, chunk_size=cfg.chunk_size,
                               memory_flavour=cfg.memory_flavour,
-                              encoder=OmegaConf.to_container(cfg.encoder, resolve=True),
+                              encoder=encoder,
                               **overrides)
     norm = install_normalization(policy, demos.store, demos.train_episodes)
     policy.to(device)

@@ -38,6 +38,18 @@ def test_wrist_camera_trials_with_video_resized_for_the_policy(tmp_path):
     assert info["features"]["observation.images.wrist"]["shape"] == [40, 48, 3]  # recorded as the camera sees
 
 
+@pytest.mark.slow
+def test_wrist_camera_trials_with_the_hugging_face_backbone(tmp_path):
+    """A checkpoint of the tiny random Qwen3-VL backbone (frozen, referenced by path) runs its trials the same way."""
+    pytest.importorskip("transformers", reason="the HF encoder needs the `vlm` extra")
+    from recast_rl.model.backbone.tiny_qwen import instruction_words, save_tiny_qwen3_vl
+
+    qwen = save_tiny_qwen3_vl(tmp_path / "qwen", instruction_words(["press orange once, then blue twice"]))
+    checkpoint = save_tiny_checkpoint(tmp_path / "ckpt", WRIST, encoder={"type": "hf", "name_or_path": str(qwen)})
+    rollouts = _check_trials(tmp_path, checkpoint, WRIST, video=False)
+    assert rollouts[0].get(keys.camera_key("wrist")).shape[-2:] == (32, 32)
+
+
 def test_sim_env_is_built_from_the_env_config_with_the_recipe_safety_options(checkpoint, tmp_path):
     """backend=sim: the task of env= (its task kwargs, obs_mode, limit) under the recipe's safety filter."""
     from recast_rl.checkpoint import load_policy

@@ -53,8 +53,9 @@ def rollout_config(tmp_path: Path, checkpoint: Path, env: str | dict, task_kwarg
     return cfg
 
 
-def save_tiny_checkpoint(path: Path, env_fields: dict) -> Path:
-    """A tiny policy sized from the env config's SO101Env (the env factory), saved through recast_rl.checkpoint."""
+def save_tiny_checkpoint(path: Path, env_fields: dict, encoder: dict | None = None) -> Path:
+    """A tiny policy sized from the env config's SO101Env (the env factory), with the encoder ``encoder`` chooses
+    (None: the small one), saved through recast_rl.checkpoint."""
     from recast_rl.checkpoint import save_checkpoint
     from recast_rl.envs.config import load_env_config
     from recast_rl.envs.factory import make_base_env
@@ -62,6 +63,6 @@ def save_tiny_checkpoint(path: Path, env_fields: dict) -> Path:
 
     torch.manual_seed(0)
     with make_base_env(load_env_config(so101_env_yaml(path.parent / "env.yaml", env_fields))) as env:
-        policy = RecastPolicy.from_env(env, "tiny")
+        policy = RecastPolicy.from_env(env, "tiny", encoder=encoder)
     assert policy.config.expert.chunk_size == env_fields["chunk_size"]
     return save_checkpoint(path, policy=policy, ema_policy=policy, step=0)

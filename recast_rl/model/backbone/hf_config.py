@@ -283,3 +283,10 @@ def rebuild_hf_encoder(config: HFEncoderConfig, files: Path, reference: Mapping[
                              f"checkpoint was trained with (sha256 {found[:16]}..., recorded "
                              f"{reference['sha256'][:16]}...): point encoder.name_or_path at the original copy")
     return encoder
+
+
+def check_dtype_on_device(dtype: str, device: torch.device) -> None:
+    """Refuse a backbone dtype the device cannot run (bfloat16 on a CUDA GPU without bf16 support)."""
+    if dtype == "bfloat16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise ValueError(f"encoder.dtype='bfloat16' is invalid on {device} ({torch.cuda.get_device_name(device)}): "
+                         "expected 'float32' on a GPU without bfloat16 support")
