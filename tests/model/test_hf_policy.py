@@ -176,3 +176,14 @@ def test_hf_config_records_plain_values():
     config = HFEncoderConfig(name_or_path="Qwen/Qwen3-VL-4B-Instruct", cameras=["a"], image_size=[64, 64])
     assert config.to_dict()["cameras"] == ["a"] and config.referenced
     assert not HFEncoderConfig(name_or_path="x/y", train="all").referenced
+
+
+def test_bfloat16_is_refused_on_a_gpu_without_it(monkeypatch):
+    from recast_rl.model.backbone.hf_config import check_dtype_on_device
+
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda: False)
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda device=None: "an old GPU")
+    with pytest.raises(ValueError, match=r"encoder.dtype='bfloat16' is invalid on cuda:0 \(an old GPU\)"):
+        check_dtype_on_device("bfloat16", torch.device("cuda", 0))
+    check_dtype_on_device("float32", torch.device("cuda", 0))
+    check_dtype_on_device("bfloat16", torch.device("cpu"))
