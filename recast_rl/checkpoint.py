@@ -42,7 +42,7 @@ import logging
 import os
 import shutil
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -132,18 +132,30 @@ def save_checkpoint(
         training[_RNG_PREFIX + name] = value.detach().cpu().contiguous()
 
     referenced = set(_referenced_entries(policy))
-    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
+    def write(tmp: Path) -> dict[str, str]:
         files = {POLICY_WEIGHTS: _save_tensors(tmp / POLICY_WEIGHTS, _held(policy.state_dict(), referenced))}
         if ema_policy is not None:
             files[EMA_WEIGHTS] = _save_tensors(tmp / EMA_WEIGHTS, _held(ema_module.state_dict(), referenced))
         files.update(_save_backbone_files(policy, tmp))
         if training:
             files[TRAINING_STATE] = _save_tensors(tmp / TRAINING_STATE, training)
-        meta[FILES_ENTRY] = files
+        return files
+
+    _write_directory(path, meta, METADATA, write)
+    logger.info("saved checkpoint %s (step %d)", path, step)
+    return path
+
+
+def _write_directory(path: Path, meta: dict[str, Any], record: str, write: Callable[[Path], dict[str, str]]) -> None:
+    """Write a directory atomically: ``write(tmp)`` fills a sibling temp directory and returns {file: sha256},
+    which the record (``meta``, written last as ``record``) holds with its own checksum; every file and the
+    directory are fsync'ed, then moved into place (``replace_directory``). A failure removes the temp directory."""
+    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        meta[FILES_ENTRY] = write(tmp)
         meta[RECORD_SHA256] = record_sha256(meta)
-        with open(tmp / METADATA, "w") as f:
+        with open(tmp / record, "w") as f:
             json.dump(meta, f, indent=1)
             f.flush()
             os.fsync(f.fileno())
@@ -152,8 +164,6 @@ def save_checkpoint(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    logger.info("saved checkpoint %s (step %d)", path, step)
-    return path
 
 
 def _encoder_record(policy: RecastPolicy) -> dict[str, Any]:
@@ -476,23 +486,13 @@ def save_pretrained(policy: RecastPolicy, path: str | os.PathLike) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     meta: dict[str, Any] = {"format": PRETRAINED_FORMAT, "version": VERSION,
                             "policy_config": policy.config.to_dict(), "encoder": _encoder_record(policy)}
-    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
-        referenced = set(_referenced_entries(policy))
+    referenced = set(_referenced_entries(policy))
+
+    def write(tmp: Path) -> dict[str, str]:
         files = {PRETRAINED_WEIGHTS: _save_tensors(tmp / PRETRAINED_WEIGHTS, _held(policy.state_dict(), referenced))}
-        files.update(_save_backbone_files(policy, tmp))
-        meta[FILES_ENTRY] = files
-        meta[RECORD_SHA256] = record_sha256(meta)
-        with open(tmp / PRETRAINED_CONFIG, "w") as f:
-            json.dump(meta, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        fsync_path(tmp)
-        replace_directory(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        return {**files, **_save_backbone_files(policy, tmp)}
+
+    _write_directory(path, meta, PRETRAINED_CONFIG, write)
     logger.info("saved the policy to %s (%s + %s)", path, PRETRAINED_CONFIG, PRETRAINED_WEIGHTS)
     return path
 

@@ -10,11 +10,9 @@ import csv
 import hashlib
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
-import time
 import types
 from pathlib import Path
 
@@ -29,7 +27,7 @@ from recast_rl.train.curves import LossHistory
 from recast_rl.train.optim import WarmupCosine
 from recast_rl.train.rng import capture_rng, restore_rng
 from recast_rl.train.run_dir import RunDir
-from tests.support.recipes import load_recipe, run_recipe
+from tests.support.recipes import kill_at_first_checkpoint, load_recipe, run_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "train.py"
@@ -253,16 +251,8 @@ def test_resume_after_sigkill_reproduces_the_uninterrupted_losses(button_store, 
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
 
-    proc = subprocess.Popen([sys.executable, str(RECIPE), *_recipe_args(button_store, killed)], cwd=ROOT,
-                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 300
-    while not (killed / "checkpoints" / "last").exists():  # kill as soon as the first checkpoint is in place
-        assert proc.poll() is None, proc.stderr.read()[-3000:]
-        assert time.monotonic() < deadline, "no checkpoint appeared"
-        time.sleep(0.02)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    killed_at = read_checkpoint_metadata(killed / "checkpoints" / "last")["step"]
+    killed_at = kill_at_first_checkpoint([sys.executable, str(RECIPE), *_recipe_args(button_store, killed)], killed,
+                                         cwd=ROOT, env=_env())
     assert killed_at < 16, "the run finished before it was killed"
 
     resumed = subprocess.run([sys.executable, str(RECIPE), *_recipe_args(button_store, killed), "resume=true"],

@@ -6,11 +6,8 @@ SIGKILL that reproduces the uninterrupted losses, ``recipes/evaluate.py`` on the
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -20,7 +17,7 @@ from recast_rl import keys
 from recast_rl.checkpoint import load_policy, read_checkpoint_metadata
 from recast_rl.policy import RecastPolicy
 from tests.recipes.test_train import _env, _free_port, _losses
-from tests.support.recipes import run_recipe
+from tests.support.recipes import kill_at_first_checkpoint, run_recipe
 
 pytest.importorskip("transformers", reason="the HF encoder needs the `vlm` extra")
 pytestmark = pytest.mark.slow
@@ -65,16 +62,8 @@ def test_train_resume_evaluate_and_share_with_the_hf_backbone(rgb_store, qwen_di
     meta = read_checkpoint_metadata(full / "checkpoints" / "last")
     assert meta["encoder"]["type"] == "hf" and meta["encoder"]["config"]["cameras"] == ["base_camera"]
 
-    proc = subprocess.Popen([sys.executable, str(RECIPE), *_args(rgb_store, qwen_dir, killed, "all", *args)],
-                            cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 300
-    while not (killed / "checkpoints" / "last").exists():
-        assert proc.poll() is None, proc.stderr.read()[-3000:]
-        assert time.monotonic() < deadline, "no checkpoint appeared"
-        time.sleep(0.02)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    killed_at = read_checkpoint_metadata(killed / "checkpoints" / "last")["step"]
+    command = [sys.executable, str(RECIPE), *_args(rgb_store, qwen_dir, killed, "all", *args)]
+    killed_at = kill_at_first_checkpoint(command, killed, cwd=ROOT, env=_env())
     assert killed_at < 8, "the run finished before it was killed"
     resumed = subprocess.run([sys.executable, str(RECIPE), *_args(rgb_store, qwen_dir, killed, "all", *args),
                               "resume=true"], cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)

@@ -47,3 +47,24 @@ def run_recipe(name: str, overrides: list[str]) -> None:
         return
     recipe = load_recipe(name)
     recipe.main(compose_recipe(name, overrides))
+
+
+def kill_at_first_checkpoint(args: list[str], run_dir: Path, *, cwd: Path, env: dict, timeout: float = 300) -> int:
+    """Start ``args`` (a training run into ``run_dir``), SIGKILL it as soon as ``checkpoints/last`` exists, and
+    return the step that checkpoint holds."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from recast_rl.checkpoint import read_checkpoint_metadata
+
+    proc = subprocess.Popen(args, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + timeout
+    while not (run_dir / "checkpoints" / "last").exists():
+        assert proc.poll() is None, proc.stderr.read()[-3000:]
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    return read_checkpoint_metadata(run_dir / "checkpoints" / "last")["step"]
