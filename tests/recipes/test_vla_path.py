@@ -28,12 +28,12 @@ TASK = {"max_episode_steps": 96, "task_kwargs": {"sequence": ["orange"]}}  # one
 
 @pytest.fixture(scope="module")
 def rgb_store(tmp_path_factory) -> Path:
-    """Three one-press ButtonSequence demos with the base camera's 64x64 images beside the state."""
+    """Three one-press ButtonSequence demos, obs_mode rgb: the base camera's 64x64 images and the proprio."""
     from recast_rl.collection.demos import collect_demos
     from recast_rl.envs.config import load_env_config
 
     path = tmp_path_factory.mktemp("vla") / "store"
-    collect_demos(path, [load_env_config("ButtonSequence", {**TASK, "obs_mode": "rgb+state"})], 3, durable=False)
+    collect_demos(path, [load_env_config("ButtonSequence", {**TASK, "obs_mode": "rgb"})], 3, durable=False)
     return path
 
 
@@ -77,7 +77,8 @@ def test_train_resume_evaluate_and_share_with_the_hf_backbone(rgb_store, qwen_di
     evaluation = tmp_path / "eval"
     run_recipe("evaluate", [f"++policies={{hf: [{full / 'checkpoints' / 'last'}]}}", "envs=[ButtonSequence]",
                             "++envs.ButtonSequence.task_kwargs.sequence=[orange]",
-                            "++envs.ButtonSequence.max_episode_steps=96", "episodes=2", "processes=1", "videos=0",
+                            "++envs.ButtonSequence.max_episode_steps=96", "++envs.ButtonSequence.obs_mode=rgb",
+                            "episodes=2", "processes=1", "videos=0",
                             f"out_dir={evaluation}"])
     records = json.loads((evaluation / "episodes.json").read_text())
     assert len(records) == 2 and {r["policy"] for r in records} == {"hf"}
@@ -85,8 +86,8 @@ def test_train_resume_evaluate_and_share_with_the_hf_backbone(rgb_store, qwen_di
     # shared the field's way and read back: the same actions
     policy = load_policy(full / "checkpoints" / "last")
     shared = policy.save_pretrained(tmp_path / "shared")
-    obs = {keys.PROPRIO: torch.zeros(policy.encoder.proprio_dim),
-           keys.TASK_STATE: torch.zeros(policy.encoder.task_state_dim), keys.INSTRUCTION: "press orange once",
+    assert policy.encoder.task_state_dim == 0 and policy.encoder.cameras == ("base_camera",)
+    obs = {keys.PROPRIO: torch.zeros(policy.encoder.proprio_dim), keys.INSTRUCTION: "press orange once",
            keys.IMAGES: {"base_camera": torch.full((3, 64, 64), 128, dtype=torch.uint8)}}
     actions = []
     for loaded in (policy, RecastPolicy.from_pretrained(shared)):
