@@ -37,6 +37,7 @@ process boundary once per policy call (checked, and detached, before it does).
 from __future__ import annotations
 
 import functools
+import inspect
 import logging
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
@@ -44,6 +45,8 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torchrl.envs import Compose, EnvBase, InitTracker, ParallelEnv, Transform, TransformedEnv
 
+from recast_rl import keys
+from recast_rl.core.validation import require
 from recast_rl.envs.chunked_maniskill import ChunkedManiSkillEnv
 from recast_rl.envs.config import CHUNKS_IN_ENV, SO101_REAL, SO101_SIM, EnvConfig
 from recast_rl.envs.maniskill import ManiSkillEnv
@@ -76,11 +79,60 @@ def task_kwargs(cfg: EnvConfig) -> dict[str, Any]:
     from mani_skill.utils.registration import REGISTERED_ENVS
 
     register_project_tasks()
+    check_task_kwargs(cfg)
     kwargs = dict(cfg.task_kwargs)
     task = REGISTERED_ENVS.get(cfg.task_id)
     if task is not None and getattr(task.cls, "TIMED_IN_POLICY_CALLS", False):
         kwargs["chunk_size"] = cfg.chunk_size
     return kwargs
+
+
+#: the task constructor's keywords the env factory sets from other EnvConfig fields (or fixes itself)
+FACTORY_KEYWORDS: dict[str, str] = {
+    "obs_mode": "EnvConfig.obs_mode", "control_mode": "EnvConfig.control_mode", "num_envs": "EnvConfig.num_envs",
+    "sim_backend": "EnvConfig.backend", "reward_mode": "EnvConfig.reward_mode",
+    "sensor_configs": "EnvConfig.camera_size", "robot_uids": "EnvConfig.robot",
+    "enhanced_determinism": "the env factory (always on)", "sim_config": "the env factory",
+    "privileged_progress": "EnvConfig.privileged_progress",
+}
+
+
+def task_keywords(task_cls: type) -> list[str] | None:
+    """The keyword arguments ``task_cls(...)`` accepts, read from the ``__init__`` signatures along its MRO: a
+    constructor that takes ``**kwargs`` passes them on to the next one (ManiSkill's tasks end at ``BaseEnv``).
+    None when every constructor takes ``**kwargs`` (the accepted names cannot be read)."""
+    names: list[str] = []
+    for klass in task_cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None or klass is object:
+            continue
+        try:
+            params = list(inspect.signature(init).parameters.values())[1:]  # without self
+        except (TypeError, ValueError):
+            return None
+        names += [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            return sorted(set(names))
+    return None
+
+
+def check_task_kwargs(cfg: EnvConfig) -> None:
+    """Refuse a ``cfg.task_kwargs`` key the task's constructor does not take (read from its signature), or one
+    the factory sets from another field, before any env is built (ManiSkill's own error names neither the
+    config field nor what the task takes)."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    task = REGISTERED_ENVS.get(cfg.task_id)
+    if task is None:  # an unknown task id: the base env names it with the registered ones
+        return
+    accepted = task_keywords(task.cls)
+    own = [k for k in accepted if k not in FACTORY_KEYWORDS] if accepted is not None else None
+    for key in cfg.task_kwargs:
+        if key not in FACTORY_KEYWORDS and (own is None or key in own):
+            continue
+        setter = f"; {key!r} is set by {FACTORY_KEYWORDS[key]}" if key in FACTORY_KEYWORDS else ""
+        require(False, f"EnvConfig.task_kwargs[{key!r}]", cfg.task_kwargs[key],
+                f"a keyword of {task.cls.__name__}.__init__ ({cfg.task_id}): one of {own}{setter}")
 
 
 def make_base_env(cfg: EnvConfig) -> EnvBase:
@@ -227,6 +279,9 @@ def make_env(
     """
     if not isinstance(num_workers, int) or isinstance(num_workers, bool) or num_workers < 0:
         raise ValueError(f"num_workers={num_workers!r} is invalid: expected an int >= 0")
+    if base_env is make_base_env and cfg.backend != SO101_REAL:
+        register_project_tasks()
+        check_task_kwargs(cfg)  # here, not in a worker process, and before a simulator starts
     if num_workers == 0:
         env = _WorkerEnv(cfg, 0, 1, per_step, base_env, worker_transforms)()
     else:
@@ -260,13 +315,14 @@ def attach_policy(env: TransformedEnv, cfg: EnvConfig, policy: Any) -> Transform
 
 
 def require_policy_observation_widths(env: EnvBase, policy: Any) -> None:
-    """Refuse a policy whose encoder expects another ``proprio`` / ``task_state`` width than ``env``
-    observes (a policy without an ``encoder`` is not checked). A policy trained on a padded
-    multi-task store needs the env config's ``pad_to``."""
+    """Refuse a policy whose encoder reads other cameras (:func:`require_policy_cameras`) or expects another
+    ``proprio`` / ``task_state`` width than ``env`` observes (a policy without an ``encoder`` is not checked).
+    A policy trained on a padded multi-task store needs the env config's ``pad_to``."""
     encoder = getattr(policy, "encoder", None)
     if encoder is None:
         return
     spec = env.observation_spec
+    require_policy_cameras(spec, encoder)
     widths = {"proprio": getattr(encoder, "proprio_dim", 0), "task_state": getattr(encoder, "task_state_dim", 0)}
     for key, width in widths.items():
         if not width:
@@ -291,3 +347,31 @@ def require_policy_chunk_size(cfg: EnvConfig, policy: Any) -> None:
             "(episode limits, the button tasks' hold) would silently change; build the policy with "
             f"chunk_size={cfg.chunk_size}"
         )
+
+
+def env_cameras(spec: Any) -> dict[str, tuple[int, int]]:
+    """``{camera: (height, width)}`` of the ``images/<camera>`` entries of an observation spec."""
+    if keys.IMAGES not in spec:
+        return {}
+    images = spec[keys.IMAGES]
+    return {str(name): tuple(images[name].shape[-2:]) for name in sorted(images.keys())}
+
+
+def require_policy_cameras(spec: Any, encoder: Any) -> None:
+    """Refuse an encoder whose ``cameras`` the env does not all observe, or observes at another size than the
+    encoder's ``image_size``, naming the env's cameras (the first policy call would otherwise fail on a
+    missing image)."""
+    cameras = tuple(getattr(encoder, "cameras", ()) or ())
+    if not cameras:
+        return
+    have = env_cameras(spec)
+    missing = [c for c in cameras if c not in have]
+    if missing:
+        raise ValueError(f"the policy reads cameras {list(cameras)}, the env observes {sorted(have) or 'none'}: "
+                         f"{missing} missing; expected a policy trained on the env's cameras, or an env config "
+                         "whose obs_mode and cameras give them ('rgb' or 'rgb+state')")
+    size = tuple(getattr(encoder, "image_size", ()) or ())
+    other = {c: list(have[c]) for c in cameras if size and have[c] != size}
+    if other:
+        raise ValueError(f"the policy reads images of {list(size)} (height, width), the env's cameras give {other}; "
+                         f"expected the env config's camera_size: {list(size)}")

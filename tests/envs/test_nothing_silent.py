@@ -270,3 +270,70 @@ def test_a_str_where_a_list_is_expected_is_refused(tmp_path, overrides, message)
                                      f"++env.{name}={value}"])
     assert not out.exists()
     assert load_env_config("PickCube", {"instructions": ["push the cube"]}).instructions == ("push the cube",)
+
+
+# --- the task's keywords; the policy's cameras -----------------------------------------------------------
+@pytest.mark.parametrize("num_workers", [0, 2])
+def test_an_unknown_task_keyword_is_refused_before_the_env_is_built(monkeypatch, num_workers):
+    """ManiSkill said "unexpected keyword argument 'banana'"; now the config field, the key and what the task's
+    constructor takes are named, in this process (not a worker) and before a simulator starts."""
+    from recast_rl.envs import factory
+
+    monkeypatch.setattr(factory, "ManiSkillEnv", lambda *a, **k: pytest.fail("an env was built"))
+    cfg = load_env_config("PushCube", {"task_kwargs": {"banana": 3}})
+    with pytest.raises(ValueError, match=r"EnvConfig\.task_kwargs\['banana'\]=3 is invalid: expected a keyword of "
+                                         r"PushCubeEnv\.__init__ \(PushCube-v1\): one of \[.*'robot_init_qpos_noise'"):
+        make_env(cfg, num_workers=num_workers)
+    with pytest.raises(ValueError, match=r"task_kwargs\['obs_mode'\]='rgb' .*'obs_mode' is set by EnvConfig\.obs_mode"):
+        make_env(load_env_config("PushCube", {"task_kwargs": {"obs_mode": "rgb"}}))
+
+
+def test_the_shipped_env_configs_pass_the_task_keyword_check():
+    from recast_rl.envs.config import available_env_configs
+    from recast_rl.envs.factory import check_task_kwargs, register_project_tasks
+
+    register_project_tasks()
+    for name in available_env_configs():
+        check_task_kwargs(load_env_config(name))  # their task_kwargs are all the tasks' own keywords
+    assert "sequence" in task_kwargs(load_env_config("ButtonSequence-T1"))
+
+
+def test_a_policy_reading_a_camera_the_env_lacks_is_refused_naming_the_env_cameras():
+    """An SO-101 env with obs_mode=rgb observes ``wrist``; a policy of camera ``front`` was accepted and failed at
+    its first call with "got NoneType"."""
+    from torchrl.data import Bounded
+    from torchrl.envs import TransformedEnv
+
+    from recast_rl.envs.factory import require_policy_observation_widths
+    from recast_rl.policy import RecastPolicy
+    from tests.support.toy_env import ToyEnv
+
+    toy = ToyEnv((5,))
+    spec = toy.observation_spec.clone()
+    spec[keys.camera_key("wrist")] = Bounded(0, 255, shape=(1, 3, 32, 32), dtype=torch.uint8)
+    toy.observation_spec = spec
+    env = TransformedEnv(toy)
+    front = RecastPolicy.from_preset("tiny", action_dim=3, cameras=("front",), image_size=(32, 32), proprio_dim=5,
+                                     task_state_dim=4)
+    with pytest.raises(ValueError, match=r"the policy reads cameras \['front'\], the env observes \['wrist'\]: "
+                                         r"\['front'\] missing"):
+        require_policy_observation_widths(env, front)
+    small = RecastPolicy.from_preset("tiny", action_dim=3, cameras=("wrist",), image_size=(64, 64), proprio_dim=5,
+                                     task_state_dim=4)
+    with pytest.raises(ValueError, match=r"reads images of \[64, 64\] .* cameras give \{'wrist': \[32, 32\]\}; "
+                                         r"expected the env config's camera_size: \[64, 64\]"):
+        require_policy_observation_widths(env, small)
+    fits = RecastPolicy.from_preset("tiny", action_dim=3, cameras=("wrist",), image_size=(32, 32), proprio_dim=5,
+                                    task_state_dim=4)
+    require_policy_observation_widths(env, fits)
+
+
+@pytest.mark.slow
+def test_make_env_refuses_a_policy_whose_camera_the_so101_env_lacks():
+    from recast_rl.policy import RecastPolicy
+
+    cfg = load_env_config("SO101ButtonSequence", {"obs_mode": "rgb"})
+    policy = RecastPolicy.from_preset("tiny", action_dim=6, cameras=("front",), image_size=tuple(cfg.camera_size),
+                                      proprio_dim=6, chunk_size=cfg.chunk_size)
+    with pytest.raises(ValueError, match=r"reads cameras \['front'\], the env observes \['wrist'\]"):
+        make_env(cfg, policy)
