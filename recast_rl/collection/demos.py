@@ -38,6 +38,7 @@ from tensordict.utils import NestedKey
 from torchrl.envs import TransformedEnv
 
 from recast_rl import keys
+from recast_rl.core.lock import DirectoryLock
 from recast_rl.core.validation import is_count, is_positive_int, require
 from recast_rl.data.demo_store import METADATA, DemoStore
 from recast_rl.data.schema import schema_from_episode
@@ -239,10 +240,10 @@ def collect_demos(
     require(not out.exists() or out.is_dir(), "out_dir", str(out), "a directory (the demo store), not a file")
     pad_to = dict(pad_to or {})
     max_attempts = 10 * episodes if max_attempts is None else max_attempts
-    store: DemoStore | None = DemoStore.open(out, chunk_size, writable=True) if (out / METADATA).exists() else None
-    labels = label_fields(env_cfgs, store)
+    store, lock = _open_or_lock(out, chunk_size)
     results = []
     try:
+        labels = label_fields(env_cfgs, store)
         for cfg in env_cfgs:
             stats = CollectStats(cfg.name)
             results.append(stats)
@@ -282,7 +283,7 @@ def collect_demos(
                         continue
                     frames = ep.frames
                     if store is None:
-                        store = DemoStore.create(out, chunk_size, schema_from_episode(frames))
+                        store = DemoStore.create(out, chunk_size, schema_from_episode(frames), lock=lock)
                     store.add_episode(
                         frames,
                         task=cfg.name,
@@ -312,4 +313,19 @@ def collect_demos(
     finally:
         if store is not None:
             store.close()
+        if lock is not None:
+            lock.release()  # a no-op once the store created under it was closed
     return results
+
+
+def _open_or_lock(out: Path, chunk_size: int) -> tuple[DemoStore | None, DirectoryLock | None]:
+    """The store at ``out`` opened for writing, or (no store yet) None with the store directory's writer lock
+    taken, so a second collection into the same new ``out`` is refused before it simulates an episode, and
+    the store is created under the lock this one holds."""
+    if (out / METADATA).exists():
+        return DemoStore.open(out, chunk_size, writable=True), None
+    lock = DirectoryLock(out, "the demo store").acquire()
+    if (out / METADATA).exists():  # created by a collection that finished between the two looks
+        lock.release()
+        return DemoStore.open(out, chunk_size, writable=True), None
+    return None, lock

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 from collections.abc import Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +33,7 @@ from torchrl.envs.transforms import Transform
 
 from recast_rl import keys
 from recast_rl.core.atomic import read_json_record, write_text_atomic
-from recast_rl.core.lock import DirectoryLock
+from recast_rl.core.lock import LOCK_NAME, DirectoryLock
 from recast_rl.data.chunks import action_chunks
 from recast_rl.data.schema import (
     FieldSpec,
@@ -175,8 +176,14 @@ class DemoStore:
         *,
         capacity: int = 16384,
         info: dict | None = None,
+        lock: DirectoryLock | None = None,
     ) -> DemoStore:
         """Create an empty store (the directory must not exist or be empty).
+
+        The store's writer lock is taken first (a concurrent creation of the same directory is refused with
+        :class:`~recast_rl.core.lock.DirectoryLockedError`), then the directory is checked under it: what an
+        interrupted creation left (``frames/`` files that hold no data, no ``metadata.json``) is removed
+        with a warning; anything else is refused (:meth:`_require_creatable`).
 
         Args:
             path: the store directory.
@@ -185,13 +192,28 @@ class DemoStore:
                 must contain ``action`` ``[d_a]``. See :func:`recast_rl.data.schema.make_schema`.
             capacity: initial room in rows (env steps); files grow by doubling when full.
             info: free-form JSON-serialisable metadata kept with the store.
+            lock: the store directory's writer lock, already held by the caller (e.g. a collection that took
+                it before simulating); default: taken here.
         """
         if chunk_size < 1:
             raise ValueError(f"chunk_size (H) must be >= 1, got {chunk_size}")
         path = Path(path)
-        if path.exists() and any(path.iterdir()):
-            raise FileExistsError(f"cannot create a demo store in {path}: the directory is not empty")
         fields = make_schema(schema)
+        if (path / METADATA).exists():  # a committed store, whoever holds its lock
+            raise DemoStore._existing_store(path)
+        lock = lock if lock is not None else DirectoryLock(path, "the demo store")
+        lock.acquire()  # before the directory is looked at: two creations of one directory never interleave
+        try:
+            return cls._create_locked(path, chunk_size, fields, capacity, info, lock)
+        except BaseException:
+            lock.release()
+            raise
+
+    @classmethod
+    def _create_locked(cls, path: Path, chunk_size: int, fields: tuple[FieldSpec, ...], capacity: int,
+                       info: dict | None, lock: DirectoryLock) -> DemoStore:
+        """:meth:`create`'s work, under the store's writer lock."""
+        cls._require_creatable(path)
         capacity = max(int(capacity), _MIN_CAPACITY)
         meta = {
             "format": FORMAT,
@@ -215,7 +237,45 @@ class DemoStore:
                 f.truncate(capacity * spec.row_bytes)  # sparse: costs no disk until written
         _write_json_atomic(path / METADATA, meta)
         logger.info("created demo store %s (H=%d, %d recorded fields)", path, chunk_size, len(fields))
-        return cls(path, meta, writable=True)._acquire_lock()
+        store = cls(path, meta, writable=True)
+        store._lock = lock
+        return store
+
+    @staticmethod
+    def _existing_store(path: Path) -> FileExistsError:
+        return FileExistsError(f"cannot create a demo store in {path}: the directory is not empty, it holds a store "
+                               f"({path / METADATA}); open it (DemoStore.open, or collect_demos/import into it to add "
+                               "episodes)")
+
+    @staticmethod
+    def _require_creatable(path: Path) -> None:
+        """Under the writer lock: ``path`` holds nothing but the lock, or what an interrupted creation left,
+        which is removed (its creator is gone, since the lock was free). An interrupted creation is ``frames/``
+        of ``.memmap`` files that hold no data (sparse: no block allocated) and no ``metadata.json``, so no
+        episode was ever committed. Anything else is refused, naming what the directory holds."""
+        entries = sorted(p.name for p in path.iterdir() if p.name != LOCK_NAME)
+        leftovers = [n for n in entries if n.startswith(f".{METADATA}.") and n.endswith(".tmp")]
+        entries = [n for n in entries if n not in leftovers]
+        if not entries and not leftovers:
+            return
+        if METADATA in entries:
+            raise DemoStore._existing_store(path)
+        frames = path / FRAMES_DIR
+        files = [f for f in frames.rglob("*") if not f.is_dir()] if frames.is_dir() else []
+        uncommitted = entries in ([FRAMES_DIR], []) and all(f.suffix == ".memmap" and f.stat().st_blocks == 0
+                                                             for f in files)
+        if not uncommitted:
+            hint = (f" and its {FRAMES_DIR}/ files hold data: an interrupted creation or a damaged store whose "
+                    f"{METADATA} is gone; nothing was removed: move or delete {path} to create a store there"
+                    if FRAMES_DIR in entries else ": expected a new or empty directory for the store")
+            raise FileExistsError(f"cannot create a demo store in {path}: the directory is not empty (it holds "
+                                  f"{entries}, no {METADATA}){hint}")
+        logger.warning("%s: removing what an interrupted store creation left (%s/ with %d empty field files, no %s: "
+                       "no episode was committed) before creating the store", path, FRAMES_DIR, len(files), METADATA)
+        if frames.is_dir():
+            shutil.rmtree(frames)
+        for name in leftovers:
+            (path / name).unlink(missing_ok=True)
 
     @classmethod
     def open(
@@ -277,7 +337,12 @@ class DemoStore:
             return cls.open(path, chunk_size, schema, writable=True)
         if chunk_size is None:
             raise ValueError(f"chunk_size (H) is needed to create a new store at {path}")
-        return cls.create(path, chunk_size, schema, **create_kwargs)
+        try:
+            return cls.create(path, chunk_size, schema, **create_kwargs)
+        except FileExistsError:
+            if (Path(path) / METADATA).exists():  # another process created it meanwhile, and is done with it
+                return cls.open(path, chunk_size, schema, writable=True)
+            raise
 
     @staticmethod
     def _read_metadata(path: Path) -> dict:

@@ -50,13 +50,26 @@ def test_the_recipe_refuses_episodes_0(tmp_path):
 @pytest.mark.parametrize(("overrides", "match"), [
     (["keep_failures=no"], r"keep_failures='no' is invalid: expected true or false"),  # a truthy str stored failures
     (["seed=-1"], r"seed=-1 is invalid: expected an int >= 0 \(the first reset seed"),
-    (["max_attempts=0"], r"max_attempts=0 is invalid: expected an int >= 1 \(expert episodes per env config"),
+    (["max_attempts=0"], r"max_attempts=0 is invalid: expected an int >= 1 \(episodes tried per env; null: 10 x "
+                         r"episodes\) or null"),
 ], ids=["keep_failures-str", "seed-negative", "max_attempts-0"])
 def test_the_recipe_refuses_bad_options_before_it_simulates(tmp_path, overrides, match):
     out = tmp_path / "store"
     with pytest.raises(ValueError, match=match):
         run_recipe("collect_demos", ["env=ButtonSequence", "episodes=1", f"out_dir={out}", "obs_mode=state",
                                      *overrides])
+    assert not out.exists()
+
+
+def test_collect_demos_refuses_max_attempts_0_before_the_expert_runs(tmp_path, monkeypatch):
+    """It blamed the expert's success rate although no episode ran."""
+    from recast_rl.collection import demos
+
+    monkeypatch.setattr(demos, "run_expert_episode", lambda *a, **k: pytest.fail("the expert ran"))
+    out = tmp_path / "store"
+    with pytest.raises(ValueError, match=r"max_attempts=0 is invalid: expected an int >= 1 \(expert episodes per env "
+                                         r"config in this call\) or null"):
+        collect_demos(out, [load_env_config("ButtonSequence", {"obs_mode": "state"})], 1, max_attempts=0)
     assert not out.exists()
 
 
@@ -227,3 +240,74 @@ def test_the_documented_pad_to_overrides_compose():
         with pytest.raises(ConfigCompositionException, match="Could not override 'pad_to'"):
             compose("collect_demos", overrides=["env=PickCube", "out_dir=x", "pad_to={task_state: 32}"])
     assert "`pad_to='{task_state: 32}'`" in docs  # named as the form that fails, next to why
+
+
+# --- store creation: interrupted, concurrent ------------------------------------------------------------
+_CREATE_SCHEMA = {keys.PROPRIO: ((3,), torch.float32), keys.ACTION: ((2,), torch.float32)}
+
+
+def test_an_interrupted_store_creation_is_cleaned_up_by_the_next_one(tmp_path, monkeypatch, caplog):
+    """A creation that died before its metadata.json (e.g. "File too large") left frames/ only; the rerun said
+    "the directory is not empty". Files that hold no data are an uncommitted creation: removed, with a warning."""
+    from recast_rl.data import demo_store
+
+    path = tmp_path / "store"
+
+    def too_large(*args, **kwargs):
+        raise OSError(27, "File too large")
+
+    monkeypatch.setattr(demo_store, "_write_json_atomic", too_large)
+    with pytest.raises(OSError, match="File too large"):
+        DemoStore.create(path, 4, _CREATE_SCHEMA)
+    assert (path / "frames").is_dir() and not (path / METADATA).exists()
+    monkeypatch.undo()
+    with caplog.at_level(logging.WARNING, logger="recast_rl.data.demo_store"):
+        DemoStore.create(path, 4, _CREATE_SCHEMA).close()
+    assert "removing what an interrupted store creation left" in caplog.text
+    assert DemoStore.open(path).num_episodes == 0
+
+
+def test_leftover_frames_that_hold_data_are_refused_and_kept(tmp_path):
+    path = tmp_path / "store"
+    DemoStore.create(path, 4, _CREATE_SCHEMA).close()
+    (path / "frames" / "proprio.memmap").write_bytes(b"\1" * 8192)  # data written, then metadata.json lost
+    (path / METADATA).unlink()
+    with pytest.raises(FileExistsError, match=r"the directory is not empty \(it holds \['frames'\], no metadata\.json"
+                                              r"\) and its frames/ files hold data: an interrupted creation or a "
+                                              r"damaged store .* nothing was removed"):
+        DemoStore.create(path, 4, _CREATE_SCHEMA)
+    assert (path / "frames" / "proprio.memmap").stat().st_size == 8192
+
+
+def test_two_creations_of_one_new_store_at_once_get_the_lock_message(tmp_path):
+    """Both saw no store; one wrote frames/ while the other checked the directory: "the directory is not empty".
+    The writer lock is now taken before the directory is looked at, so the second always gets the lock message."""
+    import threading
+
+    from recast_rl.core.lock import DirectoryLockedError
+
+    for attempt in range(20):
+        path = tmp_path / f"store{attempt}"
+        start, done = threading.Barrier(2), threading.Barrier(2)
+        outcomes: list[object] = []
+
+        def create(path=path, start=start, done=done, outcomes=outcomes) -> None:
+            start.wait()
+            try:
+                store = DemoStore.create(path, 4, _CREATE_SCHEMA, capacity=1024)
+                outcomes.append("created")
+                done.wait()  # hold the store open until the other creation returned
+                store.close()
+            except Exception as err:  # noqa: BLE001  (the outcome is the assertion)
+                outcomes.append(err)
+                done.wait()
+
+        threads = [threading.Thread(target=create) for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        errors = [o for o in outcomes if o != "created"]
+        assert outcomes.count("created") == 1 and len(errors) == 1, outcomes
+        assert isinstance(errors[0], DirectoryLockedError), errors[0]
+        assert "is being written by another process" in str(errors[0])
