@@ -29,8 +29,8 @@ from tensordict.utils import NestedKey, unravel_key
 
 from recast_rl import keys
 from recast_rl.data.demo_store import DemoStore
-from recast_rl.data.lerobot_import import ACTION_FEATURE, IMAGE_PREFIX, STATE_FEATURE
-from recast_rl.data.schema import key_str
+from recast_rl.data.lerobot_import import ACTION_FEATURE, ENV_STATE_FEATURE, IMAGE_PREFIX, STATE_FEATURE
+from recast_rl.data.schema import FieldSpec, builtin_fields, key_str
 
 logger = logging.getLogger(__name__)
 
@@ -47,8 +47,11 @@ class LeRobotExportReport:
 
 
 def so101_export_map(episode: TensorDictBase) -> dict[str, NestedKey]:
-    """LeRobot feature -> store key: ``proprio`` -> state, ``action``, every camera -> a video."""
+    """LeRobot feature -> store key: ``proprio`` -> state, ``action``, ``task_state`` (when recorded) ->
+    ``observation.environment_state`` (LeRobot's feature for the environment's state), every camera -> a video."""
     mapping: dict[str, NestedKey] = {STATE_FEATURE: keys.PROPRIO, ACTION_FEATURE: keys.ACTION}
+    if episode.get(keys.TASK_STATE, None) is not None:
+        mapping[ENV_STATE_FEATURE] = keys.TASK_STATE
     images = episode.get(keys.IMAGES, None)
     if images is not None:
         for camera in sorted(images.keys()):
@@ -85,7 +88,9 @@ def _features(episode: TensorDictBase, mapping: Mapping[str, NestedKey]) -> dict
                     f"{key_str(key)}: expected a float vector per frame [T, D], got {value.dtype} {list(value.shape)}"
                 )
             size = value.shape[-1]
-            features[name] = {"dtype": "float32", "shape": (size,), "names": joint_feature_names(size)}
+            joints = key in (keys.PROPRIO, keys.ACTION)
+            names = joint_feature_names(size) if joints else [f"dim_{i}" for i in range(size)]
+            features[name] = {"dtype": "float32", "shape": (size,), "names": names}
     return features
 
 
@@ -133,6 +138,7 @@ def export_lerobot_dataset(
             if mapping is None:
                 mapping = {k: unravel_key(v) for k, v in (feature_map or so101_export_map(episode)).items()}
                 features = _features(episode, mapping)
+                _warn_unexported(episode, mapping)
                 dataset = LeRobotDataset.create(
                     repo_id,
                     fps,
@@ -161,6 +167,22 @@ def export_lerobot_dataset(
         raise
     logger.info("exported %d episodes (%d frames) to LeRobot dataset %s", count, frames, root)
     return LeRobotExportReport(root, count, frames, tuple(mapping))
+
+
+#: per-frame fields a store computes itself (the chunks, the bookkeeping); never a recorded observation
+_COMPUTED = {key_str(f.key) for f in builtin_fields(1, FieldSpec(keys.ACTION, (1,), torch.float32))}
+
+
+def _warn_unexported(episode: TensorDictBase, mapping: Mapping[str, NestedKey]) -> None:
+    """Log a warning naming the episode's recorded fields that no LeRobot feature takes (the feature map leaves
+    them out; the store's computed fields and the instruction, LeRobot's task, are not counted)."""
+    mapped = {key_str(k) for k in mapping.values()}
+    recorded = {key_str(k) for k in episode.keys(True, True)} - _COMPUTED - {key_str(keys.INSTRUCTION)}
+    left = sorted(recorded - mapped)
+    if left:
+        logger.warning("export_lerobot_dataset: fields %s are not exported (feature_map %s maps %s); map each to a "
+                       "LeRobot feature in feature_map to keep it", left, "given" if mapping else "default",
+                       sorted(mapped))
 
 
 def _add_episode(

@@ -28,6 +28,7 @@ instruction; chunks are computed by the store.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import logging
@@ -43,7 +44,7 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey, unravel_key
 
 from recast_rl import keys
-from recast_rl.data.demo_store import DemoStore
+from recast_rl.data.demo_store import METADATA, DemoStore
 from recast_rl.data.schema import key_str, schema_from_episode
 
 logger = logging.getLogger(__name__)
@@ -51,6 +52,8 @@ logger = logging.getLogger(__name__)
 #: On-disk format versions this importer reads: LeRobot 0.4.x writes v3.0, earlier releases v2.1.
 SUPPORTED_VERSIONS = ("v3.0", "v2.1")
 STATE_FEATURE = "observation.state"
+#: LeRobot's feature for the environment's state (the store's ``task_state``)
+ENV_STATE_FEATURE = "observation.environment_state"
 ACTION_FEATURE = "action"
 IMAGE_PREFIX = "observation.images."
 _VISUAL_DTYPES = ("video", "image")
@@ -101,9 +104,12 @@ def read_info(root: str | os.PathLike) -> dict:
 
 
 def so101_feature_map(info: Mapping) -> dict[NestedKey, str]:
-    """The SO-101 mapping: state -> proprio, action -> action, every camera -> ``images/<cam>``."""
+    """The SO-101 mapping: state -> proprio, action -> action, ``observation.environment_state`` (when the
+    dataset has it) -> task_state, every camera -> ``images/<cam>``."""
     features = info["features"]
     mapping: dict[NestedKey, str] = {keys.PROPRIO: STATE_FEATURE, keys.ACTION: ACTION_FEATURE}
+    if ENV_STATE_FEATURE in features:
+        mapping[keys.TASK_STATE] = ENV_STATE_FEATURE
     for name, feature in features.items():
         if name.startswith(IMAGE_PREFIX) and feature.get("dtype") in _VISUAL_DTYPES:
             mapping[keys.camera_key(name[len(IMAGE_PREFIX) :])] = name
@@ -268,6 +274,23 @@ class _V21Reader:
         return _EpisodeSource(columns, videos, images)
 
 
+def _require_columns(root: Path, names: Sequence[str], mapping: Mapping[NestedKey, str]) -> None:
+    """Every data parquet of the dataset holds a column per mapped non-video feature (and ``timestamp``,
+    ``task_index``): a feature ``info.json`` lists but a file lacks would otherwise be read as empty values.
+    Reads the files' schemas only."""
+    import pyarrow.parquet as pq
+
+    wanted = [*names, "timestamp", "task_index"]
+    read_as = {name: key_str(key) for key, name in mapping.items()}
+    for file in sorted((root / "data").rglob("*.parquet")):
+        missing = [n for n in wanted if n not in pq.read_schema(file).names]
+        if missing:
+            uses = ", ".join(f"{n!r} (read as {read_as[n]})" if n in read_as else repr(n) for n in missing)
+            raise LeRobotFormatError(f"{file}: the data table has no column {uses}; expected every data parquet to "
+                                     f"hold the columns {wanted} (info.json lists these features; the file is "
+                                     "incomplete, or pass a feature_map without them)")
+
+
 def _numeric(column) -> np.ndarray:
     """A numeric parquet column ``[T]`` or ``[T, D]`` (list-typed per row) as a numpy array."""
     import pyarrow as pa
@@ -342,6 +365,8 @@ def import_lerobot_dataset(
     info = read_info(root)
     repo_id = repo_id or f"local/{root.name}"
     mapping = _check_feature_map(feature_map or so101_feature_map(info), info["features"], root)
+    _require_columns(root, [name for name in dict.fromkeys(mapping.values())
+                            if info["features"][name]["dtype"] != "video"], mapping)
     reader_type = _V30Reader if info["codebase_version"] == "v3.0" else _V21Reader
     reader = reader_type(root, repo_id, info, list(dict.fromkeys(mapping.values())))
     wanted = list(range(reader.num_episodes)) if episodes is None else [int(e) for e in episodes]
@@ -358,9 +383,11 @@ def import_lerobot_dataset(
         "codebase_version": info["codebase_version"],
         "feature_map": {key_str(k): v for k, v in mapping.items()},
         "image_size": list(image_size) if image_size is not None else None,
+        "source_fingerprint": source_fingerprint(root),
     }
     if isinstance(store, DemoStore) and chunk_size is not None and chunk_size != store.chunk_size:
         raise ValueError(f"chunk_size={chunk_size} but the given store holds H={store.chunk_size}")
+    _refuse_a_second_import(store, root, task_info["source_fingerprint"])
     own_store = not isinstance(store, DemoStore)
     opened: DemoStore | None = store if isinstance(store, DemoStore) else None
     imported = frames = 0
@@ -403,6 +430,39 @@ def import_lerobot_dataset(
         {key_str(k): v for k, v in mapping.items()},
     )
     return LeRobotImportReport(imported, frames, tuple(instructions))
+
+
+def source_fingerprint(root: Path) -> str:
+    """sha256 over the dataset's ``meta/info.json`` and its data parquet files (paths and bytes; not the videos,
+    whose frames the data table's timestamps index): the identity of an imported dataset, recorded in its
+    task's info so a second import of it into the same store is refused."""
+    digest = hashlib.sha256()
+    for file in [root / "meta" / "info.json", *sorted((root / "data").rglob("*.parquet"))]:
+        digest.update(str(file.relative_to(root)).encode() + b"\0")
+        with open(file, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def _refuse_a_second_import(store: DemoStore | str | os.PathLike, root: Path, fingerprint: str) -> None:
+    """Refuse to import a dataset the store already holds episodes of (a task recorded with the same
+    ``source_fingerprint``): a second import doubles them, with copies on both sides of a train/val split."""
+    if isinstance(store, DemoStore):
+        tasks = store.tasks
+    elif (Path(store) / METADATA).is_file():
+        with DemoStore.open(store, verify=False) as opened:
+            tasks = opened.tasks
+    else:
+        return
+    for task in tasks:
+        if task.info.get("source_fingerprint") == fingerprint:
+            where = store.path if isinstance(store, DemoStore) else store
+            raise FileExistsError(
+                f"{where} already holds {task.num_episodes} episodes imported from {root} (task {task.name!r}, the "
+                f"same source_fingerprint {fingerprint[:12]}...): importing it again would store every episode twice; "
+                "expected a dataset this store does not hold yet (to import other episodes of it, import them "
+                "together, episodes=[...], into a new store)")
 
 
 def _episode_instruction(task_index: np.ndarray, task_texts: Mapping[int, str], where: str) -> str:

@@ -7,6 +7,7 @@ The source dataset is written by LeRobot itself (``LeRobotDataset.create`` + ``a
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from recast_rl import keys
 from recast_rl.data import DemoStore, action_chunks
 from recast_rl.data.lerobot_export import export_lerobot_dataset, joint_feature_names
 from recast_rl.data.lerobot_import import LeRobotFormatError, import_lerobot_dataset, so101_feature_map
+from recast_rl.data.schema import key_str
 
 pytest.importorskip("lerobot")
 
@@ -326,3 +328,52 @@ def _episode_with_nan():
     action = torch.zeros(2, 6)
     action[1, 3] = float("nan")
     return TensorDict({keys.PROPRIO: torch.zeros(2, 6), keys.ACTION: action}, batch_size=[2])
+
+
+def test_a_data_parquet_without_a_mapped_column_is_named(lerobot_root, tmp_path):
+    """The column dropped from the file (info.json still lists it) was read as None values: "can't convert
+    np.ndarray of type numpy.object_"."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "no_state"
+    shutil.copytree(lerobot_root, root)
+    for file in (root / "data").rglob("*.parquet"):
+        pq.write_table(pq.read_table(file).drop(["observation.state"]), file)
+    with pytest.raises(LeRobotFormatError, match=r"file-000\.parquet: the data table has no column "
+                                                 r"'observation\.state' \(read as proprio\); expected every data "
+                                                 r"parquet to hold the columns \['observation\.state', 'action'"):
+        import_lerobot_dataset(root, tmp_path / "store", chunk_size=H)
+    assert not (tmp_path / "store").exists()
+
+
+def test_a_second_import_of_one_dataset_into_a_store_is_refused(lerobot_root, tmp_path):
+    """It used to append the episodes again: 6 from 3, with copies on both sides of the train/val split."""
+    path = tmp_path / "store"
+    import_lerobot_dataset(lerobot_root, path, chunk_size=H, episodes=[0])
+    with pytest.raises(FileExistsError, match=r"already holds 1 episodes imported from .*so101_buttons \(task "
+                                              r"'local/so101_buttons', the same source_fingerprint"):
+        import_lerobot_dataset(lerobot_root, path, chunk_size=H)
+    with DemoStore.open(path) as store, pytest.raises(FileExistsError, match="importing it again"):
+        import_lerobot_dataset(lerobot_root, store, task="again")  # under another task name too
+    assert DemoStore.open(path).num_episodes == 1
+
+
+def test_export_keeps_the_task_state_and_names_the_fields_it_leaves_out(tmp_path, caplog):
+    """The default map dropped task_state without a word: it is exported as LeRobot's
+    observation.environment_state (and imported back), and a field no feature takes is named in a warning."""
+    from tensordict import TensorDict
+
+    length = 3
+    ep = TensorDict({keys.PROPRIO: torch.zeros(length, 6), keys.ACTION: torch.ones(length, 6),
+                     keys.TASK_STATE: torch.arange(length * 5, dtype=torch.float32).view(length, 5),
+                     keys.PROGRESS: torch.zeros(length, 1, dtype=torch.int64)}, batch_size=[length])
+    out = tmp_path / "exported"
+    with caplog.at_level(logging.WARNING, logger="recast_rl.data.lerobot_export"):
+        report = export_lerobot_dataset([(ep, "press")], out, fps=FPS, vcodec="h264")
+    assert "observation.environment_state" in report.features
+    assert f"fields ['{key_str(keys.PROGRESS)}'] are not exported" in caplog.text
+    import_lerobot_dataset(out, tmp_path / "back", chunk_size=2)
+    back = DemoStore.open(tmp_path / "back").episode(0)
+    assert torch.equal(back.get(keys.TASK_STATE), ep.get(keys.TASK_STATE))
