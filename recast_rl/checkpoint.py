@@ -251,6 +251,18 @@ def _join_optimizer_state(structure: dict, tensors: Mapping[str, torch.Tensor]) 
 
 
 # --- reading ----------------------------------------------------------------------------------------
+def _run_dir_hint(path: Path) -> str:
+    """For a training run's directory (or its ``checkpoints/``) given where a checkpoint is expected: which of
+    its checkpoints to pass instead (``last``, ``best``); empty for any other directory."""
+    pointers = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    found = [pointers / name for name in ("last", "best") if (pointers / name / METADATA).is_file()]
+    if not found:
+        return ""
+    what = "a training run's directory" if pointers != path else "a run's checkpoints/ directory"
+    return (f"; it is {what}, not a checkpoint: expected one of its checkpoints, "
+            f"{' or '.join(str(p) for p in found)} (last: the latest step; best: the lowest validation loss)")
+
+
 def read_checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """The checkpoint's JSON record (checked: format, version, required entries)."""
     path = Path(path)
@@ -258,7 +270,7 @@ def read_checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
     if not path.is_dir():
         raise CheckpointError(f"{path} is not a checkpoint directory (it does not exist or is a file)")
     if not file.is_file():
-        raise CheckpointError(f"{file} is missing: {path} is not a complete checkpoint")
+        raise CheckpointError(f"{file} is missing: {path} is not a complete checkpoint{_run_dir_hint(path)}")
     meta = read_json_record(file, record_format=FORMAT, version=VERSION, error=CheckpointError,
                             what="the checkpoint record")
     for name in ("step", "policy_config", "encoder", "train_config", "extra", "has_ema"):

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from recast_rl.cli import recipe_help
 from recast_rl.cli.sweep import check_sweep_output
+from recast_rl.collection.demos import records_progress
 from recast_rl.core.lock import DirectoryLock
 from recast_rl.core.threads import set_threads
 from recast_rl.core.validation import require
@@ -99,6 +100,18 @@ def progress_probes(policies: list[LoadedPolicy], traces: dict[str, CallTrace]) 
             for p in policies if p.checkpoint in traces}
 
 
+def check_probe_inputs(cfg: DictConfig, tasks: dict[str, EnvConfig]) -> None:
+    """What ``probe=true`` needs, known before any rollout: tasks that publish their progress (the button tasks)
+    and, over them, at least 2 ``full`` episodes to split into train and test calls."""
+    with_progress = sorted(name for name, c in tasks.items() if records_progress(c))
+    require(bool(with_progress), "probe", True,
+            f"false with envs {sorted(tasks)}: the probe reads the task progress, which only the button tasks "
+            "(ButtonSequence, ButtonCount, RememberColor) publish")
+    require(cfg.episodes * len(with_progress) >= 2, "episodes", cfg.episodes,
+            f"an int >= {-(-2 // len(with_progress))} with probe=true: the probe splits the 'full' episodes of "
+            f"{with_progress} into train and test episodes, so it needs at least 2 of them")
+
+
 def run(cfg: DictConfig, command: str) -> str:
     require_list(cfg.conditions, "conditions", "[full, reset_each_call]")
     unknown = [c for c in cfg.conditions if c not in CONDITIONS or c in ("similar_task", "other_task")]
@@ -109,6 +122,8 @@ def run(cfg: DictConfig, command: str) -> str:
         raise ValueError(f"probe=true reads the calls of the 'full' episodes, but conditions={list(cfg.conditions)}: "
                          "add full to conditions or pass probe=false")
     tasks = task_configs(cfg)
+    if cfg.probe:
+        check_probe_inputs(cfg, tasks)
     policies = load_policies(policy_specs(cfg), use_ema=cfg.use_ema)
     if cfg.held_out:
         held = task_configs(cfg, held_out=True)

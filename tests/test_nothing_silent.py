@@ -172,3 +172,22 @@ def test_a_fast_state_of_the_wrong_shape_is_refused_at_the_policy_boundary(memor
     with pytest.raises(ValueError, match=r"'fast_state' holds fields \['b1', 'w1', 'w2'\]; expected "
                                          r"\['b1', 'b2', 'w1', 'w2'\] \(memory\.state_shapes\(\)"):
         policy(_policy_input(policy, missing))
+
+
+def test_a_run_directory_given_as_a_checkpoint_points_to_its_checkpoints(tmp_path):
+    """``evaluate.py '+policies.a=[RUN_DIR]'`` said only "checkpoint.json is missing"."""
+    import os
+
+    from recast_rl.checkpoint import read_checkpoint_metadata
+
+    run = tmp_path / "run"
+    (run / "checkpoints" / "step_0000002").mkdir(parents=True)
+    (run / "checkpoints" / "step_0000002" / "checkpoint.json").write_text("{}")
+    os.symlink("step_0000002", run / "checkpoints" / "last")
+    with pytest.raises(CheckpointError, match=rf"it is a training run's directory, not a checkpoint: expected one of "
+                                              rf"its checkpoints, {run}/checkpoints/last \(last: the latest step"):
+        read_checkpoint_metadata(run)
+    with pytest.raises(CheckpointError, match=r"a run's checkpoints/ directory, not a checkpoint"):
+        read_checkpoint_metadata(run / "checkpoints")
+    with pytest.raises(CheckpointError, match=r"is not a complete checkpoint$"):
+        read_checkpoint_metadata(tmp_path)  # any other directory: no hint

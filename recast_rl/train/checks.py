@@ -7,8 +7,11 @@ import importlib.util
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from recast_rl import keys
 from recast_rl.cli.sweep import check_sweep_output
 from recast_rl.core.validation import require
+from recast_rl.data.demo_store import DemoStore
+from recast_rl.data.schema import key_str
 from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.config_groups import selected_env_config
 
@@ -79,3 +82,27 @@ def check_compile_step(cfg: DictConfig) -> None:
         raise ValueError(f"compile_step=true with memory_schedule.inner_lr_warmup_steps="
                          f"{cfg.memory_schedule.inner_lr_warmup_steps}: expected 0 (the warmup changes the memory's "
                          "step scale at every step, which recompiles the compiled step); turn one of them off")
+
+
+#: what each obs_mode gives a policy besides proprio: images, task_state
+OBSERVED: dict[str, tuple[bool, bool]] = {"state": (False, True), "rgb": (True, False), "rgb+state": (True, True)}
+
+
+def check_env_observations(cfg: DictConfig, store: DemoStore) -> None:
+    """Refuse an env config (``env=NAME``, or ``eval.tasks`` with ``eval.every > 0``) whose ``obs_mode`` gives other
+    observations than the store holds: the policy is sized from the store, so a state store's policy never reads
+    the images of ``env.obs_mode=rgb`` (trained silently) and a closed-loop evaluation would fail at its first
+    step. Checked at start, even with ``eval.every=0``."""
+    fields = {key_str(f.key) for f in store.schema}
+    images = any(k.startswith(f"{keys.IMAGES}/") for k in fields)
+    has = (images, keys.TASK_STATE in fields)
+    fitting = [mode for mode, gives in OBSERVED.items() if gives == has]
+    configs = eval_env_configs(cfg) if cfg.eval.every else {}
+    env_cfg = eval_env_config(cfg)
+    named = {**({"env": env_cfg} if env_cfg is not None else {}),
+             **({f"eval.tasks[{n!r}]": c for n, c in configs.items()} if cfg.eval.tasks is not None else {})}
+    held = f"{'images' if images else 'no images'} and {'a task_state' if has[1] else 'no task_state'}"
+    for where, env in named.items():
+        require(OBSERVED[env.obs_mode] == has, f"{where}.obs_mode", env.obs_mode,
+                f"{' or '.join(repr(m) for m in fitting) or 'an obs_mode giving what the store holds'}: the demo "
+                f"store {store.path} holds {held} (the policy is sized from it, so the env must observe the same)")

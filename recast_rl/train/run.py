@@ -23,7 +23,7 @@ from recast_rl.core.threads import set_threads
 from recast_rl.data import DemoStore
 from recast_rl.envs.tasks.programs import NEXT_PRESS_CLASSES
 from recast_rl.recipes.schemas import check_recipe_options
-from recast_rl.train.checks import check_config, configured_tasks
+from recast_rl.train.checks import check_config, check_env_observations, configured_tasks
 from recast_rl.train.distributed import DistInfo, init_distributed
 from recast_rl.train.loop import Training, finish, train_loop
 from recast_rl.train.optim import make_ema, make_optimizer, make_scheduler
@@ -73,6 +73,7 @@ def run_training(cfg: DictConfig) -> None:
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
 
     demos = load_demos(cfg)  # tasks, train/val split
+    check_env_observations(cfg, demos.store)  # the env configs observe what the store holds
     if cfg.resume:
         check_resumed_store(run, demos.store)
     policy, norm = make_policy(cfg, demos, info.device)  # normalisation statistics from the train split

@@ -60,6 +60,11 @@ CASES: list[tuple[str, str, str]] = [
     # the encoder choice: its type, its config dataclass's fields, the backbone's path
     ("train", "+encoder.text_encoder=lstm", "text_encoder='lstm' is invalid: expected one of"),
     ("train", "+encoder.stem_width=3", "encoder=['stem_width'] is invalid: expected fields of the small encoder"),
+    # the small encoder's sizes come from the data: "got multiple values for keyword argument 'cameras'" before
+    ("train", "+encoder.cameras=[top]", "encoder.cameras=['top'] is invalid: expected no such setting for the small "
+     "encoder: it is taken from the data's cameras"),
+    ("train", "+encoder.proprio_dim=3", "encoder.proprio_dim=3 is invalid: expected no such setting for the small "
+     "encoder: it is taken from the data's proprio width"),
     ("train", "++encoder.type=clip", "encoder.type='clip' is invalid: expected one of ('small', 'hf')"),
     ("train", "encoder=hf", "encoder.name_or_path='???' is invalid"),
     ("train", "encoder=hf encoder.name_or_path=nowhere/qwen encoder.dtype=float16",

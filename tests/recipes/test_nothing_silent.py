@@ -164,3 +164,41 @@ def test_evaluate_refuses_a_str_where_a_list_is_expected(tmp_path, overrides, me
 
 
 
+
+
+# --- the env's observations against the store's; evaluate's probe and a run directory --------------------
+def test_an_env_whose_observations_differ_from_the_store_is_refused_at_start(tmp_path):
+    """``env=PushCube env.obs_mode=rgb`` on a state store with eval.every=0 trained a state policy silently."""
+    path = tmp_path / "store"
+    with DemoStore.create(path, H, SCHEMA, capacity=256) as store:
+        for e in range(3):
+            t = torch.arange(20, dtype=torch.float32) / 20
+            store.add_episode(TensorDict({keys.PROPRIO: torch.stack([t, -t, t], -1),
+                                          keys.TASK_STATE: torch.stack([t, t], -1),
+                                          keys.ACTION: torch.stack([t, -t], -1)}, batch_size=[20]),
+                              task="PushCube", instruction="push", seed=e, durable=False,
+                              task_info={"max_episode_steps": LIMIT_STEPS, "chunk_size": H})
+    _refused(path, tmp_path / "run", ["env=PushCube", "env.obs_mode=rgb", "env.chunk_size=4", "eval.every=0"],
+             r"env\.obs_mode='rgb' is invalid: expected 'state': the demo store .* holds no images and a task_state "
+             r"\(the policy is sized from it")
+
+
+def test_evaluate_probe_with_one_episode_is_refused_before_any_rollout(tmp_path, monkeypatch):
+    """It failed after every rollout ("at least 2 episodes to split") and wrote no results."""
+    from recast_rl.evaluation import suite
+    from tests.support.recipes import compose_recipe, load_recipe
+
+    monkeypatch.setattr(suite, "load_policy", lambda *a, **k: pytest.fail("a checkpoint was loaded"))
+    recipe = load_recipe("evaluate")
+    for overrides, message in [
+        (["envs=[ButtonSequence-T1]", "episodes=1"],
+         r"episodes=1 is invalid: expected an int >= 2 with probe=true: the probe splits the 'full' episodes of "
+         r"\['ButtonSequence-T1'\]"),
+        (["envs=[PushCube]", "episodes=4"], r"probe=True is invalid: expected false with envs \['PushCube'\]: the "
+                                            r"probe reads the task progress"),
+    ]:
+        cfg = compose_recipe("evaluate", [f"out_dir={tmp_path / 'eval'}", "+policies.a=[ckpt]", "probe=true",
+                                          *overrides])
+        with pytest.raises(ValueError, match=message):
+            recipe.run(cfg, "python recipes/evaluate.py")
+    assert not (tmp_path / "eval").exists()

@@ -17,6 +17,14 @@ from recast_rl.model.backbone.base import VisionLanguageEncoder
 from recast_rl.model.backbone.small import SmallEncoderConfig, SmallVisionLanguageEncoder
 
 ENCODER_TYPES: tuple[str, ...] = ("small", "hf")
+#: the small encoder's fields sized from the data and the policy, never set in an encoder choice
+SIZED_FIELDS: dict[str, str] = {
+    "cameras": "the data's cameras (the demo store's images/<camera> fields, sorted)",
+    "image_size": "the data's image size (the store's camera images)",
+    "proprio_dim": "the data's proprio width",
+    "task_state_dim": "the data's task_state width",
+    "token_dim": "the policy's context width (the preset's context_dim)",
+}
 
 
 def encoder_type(values: Mapping[str, Any] | None) -> str:
@@ -35,9 +43,7 @@ def build_encoder(values: Mapping[str, Any] | None, *, token_dim: int, cameras: 
     values.pop("type", None)
     sizes = {"token_dim": token_dim, "proprio_dim": proprio_dim, "task_state_dim": task_state_dim}
     if kind == "small":
-        fields = set(SmallEncoderConfig.__dataclass_fields__)
-        unknown = sorted(set(values) - fields)
-        require(not unknown, "encoder", unknown, f"fields of the small encoder: {sorted(fields)}")
+        _check_small_fields(values)
         return SmallVisionLanguageEncoder(SmallEncoderConfig(
             **{"cameras": tuple(cameras), "image_size": tuple(image_size), **sizes, **values}))
     from recast_rl.model.backbone.hf_config import build_hf_encoder, hf_config_from_mapping
@@ -49,6 +55,19 @@ def build_encoder(values: Mapping[str, Any] | None, *, token_dim: int, cameras: 
     for name, value in sizes.items():
         setattr(config, name, value)
     return build_hf_encoder(config)
+
+
+def _check_small_fields(values: Mapping[str, Any]) -> None:
+    """The small encoder's fields of an encoder choice: known ones, none of those sized from the data."""
+    known = set(SmallEncoderConfig.__dataclass_fields__)
+    unknown = sorted(set(values) - known)
+    require(not unknown, "encoder", unknown, f"fields of the small encoder: {sorted(known - set(SIZED_FIELDS))}")
+    for name, source in SIZED_FIELDS.items():
+        if name in values:
+            value = values[name]
+            require(False, f"encoder.{name}", list(value) if isinstance(value, Sequence) and not isinstance(value, str)
+                    else value, f"no such setting for the small encoder: it is taken from {source}; drop "
+                    f"'+encoder.{name}=...'")
 
 
 def _check_data_fits(field: str, configured: list, data: list, what: str) -> None:
@@ -77,9 +96,7 @@ def check_encoder_choice(values: Any) -> bool:
     kind = encoder_type(values)
     fields = {k: v for k, v in values.items() if k != "type"}
     if kind == "small":
-        known = set(SmallEncoderConfig.__dataclass_fields__)
-        unknown = sorted(set(fields) - known)
-        require(not unknown, "encoder", unknown, f"fields of the small encoder: {sorted(known)}")
+        _check_small_fields(fields)
         SmallEncoderConfig(**fields)
         return True
     from recast_rl.model.backbone.hf_config import hf_config_from_mapping, resolve_backbone
