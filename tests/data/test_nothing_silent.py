@@ -298,7 +298,7 @@ def test_two_creations_of_one_new_store_at_once_get_the_lock_message(tmp_path):
                 outcomes.append("created")
                 done.wait()  # hold the store open until the other creation returned
                 store.close()
-            except Exception as err:  # noqa: BLE001  (the outcome is the assertion)
+            except Exception as err:
                 outcomes.append(err)
                 done.wait()
 
