@@ -4,6 +4,7 @@ eval envs it names (docs/training.md)."""
 from __future__ import annotations
 
 import importlib.util
+import logging
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -14,6 +15,8 @@ from recast_rl.data.demo_store import DemoStore
 from recast_rl.data.schema import key_str
 from recast_rl.envs.config import EnvConfig, load_env_config
 from recast_rl.envs.config_groups import selected_env_config
+
+logger = logging.getLogger(__name__)
 
 #: logger name -> the package it needs
 LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}
@@ -89,20 +92,25 @@ OBSERVED: dict[str, tuple[bool, bool]] = {"state": (False, True), "rgb": (True, 
 
 
 def check_env_observations(cfg: DictConfig, store: DemoStore) -> None:
-    """Refuse an env config (``env=NAME``, or ``eval.tasks`` with ``eval.every > 0``) whose ``obs_mode`` gives other
-    observations than the store holds: the policy is sized from the store, so a state store's policy never reads
-    the images of ``env.obs_mode=rgb`` (trained silently) and a closed-loop evaluation would fail at its first
-    step. Checked at start, even with ``eval.every=0``."""
+    """Refuse an env config (``env=NAME``, or ``eval.tasks`` with ``eval.every > 0``) whose ``obs_mode`` lacks an
+    observation the store holds: the policy is sized from the store, so it could never run in that env (and
+    ``env.obs_mode=rgb`` on a state store would train a state policy for an image env). An env that observes
+    more than the store holds (images beside a state store) is logged: the policy reads only what the store
+    has. Checked at start, even with ``eval.every=0``."""
     fields = {key_str(f.key) for f in store.schema}
     images = any(k.startswith(f"{keys.IMAGES}/") for k in fields)
     has = (images, keys.TASK_STATE in fields)
-    fitting = [mode for mode, gives in OBSERVED.items() if gives == has]
+    fitting = [mode for mode, gives in OBSERVED.items() if all(g or not h for g, h in zip(gives, has, strict=True))]
     configs = eval_env_configs(cfg) if cfg.eval.every else {}
     env_cfg = eval_env_config(cfg)
     named = {**({"env": env_cfg} if env_cfg is not None else {}),
              **({f"eval.tasks[{n!r}]": c for n, c in configs.items()} if cfg.eval.tasks is not None else {})}
     held = f"{'images' if images else 'no images'} and {'a task_state' if has[1] else 'no task_state'}"
     for where, env in named.items():
-        require(OBSERVED[env.obs_mode] == has, f"{where}.obs_mode", env.obs_mode,
-                f"{' or '.join(repr(m) for m in fitting) or 'an obs_mode giving what the store holds'}: the demo "
-                f"store {store.path} holds {held} (the policy is sized from it, so the env must observe the same)")
+        gives = OBSERVED[env.obs_mode]
+        require(all(g or not h for g, h in zip(gives, has, strict=True)), f"{where}.obs_mode", env.obs_mode,
+                f"{' or '.join(repr(m) for m in fitting)}: the demo store {store.path} holds {held} (the policy is "
+                "sized from it, so the env must observe at least that)")
+        if gives != has:
+            logger.warning("%s.obs_mode=%r observes more than the demo store %s holds (%s): the policy is sized from "
+                           "the store and reads only that", where, env.obs_mode, store.path, held)

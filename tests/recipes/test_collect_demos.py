@@ -87,7 +87,9 @@ def test_failures_are_dropped_unless_kept(tmp_path):
     too_short = one_press(max_episode_steps=4)  # the expert cannot press in 4 steps
     with pytest.raises(RuntimeError, match="2 attempts gave 0 stored episodes"):
         collect_demos(tmp_path / "a", [too_short], 1, max_attempts=2, durable=False)
-    assert not (tmp_path / "a").exists()  # nothing stored, no empty store created
+    # nothing stored, no empty store created: the directory holds only the writer lock (kept: deleting a lock
+    # file another process may be waiting on would let two writers in)
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == [".lock"]
     (stats,) = collect_demos(tmp_path / "b", [too_short], 2, keep_failures=True, durable=False)
     store = DemoStore.open(tmp_path / "b")
     assert stats.successes == 0 and [(e.length, e.success) for e in store.episodes()] == [(4, False)] * 2

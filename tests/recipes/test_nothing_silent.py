@@ -179,8 +179,8 @@ def test_an_env_whose_observations_differ_from_the_store_is_refused_at_start(tmp
                               task="PushCube", instruction="push", seed=e, durable=False,
                               task_info={"max_episode_steps": LIMIT_STEPS, "chunk_size": H})
     _refused(path, tmp_path / "run", ["env=PushCube", "env.obs_mode=rgb", "env.chunk_size=4", "eval.every=0"],
-             r"env\.obs_mode='rgb' is invalid: expected 'state': the demo store .* holds no images and a task_state "
-             r"\(the policy is sized from it")
+             r"env\.obs_mode='rgb' is invalid: expected 'state' or 'rgb\+state': the demo store .* holds no images "
+             r"and a task_state \(the policy is sized from it")
 
 
 def test_evaluate_probe_with_one_episode_is_refused_before_any_rollout(tmp_path, monkeypatch):
