@@ -489,6 +489,8 @@ def main() -> int:
         if store is not None:
             with part(rows, "training step", f"{mode.preset} + tiny Qwen3-VL"):
                 rows.append(training_step(store, qwen_dir, mode))
+        else:
+            rows.append(skipped("training step", f"{mode.preset} + tiny Qwen3-VL", "skipped: no demo store"))
         if not cuda:
             rows.append(skipped("collector (GPU sim)", f"{TASK} physx_cuda x16"))
         with part(rows, f"collector ({'GPU' if cuda else 'CPU'} sim)", f"{TASK} {mode.backend} x{mode.num_envs}"):
@@ -502,6 +504,8 @@ def main() -> int:
         if store is not None:
             with part(rows, "torchrun", "recipes/train.py, 2 steps"):
                 rows.append(torchrun_steps(store, qwen_dir, mode, Path(tmp) / "run", args.torchrun_timeout))
+        else:
+            rows.append(skipped("torchrun", "recipes/train.py, 2 steps", "skipped: no demo store"))
     text = table(rows, mode, time.perf_counter() - began)
     print(text, end="")
     args.out.mkdir(parents=True, exist_ok=True)
