@@ -81,25 +81,30 @@ def compiled_position() -> tuple[Callable[..., tuple[Tensor, Tensor]], Callable[
 
 
 @functools.cache
-def compiled_memory_step() -> Callable[..., FastState]:
-    """``memory_step`` compiled (training and the policy's ``compile_call`` share it)."""
-    return torch.compile(memory_step, dynamic=False)
+def compiled_memory_step(mode: str | None = None) -> Callable[..., FastState]:
+    """``memory_step`` compiled (training and the policy's ``compile_call`` share it); ``mode``: torch.compile's
+    (None: the default; "reduce-overhead": CUDA graphs)."""
+    return torch.compile(memory_step, dynamic=False, mode=mode)
 
 
 @functools.cache
-def compiled_euler_chunk() -> Callable[..., tuple[Tensor, Tensor, Tensor]]:
+def compiled_euler_chunk(mode: str | None = None) -> Callable[..., tuple[Tensor, Tensor, Tensor]]:
     """``euler_chunk`` compiled: the K-step generation of a policy call or of generated writes."""
-    return torch.compile(euler_chunk, dynamic=False)
+    return torch.compile(euler_chunk, dynamic=False, mode=mode)
 
 
 def compiled_sample_chunk(expert: ActionExpert, memory: Memory, context: ContextCache, noise: Tensor,
-                          state: TensorDict, num_steps: int) -> tuple[Tensor, TensorDict]:
+                          state: TensorDict, num_steps: int, mode: str | None = None) -> tuple[Tensor, TensorDict]:
     """``sample_chunk`` (one deployment call) with its generation and memory step compiled, the checks
-    and the guard eager: noise [B, H, d_a] -> chunk [B, H, d_a] (normalised), W_{t+1} [B]."""
+    and the guard eager: noise [B, H, d_a] -> chunk [B, H, d_a] (normalised), W_{t+1} [B]. ``mode``
+    "reduce-overhead" replays CUDA graphs (each call marks a new step: its graphs may reuse the last call's
+    outputs)."""
+    if mode == "reduce-overhead":
+        torch.compiler.cudagraph_mark_step_begin()
     fields = dense_fields(state_fields(state)) if memory.has_state else ()
-    actions, features, taus = compiled_euler_chunk()(expert, memory, context, noise, fields, num_steps)
+    actions, features, taus = compiled_euler_chunk(mode)(expert, memory, context, noise, fields, num_steps)
     if not memory.has_state:
         return actions, state
     memory.check_step()
-    next_fields = compiled_memory_step()(memory, fields, features, taus)
+    next_fields = compiled_memory_step(mode)(memory, fields, features, taus)
     return actions, memory.guard(next_fields, state.batch_size, state.device)
