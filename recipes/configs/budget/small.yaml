@@ -8,10 +8,12 @@ training_sets:
   held_out:
     demos_per_task: 180       # the distribution's 27 programs, ~7 demos each
     budgets:                  # by training recipe: optimiser steps x windows per step x T = frames each arm sees, at
-      memory: {steps: 1500, windows: 8, lr: 2.0e-3}     #   Adam's lr (the budget's lr wins over train_overrides);
-                                                        #   recast, layer_local, matched_base, oracle: 1500 x 8 x 16
-                                                        #   = 192k positions (padding past an episode's last call
-                                                        #   is not run)
+      memory: {steps: 3000, windows: 8, lr: 2.0e-3}     #   Adam's lr (the budget's lr wins over train_overrides);
+                                                        #   recast, layer_local, matched_base, oracle: 3000 x 8 x 16
+                                                        #   = 384k positions (padding past an episode's last call
+                                                        #   is not run); 1,500 left most held-out failures as
+                                                        #   timeouts (docs/experiments/held_out_instructions.md,
+                                                        #   "The budget")
 episodes: 50                  # evaluation episodes per policy, condition and task
 conditions: [full, reset_each_call]   # reset_each_call: reset_arms only
 state_studies: false
