@@ -94,7 +94,9 @@ class MemoryScheduleOptions:
 
 @dataclass
 class OptimOptions:
-    lr: float = positive_float("Adam's learning rate")
+    lr: float = option(check=lambda v: is_positive_float(v) and v <= 1,
+                       expected="a finite float in (0, 1] (Adam's learning rate: a step moves each weight by about "
+                       "lr, so more than 1 diverges at the first steps)")
     weight_decay: float = non_negative_float()
     betas: list[float] = option(check=_betas, expected="a list of two floats in [0, 1), e.g. [0.9, 0.95]")
     grad_clip: float | None = option(check=is_positive_float, expected="a finite float > 0 (the largest global "

@@ -65,7 +65,7 @@ def _refused(store: Path, out: Path, overrides: list[str], match: str) -> None:
     (["optim.grad_clip=-1.0"], r"optim\.grad_clip=-1\.0 is invalid: expected a finite float > 0 .* or null"),
     (["optim.grad_clip=0"], r"optim\.grad_clip=0 is invalid: expected a finite float > 0"),
     (["optim.grad_clip=nan"], r"optim\.grad_clip=nan is invalid"),
-    (["optim.lr=0"], r"optim\.lr=0 is invalid: expected a finite float > 0 \(Adam's learning rate\)"),
+    (["optim.lr=0"], r"optim\.lr=0 is invalid: expected a finite float in \(0, 1\] \(Adam's learning rate"),
     (["optim.weight_decay=-0.1"], r"optim\.weight_decay=-0\.1 is invalid: expected a finite float >= 0"),
     # known at start: refused before config.yaml and logs exist, not at the first evaluation
     (["eval.every=2", "eval.episodes=0", "env=ButtonSequence-T1"],
