@@ -187,3 +187,9 @@ def test_bfloat16_is_refused_on_a_gpu_without_it(monkeypatch):
         check_dtype_on_device("bfloat16", torch.device("cuda", 0))
     check_dtype_on_device("float32", torch.device("cuda", 0))
     check_dtype_on_device("bfloat16", torch.device("cpu"))
+
+
+def test_a_size_the_data_sets_must_agree_with_it(qwen_dir):
+    with pytest.raises(ValueError, match=r"encoder.proprio_dim=3 is invalid: expected 6 \(the data's proprio width\)"):
+        _policy(qwen_dir, proprio_dim=3)
+    assert _policy(qwen_dir, proprio_dim=6).encoder.proprio_dim == 6

@@ -52,7 +52,9 @@ def build_encoder(values: Mapping[str, Any] | None, *, token_dim: int, cameras: 
     _check_data_fits("encoder.cameras", list(config.cameras), list(cameras), "the data's cameras")
     _check_data_fits("encoder.image_size", list(config.image_size), list(image_size), "the data's image size")
     config.cameras, config.image_size = tuple(config.cameras or cameras), tuple(config.image_size or image_size)
-    for name, value in sizes.items():
+    for name, value in sizes.items():  # set from the data and the policy: a configured one must agree
+        require(getattr(config, name) in (0, value), f"encoder.{name}", getattr(config, name),
+                f"{value} ({SIZED_FIELDS[name]}) or 0 (take it from there)")
         setattr(config, name, value)
     return build_hf_encoder(config)
 
