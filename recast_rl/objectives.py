@@ -88,7 +88,8 @@ class FrameStep:
 
 def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, write_source: str = "noised",
            burn_in: int = 0, generator: torch.Generator | None = None,
-           compile_step: bool = False, write_repeats: int = 1) -> list[FrameStep]:
+           compile_step: bool = False, write_repeats: int = 1,
+           reset_each_call: bool = False) -> list[FrameStep]:
     """Run Algorithm 1's forward pass over ``windows`` [B, T]; one ``FrameStep`` per position.
 
     Draw order per position (so a seeded ``generator`` reproduces a call): τ [R, B], ε [R, B, H, d_a],
@@ -98,9 +99,13 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
     docstring); ``write_repeats=1`` draws nothing and writes once, as at deployment.
     ``compile_step`` runs each position's expert forward and memory step through it (``compiled_position``),
     the guard and the checks staying eager, on each position's context padded to one length (``static_context``).
+    ``reset_each_call`` skips every write, so each position reads W_0 (evaluate.py's ``reset_each_call``,
+    teacher-forced); the draws stay those of the full unroll, so both see the same τ, ε and generation noise.
     """
     _check_windows(policy, windows, burn_in)
     _check_write_repeats(write_repeats)
+    require(isinstance(reset_each_call, bool), "reset_each_call", reset_each_call,
+            "a bool (True: every position reads W_0)")
     # trailing positions padded in every window (windows from the episode start, all episodes shorter)
     # add no loss and feed no later loss: the unroll stops after the last valid one (bit-for-bit the same
     # losses; the steps list is that much shorter)
@@ -139,17 +144,21 @@ def unroll(policy: RecastPolicy, windows: TensorDictBase, *, replicas: int, writ
                 if write_source == "generated":
                     generation_noise = torch.randn(batch, cfg.chunk_size, cfg.action_dim, device=device,
                                                    generator=generator)  # [B, H, d_a], τ = 0
-                    with torch.no_grad():  # the write's stop-gradient cuts the DiT graph anyway
-                        _, write_features, write_tau = euler_chunk(
-                            policy.expert, memory, contexts[t], generation_noise, state, policy.config.num_flow_steps)
-                else:
-                    write_tau = tau
-                next_fields = step(memory, fields, write_features, write_tau)  # C = R or K
-                for _ in range(_draw_repeats(write_repeats, device, generator) - 1):  # the same write again
-                    repeated = state_fields(memory.guard(next_fields, state.batch_size, state.device))
-                    next_fields = step(memory, dense_fields(repeated) if compile_step else repeated,
-                                       write_features, write_tau)
-                next_state = memory.guard(next_fields, state.batch_size, state.device)
+                repeats = _draw_repeats(write_repeats, device, generator)
+                if not reset_each_call:
+                    if write_source == "generated":
+                        with torch.no_grad():  # the write's stop-gradient cuts the DiT graph anyway
+                            _, write_features, write_tau = euler_chunk(policy.expert, memory, contexts[t],
+                                                                       generation_noise, state,
+                                                                       policy.config.num_flow_steps)
+                    else:
+                        write_tau = tau
+                    next_fields = step(memory, fields, write_features, write_tau)  # C = R or K
+                    for _ in range(repeats - 1):  # the same write again
+                        repeated = state_fields(memory.guard(next_fields, state.batch_size, state.device))
+                        next_fields = step(memory, dense_fields(repeated) if compile_step else repeated,
+                                           write_features, write_tau)
+                    next_state = memory.guard(next_fields, state.batch_size, state.device)
         steps.append(FrameStep(state=state, noise=noise, tau=tau, actions_tau=actions_tau,
                                target=flow.velocity_target(clean, noise), velocity=v, slots=slots,
                                generation_noise=generation_noise))

@@ -32,30 +32,12 @@ from recast_rl.train.setup import episode_groups, resolve_tasks, task_episodes, 
 logger = logging.getLogger("memory_use")
 
 
-class SkipWrites:
-    """Within the block, ``memory.update`` returns W_0 (Reset each call), then the memory is as before."""
-
-    def __init__(self, memory: torch.nn.Module) -> None:
-        self.memory = memory
-
-    def __enter__(self) -> None:
-        memory = self.memory
-        self.memory.update = lambda state, features, tau: memory.initial_state(state.batch_size[0],
-                                                                                device=state.device)
-
-    def __exit__(self, *exc) -> None:
-        del self.memory.update
-
-
 def per_position_loss(policy, windows, *, replicas: int, seed: int, reset: bool) -> list[float]:
     """Mean flow loss at each window position [T] (generated writes, as in the memory recipe)."""
     generator = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        if reset and policy.memory.has_state:
-            with SkipWrites(policy.memory):
-                steps = unroll(policy, windows, replicas=replicas, write_source="generated", generator=generator)
-        else:
-            steps = unroll(policy, windows, replicas=replicas, write_source="generated", generator=generator)
+        steps = unroll(policy, windows, replicas=replicas, write_source="generated", generator=generator,
+                       reset_each_call=reset)
     return reduce_frame_losses(steps, windows)["loss_per_frame"].tolist()
 
 

@@ -1,6 +1,7 @@
 """What a trained policy does on a button task, one line per policy call (docs/experiments/learning_to_press.md).
 
     python scripts/press_diagnostic.py CHECKPOINT ENV [--seeds 100000,100001] [--privileged-progress]
+    python scripts/press_diagnostic.py CKPT ButtonSequence-T1 --task-kwargs '{program_in_state: false}'   # main job
 
 Per call: the TCP position, the nearest button's xy distance, the deepest cap depression reached
 during the chunk (m; a press registers at 0.008), the presses and progress so far, and whether the
@@ -15,6 +16,7 @@ import argparse
 import logging
 
 import torch
+import yaml
 
 from recast_rl.checkpoint import load_policy
 from recast_rl.envs.config import load_env_config
@@ -29,12 +31,15 @@ def main() -> None:
     parser.add_argument("env")
     parser.add_argument("--seeds", default="100000,100001,100002")
     parser.add_argument("--privileged-progress", action="store_true")
+    parser.add_argument("--task-kwargs", type=yaml.safe_load, default={},
+                        help="the env config's task_kwargs, YAML (the main job's: '{program_in_state: false}')")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.set_num_threads(1)
     policy = load_policy(args.checkpoint)
     policy.eval()
-    cfg = load_env_config(args.env, {"obs_mode": "state", "privileged_progress": args.privileged_progress})
+    cfg = load_env_config(args.env, {"obs_mode": "state", "privileged_progress": args.privileged_progress,
+                                     "task_kwargs": args.task_kwargs})
     env = make_base_env(cfg)
     base = env._gym_env.unwrapped
     h = cfg.chunk_size

@@ -397,3 +397,31 @@ def test_next_press_loss_is_refused_without_its_head_its_table_or_its_labels():
     del windows[keys.PROGRESS]
     with pytest.raises(KeyError, match="collect the store again"):
         _loss(headed, next_press_weight=1.0, next_press_table=NEXT_PRESS_TABLE)(windows)
+
+
+@pytest.mark.parametrize("write_source", ["noised", "generated"])
+def test_reset_each_call_reads_w0_everywhere_with_the_full_unrolls_draws(write_source):
+    """Every position reads W_0, the τ, ε and generation noise equal the full unroll's under the same seed, and
+    the memory's effect shows as a loss difference after the first position (none for Matched Base)."""
+    windows = _windows(batch=2, window=4)
+    for memory in ("shared", "none"):
+        policy = _policy(memory)
+        full, reset = (unroll(policy, windows, replicas=2, write_source=write_source, write_repeats=2,
+                              generator=torch.Generator().manual_seed(3), reset_each_call=flag)
+                       for flag in (False, True))
+        initial = policy.memory.initial_state(2)
+        for f, r in zip(full, reset, strict=True):
+            torch.testing.assert_close(r.tau, f.tau, rtol=0, atol=0)
+            torch.testing.assert_close(r.noise, f.noise, rtol=0, atol=0)
+            if write_source == "generated" and f.generation_noise is not None:
+                torch.testing.assert_close(r.generation_noise, f.generation_noise, rtol=0, atol=0)
+            for name in keys.FAST_STATE_FIELDS if policy.memory.has_state else ():
+                torch.testing.assert_close(r.state[name], initial[name], rtol=0, atol=0)
+        gaps = [(f.velocity - r.velocity).abs().max().item() for f, r in zip(full, reset, strict=True)]
+        assert gaps[0] == 0
+        if memory == "shared":
+            assert min(gaps[1:]) > 1e-4
+        else:
+            assert max(gaps) == 0
+    with pytest.raises(ValueError, match="reset_each_call='yes'"):
+        unroll(_policy(), windows, replicas=1, reset_each_call="yes")
