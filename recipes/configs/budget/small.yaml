@@ -6,14 +6,14 @@ budget_name: small
 demos_per_task: 60            # per task, for a set that does not name its own
 training_sets:
   held_out:
-    demos_per_task: 180       # the distribution's 27 programs, ~7 demos each
+    demos_per_task: 540       # the distribution's 27 programs, ~20 demos each (180 left the oracle's failures as
+                              #   timeouts: docs/experiments/held_out_instructions.md, "More demos per program")
     budgets:                  # by training recipe: optimiser steps x windows per step x T = frames each arm sees, at
-      memory: {steps: 3000, windows: 8, lr: 2.0e-3}     #   Adam's lr (the budget's lr wins over train_overrides);
-                                                        #   recast, layer_local, matched_base, oracle: 3000 x 8 x 16
-                                                        #   = 384k positions (padding past an episode's last call
-                                                        #   is not run); 1,500 left most held-out failures as
-                                                        #   timeouts (docs/experiments/held_out_instructions.md,
-                                                        #   "The budget")
+      memory: {steps: 4500, windows: 8, lr: 2.0e-3}     #   Adam's lr (the budget's lr wins over train_overrides);
+                                                        #   recast, layer_local, matched_base, oracle: 4500 x 8 x 16
+                                                        #   = 576k positions (padding past an episode's last call
+                                                        #   is not run); on 540 demos 3,000 left RecastVLA's
+                                                        #   outcome to the seed (same section)
 episodes: 50                  # evaluation episodes per policy, condition and task
 conditions: [full, reset_each_call]   # reset_each_call: reset_arms only
 state_studies: false
