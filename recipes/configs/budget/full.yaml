@@ -6,9 +6,9 @@ budget_name: full
 demos_per_task: 200
 training_sets:
   held_out:
-    demos_per_task: 720
-    budgets:
-      memory: {steps: 4500, windows: 8, lr: 1.0e-3}
+    demos_per_task: 540                      # 540 demos x 6,000 steps at lr 2e-3: RecastVLA 90 / 88 / 92 % on
+    budgets:                                 #   held-out T1-T3 (seed 0, the recast arm alone:
+      memory: {steps: 6000, windows: 8, lr: 2.0e-3}   # docs/experiments/held_out_instructions.md, "More demos per program")
       paper: {steps: 12000, windows: 8, lr: 1.0e-3}
   memory:                                    # seen programs: trained and evaluated on T1-T3 and ButtonCount
     tasks: {ButtonSequence-T1: sequence, ButtonSequence-T2: sequence, ButtonSequence-T3: sequence, ButtonCount: count}
