@@ -232,6 +232,27 @@ def test_demo_arms_pass_their_recipe_overrides_and_window_is_refused(tmp_path):
         demo.recipe_overrides("recast", OmegaConf.create({"recipe_overrides": {"window": 4}}))
 
 
+def test_the_memory_arm_script_trains_each_arm_as_the_main_job_does(tmp_path):
+    """scripts/main_job_memory_arm.sh passes the main job's train.py overrides for ``recast`` and ``layer_local``
+    (what a run names itself: store, steps, seed, out_dir, resume, and the script's progress=false, aside)."""
+    import shlex
+
+    from tests.support.recipes import compose_recipe
+
+    demo = load_recipe("demo")
+    cfg = compose_recipe("demo", [f"out_dir={tmp_path}"])
+    script = (Path(__file__).resolve().parents[2] / "scripts" / "main_job_memory_arm.sh").read_text()
+    start = script.index("python recipes/train.py")
+    command = script[start:script.index('"$@"', start)].replace("\\\n", " ")
+    per_run = ("data=", "steps=", "seed=", "out_dir=", "resume=", "memory=", "progress=")
+    passed = [a for a in shlex.split(command)[2:] if not a.startswith(per_run)]
+    for arm, memory in (("recast", "shared"), ("layer_local", "layer_local")):
+        assert f"{arm}) memory={memory} ;;" in script
+        _, job = demo.train_job(demo.Stages("python", Path(".")), cfg, "held_out", arm, cfg.arms[arm], Path("store"))
+        assert f"memory={memory}" in job[2]
+        assert sorted(passed) == sorted(a for a in job[2] if not a.startswith(per_run))
+
+
 def test_demo_evaluates_each_policy_in_its_own_stage_after_its_arm():
     """One evaluate.py stage per policy and group: it waits for its own arm only, writes its own folder, and
     runs in its own process (processes=0) with the group's env and conditions."""
